@@ -1,0 +1,393 @@
+"""One interface for every integrator back end, and the run loop they share.
+
+Contract (scipy ``OdeSolver`` style): the base owns option validation, the load-schedule
+controller, timing, counting, divergence checks, status, sampling and writing; a back end
+owns only its stepping. It implements ``_prepare`` (compile), ``_start(q, v, t)`` and
+``_advance(t_end, theta_a, omega)`` — carry the state from the current time to ``t_end``
+with the driven grip at ``θ_R(t) = theta_a + omega (t − t_now)`` — and keeps ``self.q``,
+``self.v``, ``self.t``, ``self.work`` (time integrals of the driven power and dissipation
+rates, accumulated at its own step resolution) and ``self.stats`` up to date.
+
+To add a back end: subclass :class:`Backend`, set ``name``, ``capabilities`` (data, not
+branches), ``options`` (each with default, check and help), implement the three methods,
+and register it with :func:`register`.
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+import difflib
+import enum
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+from ..core.curves import curve_figures
+from ..core.schedule import MODE_NAMES, ScheduleError
+
+__all__ = [
+    "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
+    "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS",
+]
+
+WORK_TERMS = ("W_driven", "D_pair", "D_contact", "D_friction", "D_grip")
+SAMPLE_COLUMNS = (
+    "t", "theta_R", "theta_L", "twist", "torque", "drive_torque", "contact_torque_left",
+    "contact_torque_right", "mode", "KE", "U_pair", "U_contact", "U_spring", "U_gravity",
+    *WORK_TERMS, "residual", "corner_ax", "corner_ay", "corner_az",
+)
+
+
+class BackendError(ValueError):
+    """Bad back-end name or option; the message names the option, the value and what is allowed."""
+
+
+class Divergence(RuntimeError):
+    """Raised by a back end's stepping when the solution cannot be continued.
+
+    Parameters
+    ----------
+    status : Status
+    t : float
+        Simulated time reached.
+    quantity : str
+        What diverged or failed (e.g. "Newton residual", "kinetic energy").
+    detail : str
+    """
+
+    def __init__(self, status: "Status", t: float, quantity: str, detail: str = ""):
+        self.status, self.t, self.quantity, self.detail = status, t, quantity, detail
+        super().__init__(status.message(t, quantity, detail))
+
+
+class Status(enum.Enum):
+    """How a run ended; :meth:`message` tells the user what to do."""
+
+    COMPLETED = "completed"
+    DIVERGED = "diverged"
+    NEWTON_FAILED = "newton-failed"
+    STEP_TOO_SMALL = "step-too-small"
+    SCHEDULE_FAILED = "schedule-failed"
+    INTERRUPTED = "interrupted"
+    WALL_LIMIT = "wall-limit"
+
+    def message(self, t: float = 0.0, quantity: str = "", detail: str = "") -> str:
+        hints = {
+            Status.COMPLETED: "all modes of the schedule completed",
+            Status.DIVERGED: "try a smaller dt (explicit: stay below the critical step), a tighter tol, "
+                             "or more damping (material.eta0_Pa_s, contact.damping_ratio)",
+            Status.NEWTON_FAILED: "try a smaller dt or a tighter tol, or more damping (material.eta0_Pa_s)",
+            Status.STEP_TOO_SMALL: "try a looser tol, a larger min_dt, or more damping (material.eta0_Pa_s)",
+            Status.SCHEDULE_FAILED: "check load.contact_torque_Nm, load.zero_torque_Nm and grips.backlash_deg",
+            Status.INTERRUPTED: "the run was interrupted; the samples up to that time are kept",
+            Status.WALL_LIMIT: "the wall-time limit was reached; raise max_wall_s or use --time-scale; samples so far are kept",
+        }
+        if self is Status.COMPLETED:
+            return hints[self]
+        what = f"{quantity} " if quantity else ""
+        extra = f" ({detail})" if detail else ""
+        return f"{self.value} at t = {t:.6g} s: {what}{extra}; {hints[self]}".replace("  ", " ").replace(" ;", ";")
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a back end is, as data the driver and the tests query (diffrax-style markers)."""
+
+    kind: str  # "explicit" | "implicit" | "taylor"
+    order: int
+    adaptive: bool
+    native_events: bool
+    uses_jacobian: bool
+    knob: str  # the one accuracy knob: "dt" | "tol" | "rtol"
+
+
+@dataclass(frozen=True)
+class Option:
+    """A back-end option: default, a check returning True when the value is allowed, help text."""
+
+    default: Any
+    check: Callable[[Any], bool]
+    allowed: str
+    help: str = ""
+    convert: Callable[[Any], Any] = float
+
+
+@dataclass
+class Statistics:
+    """Counters every back end fills (zero where a counter does not apply)."""
+
+    steps: int = 0
+    rejected_steps: int = 0
+    force_evaluations: int = 0
+    jacobian_evaluations: int = 0
+    factorizations: int = 0
+    newton_iterations: int = 0
+    neighbour_rebuilds: int = 0
+    compile_s: float = 0.0
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+BACKENDS: dict[str, type] = {}
+
+
+def register(cls):
+    """Class decorator: add a back end to :data:`BACKENDS` under ``cls.name``."""
+    BACKENDS[cls.name] = cls
+    return cls
+
+
+def get_backend(name_or_cls) -> type:
+    """A registered back-end class by name (or the class itself, scipy ``METHODS`` style)."""
+    if isinstance(name_or_cls, type):
+        return name_or_cls
+    from . import _load_all
+
+    _load_all()
+    try:
+        return BACKENDS[name_or_cls]
+    except KeyError:
+        near = difflib.get_close_matches(str(name_or_cls), list(BACKENDS), n=1)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise BackendError(f"backend = {name_or_cls!r} is not registered{hint} allowed: {', '.join(sorted(BACKENDS))}") from None
+
+
+class Backend(abc.ABC):
+    """Base class of the integrator back ends.
+
+    Parameters
+    ----------
+    model : macromol.core.Model
+    **options
+        Back-end options (see ``options``); unknown names are errors.
+    """
+
+    name: ClassVar[str] = "base"
+    capabilities: ClassVar[Capabilities]
+    options: ClassVar[dict[str, Option]] = {}
+
+    def __init__(self, model, **options):
+        self.model = model
+        self.opts = self._validate(options)
+        self.stats = Statistics()
+        self.work = np.zeros(len(WORK_TERMS))
+        self.t = 0.0
+        self.q = self.v = None
+        self._prepared = False
+
+    # ---- options -------------------------------------------------------------------------
+    @classmethod
+    def _validate(cls, given: dict) -> dict:
+        out = {}
+        for key in given:
+            if key not in cls.options:
+                near = difflib.get_close_matches(key, list(cls.options), n=1)
+                hint = f"; did you mean {near[0]!r}?" if near else ""
+                raise BackendError(f"unknown option {key!r} for backend {cls.name!r}{hint} allowed: {', '.join(cls.options) or 'none'}")
+        for key, opt in cls.options.items():
+            value = given.get(key, opt.default)
+            if value is not None:
+                try:
+                    value = opt.convert(value)
+                    ok = opt.check(value)
+                except (TypeError, ValueError):
+                    ok = False
+                if not ok or (isinstance(value, float) and not math.isfinite(value)):
+                    raise BackendError(f"{cls.name} option {key} = {given.get(key)!r} is not allowed: {opt.allowed}")
+            out[key] = value
+        return out
+
+    # ---- what a back end implements ---------------------------------------------------------
+    def _prepare(self) -> None:
+        """Compile or set up (timed separately from the run)."""
+
+    @abc.abstractmethod
+    def _start(self, q, v, t: float, theta: float) -> None:
+        """Take the initial state."""
+
+    @abc.abstractmethod
+    def _advance(self, t_end: float, theta_a: float, omega: float) -> None:
+        """Advance (self.q, self.v, self.t, self.work, self.stats) to ``t_end``."""
+
+    @abc.abstractmethod
+    def _measure(self, theta: float, omega: float):
+        """(Q, aux) at the current state: generalised force and the aux vector of the kernels."""
+
+    # ---- the shared run loop ------------------------------------------------------------------
+    def prepare(self) -> float:
+        if not self._prepared:
+            t0 = time.perf_counter()
+            self._prepare()
+            self.stats.compile_s += time.perf_counter() - t0
+            self._prepared = True
+        return self.stats.compile_s
+
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None):
+        """Run the model's load schedule to its end (or to a failure) and return a RunResult.
+
+        Parameters
+        ----------
+        sink : callable, optional
+            ``sink(rows, final=False)`` receives new sample rows as they are produced (the
+            writer that keeps finished work on disk).
+        progress : bool
+            Show a progress bar (simulated time, mode, steps/s).
+        max_wall_s : float, optional
+            Stop cleanly (status wall-limit) after this much wall time.
+        """
+        from .results import RunResult, make_metadata
+        from .layout import AUX
+
+        model = self.model
+        ctrl = model.controller
+        self.prepare()
+        wall0 = time.perf_counter()
+        cs = ctrl.initial_state()
+        q0, v0 = model.initial_state()
+        self._start(q0, v0, 0.0, cs.theta0)
+        theta_L0 = 0.0
+        rows: list[dict] = []
+        pending: list[dict] = []
+        status, message = Status.COMPLETED, Status.COMPLETED.message()
+        corner_slot = model.slot[model.corner_particle]
+        e_guard = 0.5 * model.saint_venant * math.radians(0.1) ** 2
+        bar = _Progress(progress, model, self)
+        last_sample_theta = None
+        max_ke_ratio = 0.0
+
+        def sample(theta, omega, mode, Q, aux):
+            nonlocal last_sample_theta
+            th_L = model.left_angle(self.q)
+            row = {"t": self.t, "theta_R": theta, "theta_L": th_L, "twist": theta - th_L,
+                   "torque": aux[AUX["torque"]], "drive_torque": aux[AUX["drive_torque"]],
+                   "contact_torque_left": aux[AUX["contact_torque_left"]],
+                   "contact_torque_right": aux[AUX["contact_torque_right"]], "mode": mode,
+                   "KE": aux[AUX["KE"]], "U_pair": aux[AUX["U_pair"]], "U_contact": aux[AUX["U_contact"]],
+                   "U_spring": aux[AUX["U_spring"]], "U_gravity": aux[AUX["U_gravity"]]}
+            for name, value in zip(WORK_TERMS, self.work):
+                row[name] = float(value)
+            stored = sum(row[k] - (rows[0][k] if rows else row[k]) for k in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity"))
+            row["residual"] = row["W_driven"] - stored - sum(row[k] for k in WORK_TERMS[1:])
+            if corner_slot >= 0:
+                acc = Q[3 * corner_slot: 3 * corner_slot + 3] / model.lattice.masses[model.corner_particle]
+            else:
+                acc = np.zeros(3)
+            row["corner_ax"], row["corner_ay"], row["corner_az"] = (float(a) for a in acc)
+            rows.append(row)
+            pending.append(row)
+            last_sample_theta = theta
+
+        theta, omega = ctrl.drive(cs, 0.0)
+        Q, aux = self._measure(theta, omega)
+        sample(theta, omega, ctrl.mode(cs), Q, aux)
+        sample_angle = model.scene.output.sample_angle if model.scene is not None else math.radians(0.05)
+        try:
+            while not cs.finished:
+                t_next = ctrl.next_control_time(cs, self.t)
+                theta_a, omega = ctrl.drive(cs, self.t)
+                self._advance(t_next, theta_a, omega)
+                theta, _ = ctrl.drive(cs, self.t)
+                Q, aux = self._measure(theta, omega)
+                self._check(Q, aux, e_guard)
+                mode = ctrl.mode(cs)
+                new = ctrl.update(cs, self.t, aux[AUX["torque"]], aux[AUX["drive_torque"]])
+                if mode in (2, 5, 8):
+                    internal = aux[AUX["U_pair"]] + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
+                    if internal > e_guard:
+                        max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
+                if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:
+                    sample(theta, omega, mode, Q, aux)
+                cs = new
+                bar.update(self.t, mode, self.stats.steps)
+                if sink is not None and pending and bar.due_checkpoint():
+                    sink(pending, final=False)
+                    pending = []
+                if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
+                    status = Status.WALL_LIMIT
+                    message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
+                    break
+        except Divergence as exc:
+            status, message = exc.status, str(exc)
+        except ScheduleError as exc:
+            status, message = Status.SCHEDULE_FAILED, f"schedule-failed: {exc}"
+        except KeyboardInterrupt:
+            status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
+        finally:
+            bar.close()
+        self.stats.wall_s = time.perf_counter() - wall0
+        result = RunResult.from_rows(rows, self, status, message, max_ke_ratio)
+        if sink is not None:
+            sink(pending, final=True, result=result)
+        return result
+
+    def _check(self, Q, aux, e_guard):
+        """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
+        from .layout import AUX
+
+        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.v)) and np.all(np.isfinite(Q))):
+            bad = "position" if not np.all(np.isfinite(self.q)) else "velocity" if not np.all(np.isfinite(self.v)) else "force"
+            raise Divergence(Status.DIVERGED, self.t, f"{bad} became NaN or infinite")
+        ke = aux[AUX["KE"]]
+        w = self.work[0]
+        if ke > 10.0 * (abs(w) + e_guard) + 1e3 * e_guard:
+            raise Divergence(Status.DIVERGED, self.t, "kinetic energy",
+                             f"KE = {ke:.3g} J exceeds the driven work {w:.3g} J: energy created by the integrator")
+
+
+class _Progress:
+    """tqdm bar over simulated time with the current mode and steps/s; silent when disabled."""
+
+    def __init__(self, enabled: bool, model, backend):
+        self.bar = None
+        self._last_ckpt = time.perf_counter()
+        self._t0 = time.perf_counter()
+        if not enabled:
+            return
+        from tqdm.auto import tqdm
+
+        self.total = _estimated_duration(model)
+        self.bar = tqdm(total=self.total, unit="s", unit_scale=False, desc=f"{backend.name}",
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g}/{total:.4g} s sim [{elapsed}<{remaining}{postfix}]")
+        self._last = 0.0
+
+    def update(self, t, mode, steps):
+        if self.bar is None:
+            return
+        now = time.perf_counter()
+        if now - self._last_ui < 0.2 if hasattr(self, "_last_ui") else False:
+            return
+        self._last_ui = now
+        self.bar.n = min(t, self.total * 10)
+        rate = steps / max(now - self._t0, 1e-9)
+        self.bar.set_postfix_str(f"mode {mode} ({MODE_NAMES[mode]}), {rate:,.0f} steps/s", refresh=False)
+        self.bar.refresh()
+
+    def due_checkpoint(self, every_s: float = 2.0) -> bool:
+        now = time.perf_counter()
+        if now - self._last_ckpt >= every_s:
+            self._last_ckpt = now
+            return True
+        return False
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _estimated_duration(model) -> float:
+    """Rough simulated duration of the schedule: torsion angles + backlash travel + elastic spring-back."""
+    ctrl = model.controller
+    total = 0.0
+    for seg in ctrl.segments:
+        if seg.end == "angle":
+            total += seg.angle
+        elif seg.end == "contact":
+            total += (1.0 if seg.mode == 1 else 2.0) * model.backlash
+        else:
+            total += 0.3 * max((s.angle for s in ctrl.segments if s.end == "angle"), default=0.0)
+    return total / ctrl.rate if ctrl.rate > 0 else 1.0

@@ -1,0 +1,1172 @@
+"""Compiled (numba) kernels that reproduce :meth:`macromol.core.Model.evaluate` to round-off.
+
+Contract
+--------
+:class:`CompiledModel` flattens a :class:`~macromol.core.Model` once into contiguous arrays
+(:class:`ModelArrays`, a namedtuple numba passes as one argument) and answers the same
+questions as the pure-numpy reference, fast:
+
+* ``forces(q, v, θ_R, ω_R) -> (Q, aux)``: generalised force of paper eq. (2) (layout of the
+  reference: the free particles' xyz, particle-major, then the left rotor angle when the
+  grips are sockets) and the aux vector (:data:`AUX_NAMES`, index constants ``AUX_*``).
+* ``jacobian(q, v, θ_R, ω_R) -> (K, C)``: ∂Q/∂q and ∂Q/∂v as CSR, exactly the blocks of
+  ``Model._jacobian``; the sparsity pattern is cached per neighbour-list build.
+* ``evaluate(q, v, θ_R, ω_R)``: a dict with the keys and meaning of the reference
+  :class:`~macromol.core.model.Evaluation` (force, acceleration, torque, drive_torque,
+  contact_torque, energy, rates, positions), for one-to-one comparisons.
+
+The pair list is a Verlet list: every pair closer than ``cutoff + skin`` at the positions
+of the last build (cell list, O(N)). ``forces``/``jacobian`` rebuild it when any particle
+(free or glued) has moved more than ``skin/2`` since that build, so no interacting pair is
+ever missed (two particles that each moved ≤ skin/2 approached by ≤ skin).
+A non-finite position makes ``forces`` return NaN everywhere (never a partial answer).
+
+Calling convention of the low-level kernels (all ``@njit(cache=True, fastmath=False)``,
+callable from other njit code, no allocation in the force path)::
+
+    m = cm.args                     # ModelArrays: the model arrays + scratch, ONE argument
+    pairs = cm.neighbours           # int64 (P, 2), j < k, sorted
+    Q = np.empty(cm.ndof); aux = np.empty(N_AUX)
+    generalized_force(q, v, theta_R, omega_R, m, pairs, Q, aux, with_energy)
+    n = jacobian_size(m, pairs)     # triplet count; depends on the pair list only
+    jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC)
+    pairs, status = refresh_neighbours(q, theta_R, m, pairs, pos_build)   # in a time loop
+
+``with_energy=False`` skips the potentials (aux U_* and KE are then 0); torques, driven
+power and dissipation rates are always filled. ``m`` holds scratch arrays (``pos``, ``vel``,
+``frc``, ``jtmp``): a kernel call overwrites them, so concurrent callers each need their own
+copy (``m._replace(pos=np.empty_like(m.pos), ...)``, see :meth:`CompiledModel.private_args`).
+
+Physics (each kernel names its source): pair force = paper eq. (3) in the product form of
+the reference ``A0 l² (ξ-1)^p Π(ξ-α_i) STEP(ξ, R s, 1, R, 0) + f ẋ`` with the exact piecewise
+polynomial potential of ``ForceLaw._potential_pieces`` (Horner in t = ξ − c); equations of
+motion = paper eq. (2); contact = DESIGN grip contact (Adams IMPACT normal force + regularised
+Coulomb friction at the particle centre, :mod:`macromol.core.contact`); left rotor
+``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import namedtuple
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+__all__ = [
+    "AUX_NAMES", "N_AUX", "ModelArrays", "CompiledModel", "flatten_model",
+    "generalized_force", "jacobian_size", "jacobian_triplets", "fill_positions",
+    "neighbour_status", "build_neighbours", "refresh_neighbours", "time_pair_force",
+    "AUX_TORQUE", "AUX_DRIVE_TORQUE", "AUX_CONTACT_TORQUE_LEFT", "AUX_CONTACT_TORQUE_RIGHT",
+    "AUX_U_PAIR", "AUX_U_CONTACT", "AUX_U_SPRING", "AUX_U_GRAVITY", "AUX_KE", "AUX_DRIVEN_POWER",
+    "AUX_D_PAIR", "AUX_D_CONTACT", "AUX_D_FRICTION", "AUX_D_GRIP",
+]
+
+# ---- aux vector layout (same order as backends/layout.py) -------------------------------------
+AUX_TORQUE = 0                # curve torque: left element (socket) or left glued-layer reaction
+AUX_DRIVE_TORQUE = 1          # torque the drive applies to the right grip
+AUX_CONTACT_TORQUE_LEFT = 2   # raw contact torque on the left grip
+AUX_CONTACT_TORQUE_RIGHT = 3  # raw contact torque on the right grip
+AUX_U_PAIR = 4
+AUX_U_CONTACT = 5
+AUX_U_SPRING = 6
+AUX_U_GRAVITY = 7
+AUX_KE = 8
+AUX_DRIVEN_POWER = 9
+AUX_D_PAIR = 10
+AUX_D_CONTACT = 11
+AUX_D_FRICTION = 12
+AUX_D_GRIP = 13
+N_AUX = 14
+AUX_NAMES = (
+    "torque", "drive_torque", "contact_torque_left", "contact_torque_right",
+    "U_pair", "U_contact", "U_spring", "U_gravity", "KE",
+    "driven_power", "D_pair_rate", "D_contact_rate", "D_friction_rate", "D_grip_rate",
+)
+
+#: Everything the kernels read, flattened once. Arrays are C-contiguous float64 / int64 so
+#: one compiled specialisation serves every model (and the on-disk cache is reused).
+ModelArrays = namedtuple("ModelArrays", [
+    # layout
+    "rest",              # (N, 3) rest positions [m]
+    "mass",              # (N,) particle masses [kg]
+    "slot",              # (N,) free slot of each particle, -1 for glued
+    "free",              # (n_free,) particle index of each free slot
+    "glued_left",        # (nl,) particles glued to the fixed left grip (clamped scene)
+    "glued_right",       # (nr,) particles glued to the driven right grip
+    "glued_right_rest",  # (nr, 3) their rest positions (rotated by θ_R about x)
+    # force law, eq. (3), dimensionless ξ = x / l
+    "roots",             # (n_r,) unit roots with the first root repeated p more times
+    "inv_spacing",       # 1 / l
+    "force_scale",       # A0 l² [N]
+    "stiffness_scale",   # A0 l [N/m]
+    "energy_scale",      # A0 l³ [J]
+    "f",                 # pair damping f = eta0 l [N s/m]
+    "xi_s",              # envelope start R s
+    "xi_R",              # envelope end R (= cutoff / l)
+    "cutoff",            # R l [m]
+    "skin",              # Verlet skin [m]
+    "pot_c",             # centre c of the potential polynomials (t = ξ - c)
+    "pot_inner",         # coefficients (low → high) of u on ξ < R s
+    "pot_outer",         # coefficients of u on R s ≤ ξ < R
+    # grip contacts (DESIGN: Adams IMPACT + regularised Coulomb friction)
+    "c_particle", "c_grip", "c_normal", "c_offset",
+    "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
+    # left rotor (socket grips)
+    "has_rotor", "rotor_J", "rotor_k", "rotor_c",
+    "gravity",           # along -z [m/s²]
+    "n_free", "ndof",
+    # scratch (overwritten by every call)
+    "pos", "vel", "frc", "jtmp",
+])
+
+
+def _f64(a, shape=None):
+    out = np.array(a, dtype=np.float64, copy=True)
+    if shape is not None:
+        out = out.reshape(shape)
+    return np.ascontiguousarray(out)
+
+
+def _i64(a):
+    return np.ascontiguousarray(np.array(a, dtype=np.int64, copy=True).ravel())
+
+
+def _coefficients(poly) -> np.ndarray:
+    # Polynomial in t with the identity domain/window mapping → plain monomial coefficients
+    return _f64(poly.convert().coef)
+
+
+def flatten_model(model) -> ModelArrays:
+    """The :class:`ModelArrays` of a :class:`~macromol.core.Model` (copies; built once)."""
+    lat, law, con = model.lattice, model.law, model.contact
+    N = lat.n
+    c, xs, R, u_inner, u_outer = law._potential_pieces
+    roots = np.concatenate([np.ones(law.p), law.unit_roots])  # = law._all_roots(): product order
+    cts = model.contacts
+    rotor = model.rotor
+    n_free = len(model.free)
+    slot = np.full(N, -1, dtype=np.int64)
+    slot[np.asarray(model.free, dtype=np.int64)] = np.arange(n_free)
+    return ModelArrays(
+        rest=_f64(lat.positions, (N, 3)),
+        mass=_f64(lat.masses),
+        slot=slot,
+        free=_i64(model.free),
+        glued_left=_i64(model.glued_left),
+        glued_right=_i64(model.glued_right),
+        glued_right_rest=_f64(lat.positions[np.asarray(model.glued_right, dtype=np.int64)], (-1, 3)),
+        roots=_f64(roots),
+        inv_spacing=1.0 / float(law.spacing),
+        force_scale=float(law.force_scale),
+        stiffness_scale=float(law.A0 * law.spacing),
+        energy_scale=float(law.A0 * law.spacing**3),
+        f=float(law.f),
+        xi_s=float(xs),
+        xi_R=float(R),
+        cutoff=float(law.cutoff),
+        skin=float(model.skin),
+        pot_c=float(c),
+        pot_inner=_coefficients(u_inner),
+        pot_outer=_coefficients(u_outer),
+        c_particle=_i64(cts.particle),
+        c_grip=_i64(cts.grip),
+        c_normal=_f64(cts.local_normal, (-1, 3)),
+        c_offset=_f64(cts.offset),
+        c_k=float(con.stiffness), c_exp=float(con.exponent), c_damp=float(con.damping),
+        c_depth=float(con.damping_depth), c_mu=float(con.friction), c_vs=float(con.stiction_velocity),
+        c_radius=float(con.radius),
+        has_rotor=rotor is not None,
+        rotor_J=float(rotor.inertia) if rotor is not None else 0.0,
+        rotor_k=float(rotor.stiffness) if rotor is not None else 0.0,
+        rotor_c=float(rotor.damping) if rotor is not None else 0.0,
+        gravity=float(model.gravity),
+        n_free=int(n_free),
+        ndof=int(model.ndof),
+        pos=np.zeros((N, 3)), vel=np.zeros((N, 3)), frc=np.zeros((N, 3)),
+        jtmp=np.zeros((16, 3)),
+    )
+
+
+# =============================================================================================
+# state → particle positions and velocities
+# =============================================================================================
+@njit(cache=True, fastmath=False)
+def fill_positions(q, theta_R, m):
+    """Positions of all particles into ``m.pos`` (free from q, glued right turned by θ_R about x)."""
+    pos = m.pos
+    rest = m.rest
+    for i in range(m.glued_left.shape[0]):
+        p = m.glued_left[i]
+        pos[p, 0] = rest[p, 0]
+        pos[p, 1] = rest[p, 1]
+        pos[p, 2] = rest[p, 2]
+    free = m.free
+    for s in range(free.shape[0]):
+        p = free[s]
+        pos[p, 0] = q[3 * s]
+        pos[p, 1] = q[3 * s + 1]
+        pos[p, 2] = q[3 * s + 2]
+    nr = m.glued_right.shape[0]
+    if nr:
+        c = math.cos(theta_R)
+        sn = math.sin(theta_R)
+        gr = m.glued_right_rest
+        for r in range(nr):
+            p = m.glued_right[r]
+            pos[p, 0] = gr[r, 0]
+            pos[p, 1] = c * gr[r, 1] - sn * gr[r, 2]
+            pos[p, 2] = sn * gr[r, 1] + c * gr[r, 2]
+
+
+@njit(cache=True, fastmath=False)
+def _fill_state(q, v, theta_R, omega_R, m):
+    """Positions and velocities of all particles into the scratch ``m.pos``, ``m.vel``."""
+    fill_positions(q, theta_R, m)
+    vel = m.vel
+    for i in range(m.glued_left.shape[0]):
+        p = m.glued_left[i]
+        vel[p, 0] = 0.0
+        vel[p, 1] = 0.0
+        vel[p, 2] = 0.0
+    free = m.free
+    for s in range(free.shape[0]):
+        p = free[s]
+        vel[p, 0] = v[3 * s]
+        vel[p, 1] = v[3 * s + 1]
+        vel[p, 2] = v[3 * s + 2]
+    pos = m.pos
+    for r in range(m.glued_right.shape[0]):
+        p = m.glued_right[r]
+        # rigid rotation about x: v = ω x̂ × p
+        vel[p, 0] = 0.0
+        vel[p, 1] = omega_R * (-pos[p, 2])
+        vel[p, 2] = omega_R * pos[p, 1]
+
+
+# =============================================================================================
+# pair force law, paper eq. (3)
+# =============================================================================================
+@njit(cache=True, fastmath=False, inline="always")
+def _envelope(xi, xi_s, xi_R):
+    """STEP(ξ, R s, 1, R, 0) and its derivative (Adams STEP, cubic; 1 below R s, 0 above R)."""
+    if xi <= xi_s:
+        return 1.0, 0.0
+    w = xi_R - xi_s
+    d = (xi - xi_s) / w
+    if d >= 1.0:
+        return 0.0, 0.0
+    return 1.0 - d * d * (3.0 - 2.0 * d), -6.0 * d * (1.0 - d) / w
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _horner(coef, t):
+    n = coef.shape[0]
+    acc = coef[n - 1]
+    for i in range(n - 2, -1, -1):
+        acc = acc * t + coef[i]
+    return acc
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _potential(xi, m):
+    """Dimensionless u(ξ) = -∫_ξ^R φ: the reference's exact piecewise antiderivative of eq. (3)."""
+    if xi >= m.xi_R:
+        return 0.0
+    t = xi - m.pot_c
+    if xi < m.xi_s:
+        return _horner(m.pot_inner, t)
+    return _horner(m.pot_outer, t)
+
+
+@njit(cache=True, fastmath=False)
+def _pair_forces(pairs, pos, vel, frc, m, with_energy):
+    """Accumulate the pair forces of eq. (3) into ``frc``; returns (U_pair, D_pair_rate).
+
+    ``F = A0 l² (ξ-1)^p Π(ξ-α_i) S(ξ) + f ẋ`` (F > 0 attraction) acts along the line of
+    centres: ``F_j = -F u``, ``F_k = +F u`` with ``u = (r_j - r_k)/x``. Pairs at or beyond
+    the cutoff contribute exactly zero in the reference (S = 0, no damping), so they are
+    skipped before the square root; NaN distances are not skipped (they must propagate).
+    """
+    roots = m.roots
+    nr = roots.shape[0]
+    inv_l = m.inv_spacing
+    xi_s = m.xi_s
+    xi_R = m.xi_R
+    cutoff = m.cutoff
+    cut2 = cutoff * cutoff
+    fs = m.force_scale
+    f = m.f
+    damped = f != 0.0
+    U = 0.0
+    D = 0.0
+    for p in range(pairs.shape[0]):
+        j = pairs[p, 0]
+        k = pairs[p, 1]
+        dx = pos[j, 0] - pos[k, 0]
+        dy = pos[j, 1] - pos[k, 1]
+        dz = pos[j, 2] - pos[k, 2]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= cut2:
+            continue
+        x = math.sqrt(r2)
+        inv_x = 1.0 / x
+        ux = dx * inv_x
+        uy = dy * inv_x
+        uz = dz * inv_x
+        xi = x * inv_l
+        # product form of φ, like the reference (monomials would cancel catastrophically)
+        poly = 1.0
+        for i in range(nr):
+            poly *= xi - roots[i]
+        if xi > xi_s:
+            S, _ = _envelope(xi, xi_s, xi_R)
+            poly *= S
+        F = fs * poly
+        if damped and x < cutoff:
+            xdot = ux * (vel[j, 0] - vel[k, 0]) + uy * (vel[j, 1] - vel[k, 1]) + uz * (vel[j, 2] - vel[k, 2])
+            F += f * xdot
+            D += f * xdot * xdot
+        if with_energy:
+            U += _potential(xi, m)
+        fx = F * ux
+        fy = F * uy
+        fz = F * uz
+        frc[j, 0] -= fx
+        frc[j, 1] -= fy
+        frc[j, 2] -= fz
+        frc[k, 0] += fx
+        frc[k, 1] += fy
+        frc[k, 2] += fz
+    return U * m.energy_scale, D
+
+
+# =============================================================================================
+# grip contact (DESIGN: Adams IMPACT normal force, regularised Coulomb friction)
+# =============================================================================================
+@njit(cache=True, fastmath=False, inline="always")
+def _friction_phi(s, mu, vs):
+    """φ(s) = μ(s)/s of the regularised friction (smooth at s = 0) and s φ'(s)."""
+    if s < vs:
+        d = s / vs
+        return mu * (3.0 * d - 2.0 * d * d) / vs, mu * (3.0 * d - 4.0 * d * d) / vs
+    return mu / s, -mu / s
+
+
+@njit(cache=True, fastmath=False)
+def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
+    """Contact forces into ``m.frc``; torques, energy and dissipation rates into aux.
+
+    Face ``e·p = w`` with ``e = R(θ) e'``; ``δ = e·p + r - w``; ``Fn = max(0, k δ^e +
+    STEP(δ, 0, 0, d, c) δ̇)`` for δ > 0; friction ``F_T = -Fn φ(|v_t|) v_t`` with the slip
+    velocity taken at the particle centre relative to the turning face; torque on the grip
+    about x ``T = -F·(x̂ × p)``. Mirrors :func:`macromol.core.contact.contact_forces`.
+    """
+    pos = m.pos
+    vel = m.vel
+    frc = m.frc
+    k = m.c_k
+    ex = m.c_exp
+    cmax = m.c_damp
+    dd = m.c_depth
+    mu = m.c_mu
+    vs = m.c_vs
+    rad = m.c_radius
+    # one cos/sin per grip, not per contact (same values as the reference's per-row cos)
+    cL = math.cos(theta_L)
+    sL = math.sin(theta_L)
+    cR = math.cos(theta_R)
+    sR = math.sin(theta_R)
+    TL = 0.0
+    TR = 0.0
+    Uc = 0.0
+    Dn = 0.0
+    Df = 0.0
+    for c in range(m.c_particle.shape[0]):
+        i = m.c_particle[c]
+        if m.c_grip[c] == 0:
+            ca, sa, om = cL, sL, omega_L
+        else:
+            ca, sa, om = cR, sR, omega_R
+        nx = m.c_normal[c, 0]
+        ny = m.c_normal[c, 1]
+        nz = m.c_normal[c, 2]
+        ex_ = nx
+        ey_ = ca * ny - sa * nz
+        ez_ = sa * ny + ca * nz
+        px = pos[i, 0]
+        py = pos[i, 1]
+        pz = pos[i, 2]
+        delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
+        if not delta > 0.0:
+            continue  # inactive: zero force, torque, energy and rates in the reference
+        # g = x̂ × p, v_rel = v - ω g
+        gy = -pz
+        gz = py
+        vrx = vel[i, 0]
+        vry = vel[i, 1] - om * gy
+        vrz = vel[i, 2] - om * gz
+        ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
+        elastic = k * delta**ex
+        D = delta / dd
+        if D > 1.0:
+            D = 1.0
+        c_eff = cmax * D * D * (3.0 - 2.0 * D)
+        raw = elastic + c_eff * ddot
+        Fn = raw if raw > 0.0 else 0.0
+        vtx = vrx - ddot * ex_
+        vty = vry - ddot * ey_
+        vtz = vrz - ddot * ez_
+        s = math.sqrt(vtx * vtx + vty * vty + vtz * vtz)
+        phi, _ = _friction_phi(s, mu, vs)
+        Ft = Fn * phi
+        Fx = -Fn * ex_ - Ft * vtx
+        Fy = -Fn * ey_ - Ft * vty
+        Fz = -Fn * ez_ - Ft * vtz
+        frc[i, 0] += Fx
+        frc[i, 1] += Fy
+        frc[i, 2] += Fz
+        T = -(Fy * gy + Fz * gz)
+        if m.c_grip[c] == 0:
+            TL += T
+        else:
+            TR += T
+        if with_energy:
+            Uc += k * delta ** (ex + 1.0) / (ex + 1.0)
+        Dn += (Fn - elastic) * ddot
+        Df += Ft * s * s
+    aux[AUX_CONTACT_TORQUE_LEFT] = TL
+    aux[AUX_CONTACT_TORQUE_RIGHT] = TR
+    aux[AUX_U_CONTACT] = Uc
+    aux[AUX_D_CONTACT] = Dn
+    aux[AUX_D_FRICTION] = Df
+
+
+# =============================================================================================
+# generalised force, paper eq. (2)
+# =============================================================================================
+@njit(cache=True, fastmath=False)
+def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_energy=True):
+    """Generalised force Q of paper eq. (2) and the aux vector at (q, v, θ_R, ω_R).
+
+    ``m_j r̈_j = Σ_k F_jk (eq. 3) + F_j,contact (+ m_j g)`` for the free particles and, with
+    socket grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``. Glued grips: the curve torque
+    is the reaction ``Σ (p × F)_x`` of the left glued layers, the drive torque minus that of
+    the right ones. ``pairs`` must hold every pair closer than the cutoff (the Verlet list).
+    """
+    _fill_state(q, v, theta_R, omega_R, m)
+    frc = m.frc
+    frc[:, :] = 0.0
+    aux_out[:] = 0.0
+    pos = m.pos
+    vel = m.vel
+    U_pair, D_pair = _pair_forces(pairs, pos, vel, frc, m, with_energy)
+    aux_out[AUX_D_PAIR] = D_pair
+    rd = 3 * m.n_free
+    theta_L = 0.0
+    omega_L = 0.0
+    if m.has_rotor:
+        theta_L = q[rd]
+        omega_L = v[rd]
+    if m.c_particle.shape[0]:
+        _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux_out, with_energy)
+    mass = m.mass
+    g = m.gravity
+    if g != 0.0:
+        for i in range(frc.shape[0]):
+            frc[i, 2] -= mass[i] * g
+    free = m.free
+    for s in range(free.shape[0]):
+        p = free[s]
+        Q_out[3 * s] = frc[p, 0]
+        Q_out[3 * s + 1] = frc[p, 1]
+        Q_out[3 * s + 2] = frc[p, 2]
+    KE = 0.0
+    if m.has_rotor:
+        element = m.rotor_k * theta_L + m.rotor_c * omega_L
+        Q_out[rd] = aux_out[AUX_CONTACT_TORQUE_LEFT] - element
+        torque = element
+        drive_torque = -aux_out[AUX_CONTACT_TORQUE_RIGHT]
+        aux_out[AUX_D_GRIP] = m.rotor_c * omega_L * omega_L
+        if with_energy:
+            aux_out[AUX_U_SPRING] = 0.5 * m.rotor_k * theta_L * theta_L
+            KE += 0.5 * m.rotor_J * omega_L * omega_L
+    else:
+        # glued: reaction torques of the glued layers, (p × F)_x summed
+        torque = 0.0
+        for i in range(m.glued_left.shape[0]):
+            p = m.glued_left[i]
+            torque += pos[p, 1] * frc[p, 2] - pos[p, 2] * frc[p, 1]
+        right = 0.0
+        for i in range(m.glued_right.shape[0]):
+            p = m.glued_right[i]
+            right += pos[p, 1] * frc[p, 2] - pos[p, 2] * frc[p, 1]
+        drive_torque = -right
+        aux_out[AUX_CONTACT_TORQUE_LEFT] = torque
+        aux_out[AUX_CONTACT_TORQUE_RIGHT] = -drive_torque
+    aux_out[AUX_TORQUE] = torque
+    aux_out[AUX_DRIVE_TORQUE] = drive_torque
+    aux_out[AUX_DRIVEN_POWER] = drive_torque * omega_R
+    if with_energy:
+        aux_out[AUX_U_PAIR] = U_pair
+        Ug = 0.0
+        for s in range(free.shape[0]):
+            p = free[s]
+            mp = mass[p]
+            KE += 0.5 * mp * (vel[p, 0] * vel[p, 0] + vel[p, 1] * vel[p, 1] + vel[p, 2] * vel[p, 2])
+            Ug += mp * g * pos[p, 2]
+        aux_out[AUX_U_GRAVITY] = Ug
+        aux_out[AUX_KE] = KE
+
+
+# =============================================================================================
+# analytic Jacobian ∂Q/∂q, ∂Q/∂v (COO triplets), as Model._jacobian
+# =============================================================================================
+@njit(cache=True, fastmath=False)
+def jacobian_size(m, pairs):
+    """Number of COO triplets :func:`jacobian_triplets` writes (a function of the pair list)."""
+    slot = m.slot
+    n = 0
+    for p in range(pairs.shape[0]):
+        a = slot[pairs[p, 0]] >= 0
+        b = slot[pairs[p, 1]] >= 0
+        n += 9 * (int(a) + int(b) + 2 * int(a and b))
+    for c in range(m.c_particle.shape[0]):
+        if slot[m.c_particle[c]] >= 0:
+            n += 9
+            if m.has_rotor and m.c_grip[c] == 0:
+                n += 6
+    if m.has_rotor:
+        n += 1
+    return n
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _put_block(rows, cols, vK, vC, t, r0, c0, sign, B, Bv):
+    for a in range(3):
+        for b in range(3):
+            rows[t] = r0 + a
+            cols[t] = c0 + b
+            vK[t] = sign * B[a, b]
+            vC[t] = sign * Bv[a, b]
+            t += 1
+    return t
+
+
+@njit(cache=True, fastmath=False)
+def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC):
+    """COO triplets of K = ∂Q/∂q (valsK) and C = ∂Q/∂v (valsC) on one shared pattern.
+
+    Pair blocks (eq. 3 differentiated): ``B = ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) +
+    F (I-uuᵀ)/x]``, ``∂F_j/∂v_j = -f u uᵀ`` placed at (j,j), (k,k) with + and (j,k), (k,j)
+    with −, free particles only; contact blocks ∂F/∂p, ∂F/∂v (DESIGN contact); rotor
+    coupling ∂F/∂θ_L, ∂T/∂p and ``∂T/∂θ_L − k`` (eq. 2 rotor row). Duplicates are summed
+    by the CSR conversion. Returns the number of triplets written (= jacobian_size).
+    """
+    _fill_state(q, v, theta_R, omega_R, m)
+    pos = m.pos
+    vel = m.vel
+    slot = m.slot
+    roots = m.roots
+    nr = roots.shape[0]
+    inv_l = m.inv_spacing
+    cutoff = m.cutoff
+    cut2 = cutoff * cutoff
+    B = np.empty((3, 3))
+    Bv = np.empty((3, 3))
+    t = 0
+    for p in range(pairs.shape[0]):
+        j = pairs[p, 0]
+        k = pairs[p, 1]
+        sj = slot[j]
+        sk = slot[k]
+        if sj < 0 and sk < 0:
+            continue
+        dx = pos[j, 0] - pos[k, 0]
+        dy = pos[j, 1] - pos[k, 1]
+        dz = pos[j, 2] - pos[k, 2]
+        r2 = dx * dx + dy * dy + dz * dz
+        if r2 >= cut2:
+            B[:, :] = 0.0
+            Bv[:, :] = 0.0
+        else:
+            x = math.sqrt(r2)
+            inv_x = 1.0 / x
+            u0 = dx * inv_x
+            u1 = dy * inv_x
+            u2 = dz * inv_x
+            w0 = vel[j, 0] - vel[k, 0]
+            w1 = vel[j, 1] - vel[k, 1]
+            w2 = vel[j, 2] - vel[k, 2]
+            xdot = u0 * w0 + u1 * w1 + u2 * w2
+            xi = x * inv_l
+            poly = 1.0
+            dpoly = 0.0
+            for i in range(nr):
+                di = xi - roots[i]
+                dpoly = dpoly * di + poly  # product rule, running
+                poly *= di
+            S, dS = _envelope(xi, m.xi_s, m.xi_R)
+            fco = m.f if x < cutoff else 0.0
+            F = m.force_scale * (poly * S) + fco * xdot
+            kpos = m.stiffness_scale * (dpoly * S + poly * dS)
+            # wP = wᵀ(I - uuᵀ)/x
+            wp0 = (w0 - xdot * u0) * inv_x
+            wp1 = (w1 - xdot * u1) * inv_x
+            wp2 = (w2 - xdot * u2) * inv_x
+            Fx = F * inv_x
+            r0 = kpos * u0 + fco * wp0
+            r1 = kpos * u1 + fco * wp1
+            r2_ = kpos * u2 + fco * wp2
+            B[0, 0] = -(u0 * r0 + Fx * (1.0 - u0 * u0))
+            B[0, 1] = -(u0 * r1 + Fx * (-u0 * u1))
+            B[0, 2] = -(u0 * r2_ + Fx * (-u0 * u2))
+            B[1, 0] = -(u1 * r0 + Fx * (-u1 * u0))
+            B[1, 1] = -(u1 * r1 + Fx * (1.0 - u1 * u1))
+            B[1, 2] = -(u1 * r2_ + Fx * (-u1 * u2))
+            B[2, 0] = -(u2 * r0 + Fx * (-u2 * u0))
+            B[2, 1] = -(u2 * r1 + Fx * (-u2 * u1))
+            B[2, 2] = -(u2 * r2_ + Fx * (1.0 - u2 * u2))
+            Bv[0, 0] = -fco * u0 * u0
+            Bv[0, 1] = -fco * u0 * u1
+            Bv[0, 2] = -fco * u0 * u2
+            Bv[1, 0] = -fco * u1 * u0
+            Bv[1, 1] = -fco * u1 * u1
+            Bv[1, 2] = -fco * u1 * u2
+            Bv[2, 0] = -fco * u2 * u0
+            Bv[2, 1] = -fco * u2 * u1
+            Bv[2, 2] = -fco * u2 * u2
+        if sj >= 0:
+            t = _put_block(rows, cols, valsK, valsC, t, 3 * sj, 3 * sj, 1.0, B, Bv)
+        if sj >= 0 and sk >= 0:
+            t = _put_block(rows, cols, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
+            t = _put_block(rows, cols, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+        if sk >= 0:
+            t = _put_block(rows, cols, valsK, valsC, t, 3 * sk, 3 * sk, 1.0, B, Bv)
+    rd = 3 * m.n_free
+    if m.c_particle.shape[0]:
+        t = _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, B, Bv)
+    elif m.has_rotor:
+        rows[t] = rd
+        cols[t] = rd
+        valsK[t] = -m.rotor_k
+        valsC[t] = -m.rotor_c
+        t += 1
+    return t
+
+
+@njit(cache=True, fastmath=False)
+def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dFdp, dFdv):
+    """Contact blocks of the Jacobian (mirrors the ``jacobian=True`` branch of contact_forces)."""
+    pos = m.pos
+    vel = m.vel
+    slot = m.slot
+    k = m.c_k
+    ex = m.c_exp
+    cmax = m.c_damp
+    dd = m.c_depth
+    mu = m.c_mu
+    vs = m.c_vs
+    rad = m.c_radius
+    rd = 3 * m.n_free
+    theta_L = q[rd] if m.has_rotor else 0.0
+    omega_L = v[rd] if m.has_rotor else 0.0
+    w = m.jtmp  # scratch rows: 3-vectors of one contact
+    e = w[0]
+    et = w[1]
+    g = w[2]
+    vrel = w[3]
+    vt = w[4]
+    vhat = w[5]
+    A = w[6]
+    dFn_dp = w[7]
+    dFdth = w[8]
+    dFdom = w[9]
+    dTdp = w[10]
+    dTdv = w[11]
+    dvt_dth = w[12]
+    dvt_dom = w[13]
+    Fv = w[14]
+    P = np.empty((3, 3))
+    FnG = np.empty((3, 3))
+    dvt_dp = np.empty((3, 3))
+    dT_dth_left = 0.0
+    dT_dom_left = 0.0
+    for c in range(m.c_particle.shape[0]):
+        i = m.c_particle[c]
+        si = slot[i]
+        left = m.c_grip[c] == 0
+        th = theta_L if left else theta_R
+        om = omega_L if left else omega_R
+        ca = math.cos(th)
+        sa = math.sin(th)
+        e[0] = m.c_normal[c, 0]
+        e[1] = ca * m.c_normal[c, 1] - sa * m.c_normal[c, 2]
+        e[2] = sa * m.c_normal[c, 1] + ca * m.c_normal[c, 2]
+        et[0] = 0.0
+        et[1] = -e[2]
+        et[2] = e[1]
+        px = pos[i, 0]
+        py = pos[i, 1]
+        pz = pos[i, 2]
+        delta = e[0] * px + e[1] * py + e[2] * pz + rad - m.c_offset[c]
+        dF_dp_zero = not delta > 0.0
+        dTth = 0.0
+        dTom = 0.0
+        if dF_dp_zero:
+            dFdp[:, :] = 0.0
+            dFdv[:, :] = 0.0
+            dFdth[:] = 0.0
+            dFdom[:] = 0.0
+            dTdp[:] = 0.0
+            dTdv[:] = 0.0
+        else:
+            g[0] = 0.0
+            g[1] = -pz
+            g[2] = py
+            for a in range(3):
+                vrel[a] = vel[i, a] - om * g[a]
+            ddot = e[0] * vrel[0] + e[1] * vrel[1] + e[2] * vrel[2]
+            pen = delta
+            elastic = k * pen**ex
+            D = pen / dd
+            if D > 1.0:
+                D = 1.0
+            c_eff = cmax * D * D * (3.0 - 2.0 * D)
+            raw = elastic + c_eff * ddot
+            pushing = raw > 0.0
+            Fn = raw if pushing else 0.0
+            for a in range(3):
+                vt[a] = vrel[a] - ddot * e[a]
+            s = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
+            phi, s_dphi = _friction_phi(s, mu, vs)
+            for a in range(3):
+                vhat[a] = vt[a] / s if s > 0.0 else 0.0
+                Fv[a] = -Fn * e[a] - (Fn * phi) * vt[a]
+                A[a] = e[a] + phi * vt[a]
+            if pushing:
+                sd = cmax * 6.0 * D * (1.0 - D) / dd if pen < dd else 0.0
+                dFn_ddelta = k * ex * pen ** (ex - 1.0) + sd * ddot
+                dFn_dddot = c_eff
+            else:
+                dFn_ddelta = 0.0
+                dFn_dddot = 0.0
+            # ∂δ̇/∂p = -ω eᵀX with X p = x̂ × p  →  -ω (0, e_z, -e_y)
+            dFn_dp[0] = dFn_ddelta * e[0]
+            dFn_dp[1] = dFn_ddelta * e[1] + dFn_dddot * (-om * e[2])
+            dFn_dp[2] = dFn_ddelta * e[2] + dFn_dddot * (om * e[1])
+            ddd_dth = et[0] * vrel[0] + et[1] * vrel[1] + et[2] * vrel[2]
+            ddd_dom = -(e[0] * g[0] + e[1] * g[1] + e[2] * g[2])
+            dFn_dth = dFn_ddelta * (et[0] * px + et[1] * py + et[2] * pz) + dFn_dddot * ddd_dth
+            dFn_dom = dFn_dddot * ddd_dom
+            for a in range(3):
+                for b in range(3):
+                    P[a, b] = (1.0 if a == b else 0.0) - e[a] * e[b]
+                    FnG[a, b] = Fn * ((phi if a == b else 0.0) + s_dphi * vhat[a] * vhat[b])
+            for a in range(3):
+                # ∂v_t/∂p = -ω P X: columns (0, P[:,2], -P[:,1])
+                dvt_dp[a, 0] = 0.0
+                dvt_dp[a, 1] = -om * P[a, 2]
+                dvt_dp[a, 2] = -om * (-P[a, 1])
+                dvt_dom[a] = -(P[a, 0] * g[0] + P[a, 1] * g[1] + P[a, 2] * g[2])
+                dvt_dth[a] = -(et[a] * ddot + e[a] * ddd_dth)
+            for a in range(3):
+                gth = 0.0
+                gom = 0.0
+                for mm in range(3):
+                    gth += FnG[a, mm] * dvt_dth[mm]
+                    gom += FnG[a, mm] * dvt_dom[mm]
+                dFdth[a] = -A[a] * dFn_dth - gth - Fn * et[a]
+                dFdom[a] = -A[a] * dFn_dom - gom
+                for b in range(3):
+                    sp_ = 0.0
+                    sv_ = 0.0
+                    for mm in range(3):
+                        sp_ += FnG[a, mm] * dvt_dp[mm, b]
+                        sv_ += FnG[a, mm] * P[mm, b]
+                    dFdp[a, b] = -A[a] * dFn_dp[b] - sp_
+                    dFdv[a, b] = -A[a] * (dFn_dddot * e[b]) - sv_
+            # T = -F·g with ∂g/∂p = X: ∂T/∂p = -gᵀ ∂F/∂p - (0, F_z, -F_y)
+            for b in range(3):
+                dTdp[b] = -(g[0] * dFdp[0, b] + g[1] * dFdp[1, b] + g[2] * dFdp[2, b])
+                dTdv[b] = -(g[0] * dFdv[0, b] + g[1] * dFdv[1, b] + g[2] * dFdv[2, b])
+            dTdp[1] -= Fv[2]
+            dTdp[2] -= -Fv[1]
+            dTth = -(g[0] * dFdth[0] + g[1] * dFdth[1] + g[2] * dFdth[2])
+            dTom = -(g[0] * dFdom[0] + g[1] * dFdom[1] + g[2] * dFdom[2])
+        if left:
+            dT_dth_left += dTth
+            dT_dom_left += dTom
+        if si < 0:
+            continue
+        t = _put_block(rows, cols, valsK, valsC, t, 3 * si, 3 * si, 1.0, dFdp, dFdv)
+        if m.has_rotor and left:
+            for a in range(3):
+                rows[t] = 3 * si + a
+                cols[t] = rd
+                valsK[t] = dFdth[a]
+                valsC[t] = dFdom[a]
+                t += 1
+            for a in range(3):
+                rows[t] = rd
+                cols[t] = 3 * si + a
+                valsK[t] = dTdp[a]
+                valsC[t] = dTdv[a]
+                t += 1
+    if m.has_rotor:
+        rows[t] = rd
+        cols[t] = rd
+        valsK[t] = dT_dth_left - m.rotor_k
+        valsC[t] = dT_dom_left - m.rotor_c
+        t += 1
+    return t
+
+
+@njit(cache=True, fastmath=False)
+def _scatter_add(index, vals, out):
+    out[:] = 0.0
+    for i in range(index.shape[0]):
+        out[index[i]] += vals[i]
+
+
+# =============================================================================================
+# Verlet neighbour list on a cell list
+# =============================================================================================
+@njit(cache=True, fastmath=False)
+def neighbour_status(q, theta_R, m, pos_build, limit2):
+    """0: list valid; 1: some particle moved more than √limit2 since the build (rebuild);
+    2: a non-finite position (no list can be built). Fills ``m.pos`` as a side effect."""
+    fill_positions(q, theta_R, m)
+    pos = m.pos
+    status = 0
+    for i in range(pos.shape[0]):
+        dx = pos[i, 0] - pos_build[i, 0]
+        dy = pos[i, 1] - pos_build[i, 1]
+        dz = pos[i, 2] - pos_build[i, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if not d2 <= limit2:
+            if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+                return 2
+            status = 1
+    return status
+
+
+@njit(cache=True, fastmath=False)
+def build_neighbours(pos, radius):
+    """All pairs (j, k), j < k, with ``|r_j - r_k| ≤ radius``: int64 (P, 2) sorted by (j, k).
+
+    Cell list with cells of side ≥ radius (27-cell stencil), O(N) for bounded density; the
+    grid is coarsened if the particles spread out so the cell count stays O(N). Raises
+    ValueError on a non-finite position.
+    """
+    n = pos.shape[0]
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for a in range(3):
+        lo[a] = pos[0, a]
+        hi[a] = pos[0, a]
+    for i in range(n):
+        for a in range(3):
+            x = pos[i, a]
+            if not math.isfinite(x):
+                raise ValueError("non-finite particle position: no neighbour list")
+            if x < lo[a]:
+                lo[a] = x
+            if x > hi[a]:
+                hi[a] = x
+    cell = radius if radius > 0.0 else 1.0
+    max_cells = 2 * n + 64
+    nc = np.empty(3, dtype=np.int64)
+    while True:
+        total = 1
+        for a in range(3):
+            nc[a] = int((hi[a] - lo[a]) / cell) + 1
+            total *= nc[a]
+        if total <= max_cells:
+            break
+        cell *= 2.0
+    inv = 1.0 / cell
+    # counting sort of the particles by cell (stable: ascending index within a cell)
+    ci = np.empty((n, 3), dtype=np.int64)
+    cid = np.empty(n, dtype=np.int64)
+    start = np.zeros(total + 1, dtype=np.int64)
+    for i in range(n):
+        for a in range(3):
+            c = int((pos[i, a] - lo[a]) * inv)
+            if c >= nc[a]:
+                c = nc[a] - 1
+            ci[i, a] = c
+        cid[i] = (ci[i, 0] * nc[1] + ci[i, 1]) * nc[2] + ci[i, 2]
+        start[cid[i] + 1] += 1
+    for c in range(total):
+        start[c + 1] += start[c]
+    order = np.empty(n, dtype=np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):
+        order[fill[cid[i]]] = i
+        fill[cid[i]] += 1
+    r2max = radius * radius
+    cap = 16 * n
+    out = np.empty((cap, 2), dtype=np.int64)
+    npairs = 0
+    for j in range(n):
+        first = npairs
+        cx = ci[j, 0]
+        cy = ci[j, 1]
+        cz = ci[j, 2]
+        for ax in range(max(cx - 1, 0), min(cx + 2, nc[0])):
+            for ay in range(max(cy - 1, 0), min(cy + 2, nc[1])):
+                for az in range(max(cz - 1, 0), min(cz + 2, nc[2])):
+                    c = (ax * nc[1] + ay) * nc[2] + az
+                    for idx in range(start[c], start[c + 1]):
+                        k = order[idx]
+                        if k <= j:
+                            continue
+                        dx = pos[j, 0] - pos[k, 0]
+                        dy = pos[j, 1] - pos[k, 1]
+                        dz = pos[j, 2] - pos[k, 2]
+                        if dx * dx + dy * dy + dz * dz <= r2max:
+                            if npairs == cap:  # grow (amortised doubling; rebuilds are rare)
+                                cap *= 2
+                                bigger = np.empty((cap, 2), dtype=np.int64)
+                                bigger[:npairs] = out[:npairs]
+                                out = bigger
+                            out[npairs, 0] = j
+                            out[npairs, 1] = k
+                            npairs += 1
+        # insertion sort of this j's partners (nearly sorted already: cells follow x)
+        for a in range(first + 1, npairs):
+            key = out[a, 1]
+            b = a - 1
+            while b >= first and out[b, 1] > key:
+                out[b + 1, 1] = out[b, 1]
+                b -= 1
+            out[b + 1, 1] = key
+    return out[:npairs].copy()
+
+
+@njit(cache=True, fastmath=False)
+def refresh_neighbours(q, theta_R, m, pairs, pos_build):
+    """Verlet check for compiled time loops: ``(pairs, status)``.
+
+    status 0: ``pairs`` still valid; 1: rebuilt (new array returned, ``pos_build`` updated
+    in place); 2: non-finite positions, list left as is (the force will not be finite).
+    """
+    half = 0.5 * m.skin
+    status = neighbour_status(q, theta_R, m, pos_build, half * half)
+    if status == 1:
+        pairs = build_neighbours(m.pos, m.cutoff + m.skin)
+        pos_build[:, :] = m.pos
+    return pairs, status
+
+
+@njit(cache=True, fastmath=False)
+def _repeat_force(n, q, v, theta_R, omega_R, m, pairs, Q, aux):
+    for _ in range(n):
+        generalized_force(q, v, theta_R, omega_R, m, pairs, Q, aux, False)
+
+
+# =============================================================================================
+# Python-level model
+# =============================================================================================
+class CompiledModel:
+    """Compiled right-hand side of a :class:`~macromol.core.Model` (same answers, fast).
+
+    Attributes
+    ----------
+    model : Model
+    args : ModelArrays
+        The flattened arrays, passed as ONE argument to the njit kernels.
+    neighbours : ndarray, int64 (P, 2)
+        Current Verlet list (pairs within cutoff + skin at the last build).
+    n_rebuilds : int
+        Automatic rebuilds since construction (the initial build is not counted).
+    compile_seconds : float
+        Wall time of the first force call (numba compile, or load from its cache).
+    jacobian_compile_seconds : float or None
+        The same for the first Jacobian call.
+    pair_evaluations : int
+        Pair-list entries processed by force and Jacobian calls made through this object.
+    """
+
+    def __init__(self, model, warmup: bool = True):
+        self.model = model
+        self.args = flatten_model(model)
+        self.ndof = int(model.ndof)
+        self.n_free = int(model.n_free)
+        self.mass_vector = np.asarray(model.mass_vector, dtype=float)
+        self.radius = self.args.cutoff + self.args.skin
+        self.n_rebuilds = 0
+        self.n_builds = 0
+        self.pair_evaluations = 0
+        self.compile_seconds = None
+        self.jacobian_compile_seconds = None
+        self._pattern = None
+        q0, v0 = model.initial_state()
+        th0 = float(model.controller.theta_start) if model.controller is not None else 0.0
+        fill_positions(np.ascontiguousarray(q0, dtype=float), th0, self.args)
+        self._build()
+        if warmup:
+            t0 = time.perf_counter()
+            self.forces(q0, v0, th0, 0.0)
+            self.compile_seconds = time.perf_counter() - t0
+            self.pair_evaluations = 0
+
+    # ---- neighbour list ----------------------------------------------------------------------
+    @property
+    def neighbours(self) -> np.ndarray:
+        return self._pairs
+
+    def _build(self):
+        """Build the list from the positions in ``args.pos``."""
+        self._pairs = build_neighbours(self.args.pos, self.radius)
+        self._pos_build = self.args.pos.copy()
+        self.n_builds += 1
+
+    def _update_neighbours(self, q, theta_R) -> bool:
+        """Rebuild when a particle moved more than skin/2; False if a position is not finite."""
+        half = 0.5 * self.args.skin
+        status = neighbour_status(q, theta_R, self.args, self._pos_build, half * half)
+        if status == 2:
+            return False
+        if status == 1:
+            self._build()
+            self.n_rebuilds += 1
+        return True
+
+    def private_args(self) -> ModelArrays:
+        """A copy of :attr:`args` with its own scratch arrays (for concurrent kernel calls)."""
+        a = self.args
+        return a._replace(pos=np.empty_like(a.pos), vel=np.empty_like(a.vel), frc=np.empty_like(a.frc),
+                          jtmp=np.empty_like(a.jtmp))
+
+    def _state(self, q, v, theta_R, omega_R):
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        v = np.ascontiguousarray(v, dtype=np.float64)
+        if q.shape != (self.ndof,) or v.shape != (self.ndof,):
+            raise ValueError(f"q and v must have shape ({self.ndof},), got {q.shape} and {v.shape}")
+        return q, v, float(theta_R), float(omega_R)
+
+    def positions(self, q, theta_R) -> np.ndarray:
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        fill_positions(q, float(theta_R), self.args)
+        return self.args.pos.copy()
+
+    # ---- force -----------------------------------------------------------------------------
+    def forces(self, q, v, theta_R, omega_R, with_energy: bool = True):
+        """(Q, aux) at (q, v, θ_R, ω_R), fresh arrays; rebuilds the neighbour list when needed."""
+        q, v, theta_R, omega_R = self._state(q, v, theta_R, omega_R)
+        Q = np.empty(self.ndof)
+        aux = np.empty(N_AUX)
+        if not (self._update_neighbours(q, theta_R) and math.isfinite(theta_R)):
+            Q[:] = np.nan
+            aux[:] = np.nan
+            return Q, aux
+        generalized_force(q, v, theta_R, omega_R, self.args, self._pairs, Q, aux, bool(with_energy))
+        self.pair_evaluations += len(self._pairs)
+        return Q, aux
+
+    # ---- Jacobian --------------------------------------------------------------------------
+    def _jacobian_pattern(self, q, v, theta_R, omega_R):
+        """COO buffers and the COO → CSR map, cached per neighbour-list build."""
+        key = (self.n_builds, id(self._pairs))
+        if self._pattern is not None and self._pattern[0] == key:
+            return self._pattern
+        n = jacobian_size(self.args, self._pairs)
+        rows = np.empty(n, dtype=np.int64)
+        cols = np.empty(n, dtype=np.int64)
+        vK = np.empty(n)
+        vC = np.empty(n)
+        jacobian_triplets(q, v, theta_R, omega_R, self.args, self._pairs, rows, cols, vK, vC)
+        nd = self.ndof
+        uniq, inverse = np.unique(rows * nd + cols, return_inverse=True)
+        indices = (uniq % nd).astype(np.int32 if nd < 2**31 else np.int64)
+        indptr = np.zeros(nd + 1, dtype=indices.dtype)
+        np.cumsum(np.bincount(uniq // nd, minlength=nd), out=indptr[1:])
+        self._pattern = (key, rows, cols, vK, vC, inverse.astype(np.int64).ravel(), indices, indptr)
+        return self._pattern
+
+    def jacobian(self, q, v, theta_R, omega_R):
+        """(K, C) = (∂Q/∂q, ∂Q/∂v) as CSR matrices (duplicates summed), as Model._jacobian."""
+        q, v, theta_R, omega_R = self._state(q, v, theta_R, omega_R)
+        t0 = time.perf_counter()
+        if not self._update_neighbours(q, theta_R):
+            nan = np.full((self.ndof, self.ndof), np.nan)
+            return sp.csr_matrix(nan), sp.csr_matrix(nan)
+        _, rows, cols, vK, vC, index, indices, indptr = self._jacobian_pattern(q, v, theta_R, omega_R)
+        jacobian_triplets(q, v, theta_R, omega_R, self.args, self._pairs, rows, cols, vK, vC)
+        nnz = len(indices)
+        dK = np.empty(nnz)
+        dC = np.empty(nnz)
+        _scatter_add(index, vK, dK)
+        _scatter_add(index, vC, dC)
+        shape = (self.ndof, self.ndof)
+        K = sp.csr_matrix((dK, indices.copy(), indptr.copy()), shape=shape)
+        C = sp.csr_matrix((dC, indices.copy(), indptr.copy()), shape=shape)
+        self.pair_evaluations += len(self._pairs)
+        if self.jacobian_compile_seconds is None:
+            self.jacobian_compile_seconds = time.perf_counter() - t0
+        return K, C
+
+    # ---- reference-shaped evaluation -------------------------------------------------------
+    def evaluate(self, q, v, theta_R, omega_R, jacobian: bool = False) -> dict:
+        """The reference Evaluation's content as a dict (keys and meaning of Model.evaluate)."""
+        Q, aux = self.forces(q, v, theta_R, omega_R, with_energy=True)
+        out = {
+            "force": Q,
+            "acceleration": Q / self.mass_vector,
+            "torque": float(aux[AUX_TORQUE]),
+            "drive_torque": float(aux[AUX_DRIVE_TORQUE]),
+            "contact_torque": (float(aux[AUX_CONTACT_TORQUE_LEFT]), float(aux[AUX_CONTACT_TORQUE_RIGHT])),
+            "energy": {"kinetic": float(aux[AUX_KE]), "pair": float(aux[AUX_U_PAIR]),
+                       "contact": float(aux[AUX_U_CONTACT]), "spring": float(aux[AUX_U_SPRING]),
+                       "gravity": float(aux[AUX_U_GRAVITY])},
+            "rates": {"driven_power": float(aux[AUX_DRIVEN_POWER]), "pair": float(aux[AUX_D_PAIR]),
+                      "contact": float(aux[AUX_D_CONTACT]), "friction": float(aux[AUX_D_FRICTION]),
+                      "grip": float(aux[AUX_D_GRIP])},
+            "positions": self.args.pos.copy(),
+            "aux": aux,
+        }
+        if jacobian:
+            out["stiffness"], out["damping"] = self.jacobian(q, v, theta_R, omega_R)
+        return out
+
+
+def time_pair_force(model, repeats: int = 7, min_seconds: float = 0.02, seed: int = 0) -> float:
+    """Nanoseconds per pair-list entry of the force-only path (median of ``repeats``).
+
+    ``model`` is a Model or a CompiledModel. The state is the rest lattice with a small
+    random displacement (well inside skin/2, no rebuild) and random velocities; the kernel
+    (:func:`generalized_force`, ``with_energy=False``) is looped inside compiled code, as an
+    integrator calls it, so no Python dispatch is timed. Divides by the number of entries of
+    the neighbour list (cutoff + skin), every O(N) part of the call included.
+    """
+    cm = model if isinstance(model, CompiledModel) else CompiledModel(model)
+    m = cm.model
+    rng = np.random.default_rng(seed)
+    q, v = m.initial_state()
+    q = q.copy()
+    q[: 3 * cm.n_free] += 0.05 * m.skin * rng.uniform(-1.0, 1.0, 3 * cm.n_free)
+    v = 1e-3 * rng.standard_normal(len(v))
+    th = float(m.controller.theta_start)
+    Q, aux = cm.forces(q, v, th, 0.0)  # places the list for this state
+    pairs = cm.neighbours
+    args = cm.args
+    _repeat_force(1, q, v, th, 0.0, args, pairs, Q, aux)
+    n = 1
+    while True:  # calibrate the inner loop count
+        t0 = time.perf_counter()
+        _repeat_force(n, q, v, th, 0.0, args, pairs, Q, aux)
+        dt = time.perf_counter() - t0
+        if dt >= min_seconds:
+            break
+        n *= 2
+    times = []
+    for _ in range(max(int(repeats), 1)):
+        t0 = time.perf_counter()
+        _repeat_force(n, q, v, th, 0.0, args, pairs, Q, aux)
+        times.append((time.perf_counter() - t0) / n)
+    return float(np.median(times)) * 1e9 / max(len(pairs), 1)

@@ -1,0 +1,198 @@
+"""Run results and their files: one :class:`RunResult` for every back end, written as it goes.
+
+Contract: samples are a pandas DataFrame with :data:`~macromol.backends.base.SAMPLE_COLUMNS`;
+:class:`RunWriter` keeps ``samples.parquet`` and ``run.json`` in an output folder up to date
+during the run, each replaced atomically, so an interrupted run keeps what it finished.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..core.curves import curve_figures
+
+__all__ = ["RunResult", "RunWriter", "make_metadata", "versions"]
+
+
+def versions() -> dict:
+    """Versions of Python and the packages a result depends on."""
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("macromol", "numpy", "scipy", "numba", "pandas", "heyoka"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def make_metadata(backend) -> dict:
+    model = backend.model
+    scene = model.scene
+    return {
+        "scene": scene.name if scene is not None else None,
+        "scene_hash": scene.hash() if scene is not None else None,
+        "scene_values": scene.to_dict() if scene is not None else None,
+        "lattice": list(model.lattice.shape),
+        "particles": int(model.lattice.n),
+        "backend": backend.name,
+        "capabilities": {k: getattr(backend.capabilities, k) for k in backend.capabilities.__dataclass_fields__},
+        "options": {k: v for k, v in backend.opts.items()},
+        "versions": versions(),
+        "platform": platform.platform(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+
+
+@dataclass
+class RunResult:
+    """Everything a run produced.
+
+    Attributes
+    ----------
+    samples : pandas.DataFrame
+        The sampled time series (t, angles, twist, torques, mode 1–9, energy terms, corner acceleration).
+    statistics : dict
+        steps, rejected_steps, force_evaluations, jacobian_evaluations, factorizations,
+        newton_iterations, neighbour_rebuilds, compile_s, wall_s.
+    status : str
+        "completed" or the failure kind; ``message`` says what happened and what to do.
+    metadata : dict
+        Scene (name, hash, values), back end, options, versions.
+    max_kinetic_ratio : float
+        Largest kinetic/internal energy ratio seen in the torsion modes (quasi-static check).
+    """
+
+    samples: pd.DataFrame
+    statistics: dict
+    status: str
+    message: str
+    metadata: dict
+    max_kinetic_ratio: float = 0.0
+
+    @classmethod
+    def from_rows(cls, rows, backend, status, message, max_ke_ratio=0.0) -> "RunResult":
+        from .base import SAMPLE_COLUMNS
+
+        df = pd.DataFrame(rows, columns=list(SAMPLE_COLUMNS))
+        df["mode"] = df["mode"].astype("int8")
+        return cls(df, backend.stats.as_dict(), status.value, message, make_metadata(backend), float(max_ke_ratio))
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "completed"
+
+    def modes_seen(self) -> list[int]:
+        return sorted(int(m) for m in self.samples["mode"].unique())
+
+    def energy_residual_rel(self) -> float:
+        """|ledger residual| at the end relative to the largest driven work of the run.
+
+        The driven work of a reversed schedule falls again as the bar gives energy back, so
+        the scale is its largest value (plus the total dissipation), not its final one.
+        """
+        s = self.samples
+        last = s.iloc[-1]
+        dissipated = sum(float(last[k]) for k in ("D_pair", "D_contact", "D_friction", "D_grip"))
+        scale = max(float(np.max(np.abs(s["W_driven"].to_numpy()))), dissipated, 1e-300)
+        return float(abs(last["residual"]) / scale)
+
+    def summary(self) -> dict:
+        """The figures ``macromol run --json`` prints."""
+        figs = curve_figures(self.samples)
+        st = self.statistics
+        return {
+            "backend": self.metadata["backend"],
+            "scene": self.metadata["scene"],
+            "lattice": self.metadata["lattice"],
+            "status": self.status,
+            "message": self.message,
+            "wall_s": st["wall_s"],
+            "compile_s": st["compile_s"],
+            "steps": st["steps"],
+            "statistics": st,
+            "simulated_s": float(self.samples["t"].iloc[-1]),
+            "modes_seen": self.modes_seen(),
+            "peak_torque_Nm": {str(k): v for k, v in figs["peak_torque_Nm"].items()},
+            "residual_twist_deg": {str(k): v for k, v in figs["residual_twist_deg"].items()},
+            "loop_energy_J": figs["loop_energy_J"],
+            "energy_residual_rel": self.energy_residual_rel(),
+            "max_kinetic_ratio": self.max_kinetic_ratio,
+        }
+
+    @classmethod
+    def load(cls, folder) -> "RunResult":
+        folder = Path(folder)
+        meta = json.loads((folder / "run.json").read_text())
+        df = pd.read_parquet(folder / "samples.parquet")
+        return cls(df, meta["statistics"], meta["status"], meta["message"], meta["metadata"], meta.get("max_kinetic_ratio", 0.0))
+
+
+def _atomic_write_bytes(path: Path, write) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+class RunWriter:
+    """Sink for :meth:`Backend.run`: keeps ``samples.parquet`` + ``run.json`` current in ``folder``.
+
+    Each checkpoint rewrites both files through a temporary file and ``os.replace``, so the
+    folder always holds a complete, readable result of the work finished so far.
+    """
+
+    def __init__(self, folder, backend):
+        self.folder = Path(folder)
+        self.backend = backend
+        self.rows: list[dict] = []
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._write_json({"status": "running", "message": "running", "metadata": make_metadata(backend),
+                          "statistics": backend.stats.as_dict()})
+
+    @property
+    def outputs(self) -> dict:
+        return {"samples": str(self.folder / "samples.parquet"), "run": str(self.folder / "run.json")}
+
+    def _write_json(self, payload):
+        _atomic_write_bytes(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=_jsonable)))
+
+    def __call__(self, rows, final=False, result: RunResult | None = None):
+        from .base import SAMPLE_COLUMNS
+
+        self.rows.extend(rows)
+        df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
+        _atomic_write_bytes(self.folder / "samples.parquet", lambda p: df.to_parquet(p, index=False))
+        if result is not None:
+            payload = {"status": result.status, "message": result.message, "metadata": result.metadata,
+                       "statistics": result.statistics, "max_kinetic_ratio": result.max_kinetic_ratio,
+                       "summary": result.summary()}
+        else:
+            payload = {"status": "running", "message": f"running: t = {self.rows[-1]['t']:.6g} s",
+                       "metadata": make_metadata(self.backend), "statistics": self.backend.stats.as_dict()}
+        self._write_json(payload)
+
+
+def _jsonable(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

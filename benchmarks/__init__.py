@@ -1,0 +1,1 @@
+"""asv benchmarks (scipy layout)."""

@@ -1,0 +1,253 @@
+"""``macromol`` command line: scenes, show, run (verify, bench, report, calibrate join as they land).
+
+Every verb that prints figures takes ``--json``; every verb that builds a model takes
+``--lattice`` and ``--set key=value`` (scene overrides, validated like the file). Bad input
+ends with one line ``macromol: error: …`` naming the key, the value and what is allowed,
+exit status 2; a run that does not complete exits 1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main", "describe_model"]
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _print_json(payload) -> None:
+    print(json.dumps(payload, indent=2, default=_json_default))
+
+
+def _scene_args(p: argparse.ArgumentParser, scene_default: str | None = "reversed-torsion") -> None:
+    p.add_argument("scene", nargs="?", default=scene_default, help="bundled scene name or path to a .toml file (default: %(default)s)")
+    p.add_argument("--lattice", help="16, 63, 160 or NXxNYxNZ (cubic); default: the scene's")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scene value, e.g. --set material.s=0.8 (repeatable)")
+
+
+def _load(args):
+    from .core import build_model, load_scene
+
+    scene = load_scene(args.scene, overrides=args.overrides, lattice=args.lattice)
+    return scene, build_model(scene)
+
+
+def describe_model(model) -> dict:
+    """The figures ``macromol show --json`` prints: the model a user is about to run."""
+    law, lat = model.law, model.lattice
+    el = law.elastic_constants()
+    crit = model.critical_time_step()
+    ctrl = model.controller
+    scene = model.scene
+    out = {
+        "scene": scene.name if scene is not None else None,
+        "scene_hash": scene.hash() if scene is not None else None,
+        "particles": lat.n,
+        "lattice": list(lat.shape),
+        "spacing_mm": lat.spacing * 1e3,
+        "particle_mass_kg": float(lat.masses[0]),
+        "total_mass_kg": float(lat.masses.sum()),
+        "roots_mm": (law.roots * 1e3).tolist(),
+        "cutoff_mm": law.cutoff * 1e3,
+        "envelope_start_mm": law.envelope_start * 1e3,
+        "material": {
+            "A0_Pa": law.A0, "eta0_Pa_s": law.eta0, "p": law.p, "s": law.s, "range": law.interaction_range,
+            "A_raw": law.A, "A_raw_unit": f"N/m^{7 + law.p}", "f_raw_N_s_per_m": law.f,
+            "bond_stiffness_N_per_m": {"l": float(law.stiffness(lat.spacing)),
+                                       "l*sqrt2": float(law.stiffness(lat.spacing * math.sqrt(2))),
+                                       "l*sqrt3": float(law.stiffness(lat.spacing * math.sqrt(3))),
+                                       "2l": float(law.stiffness(2 * lat.spacing))},
+        },
+        "pairs_interacting": model.interacting_pairs_at_rest(),
+        "pair_candidates": int(len(model.pairs)),
+        "contact_candidates": {"left": model.contacts.count(0), "right": model.contacts.count(1)},
+        "glued": {"left": int(len(model.glued_left)), "right": int(len(model.glued_right))},
+        "elastic": {"C11_GPa": el["C11"] / 1e9, "C12_GPa": el["C12"] / 1e9, "C44_GPa": el["C44"] / 1e9},
+        "saint_venant_Nm_per_rad": model.saint_venant,
+        "critical_dt_s": float(crit["critical_dt"]),
+        "critical_dt_damped_s": float(crit["critical_dt_damped"]),
+        "omega_max_rad_s": float(crit["omega_max"]),
+        "contact": {"stiffness": model.contact.stiffness, "exponent": model.contact.exponent,
+                    "damping_N_s_per_m": model.contact.damping, "damping_depth_mm": model.contact.damping_depth * 1e3,
+                    "friction": model.contact.friction, "stiction_velocity_mm_s": model.contact.stiction_velocity * 1e3,
+                    "radius_mm": model.contact.radius * 1e3},
+        "backlash_deg": math.degrees(model.backlash),
+        "left_grip": None if model.rotor is None else {
+            "inertia_kg_m2": model.rotor.inertia, "stiffness_Nm_per_rad": model.rotor.stiffness,
+            "damping_Nm_s_per_rad": model.rotor.damping},
+        "load": {"rate_deg_s": math.degrees(ctrl.rate), "control_interval_s": ctrl.control_interval,
+                 "contact_torque_Nm": ctrl.contact_torque, "zero_torque_Nm": ctrl.zero_torque,
+                 "start_angle_deg": math.degrees(ctrl.theta_start)},
+        "segments": [{"mode": s.mode, "name": s.name, "direction": s.direction, "end": s.end,
+                      **({"angle_deg": math.degrees(s.angle)} if s.end == "angle" else {})} for s in ctrl.segments],
+        "ndof": model.ndof,
+    }
+    return out
+
+
+def _cmd_scenes(args) -> int:
+    from .core import bundled_scenes, load_scene
+
+    rows = []
+    for name, path in bundled_scenes().items():
+        sc = load_scene(path)
+        rows.append({"name": name, "description": sc.description, "lattice": "x".join(map(str, sc.lattice)), "path": str(path)})
+    if args.json:
+        _print_json(rows)
+    else:
+        width = max(len(r["name"]) for r in rows)
+        for r in rows:
+            print(f"{r['name']:<{width}}  [{r['lattice']}]  {r['description']}")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    scene, model = _load(args)
+    info = describe_model(model)
+    if args.json:
+        _print_json(info)
+        return 0
+    el = info["elastic"]
+    print(f"scene {info['scene']} ({info['scene_hash']})")
+    print(f"  lattice {'x'.join(map(str, info['lattice']))}: {info['particles']} particles, l = {info['spacing_mm']:.4g} mm, "
+          f"m = {info['particle_mass_kg']:.4g} kg")
+    print(f"  roots [mm]: {', '.join(f'{r:.4g}' for r in info['roots_mm'])}")
+    mat = info["material"]
+    print(f"  material: A0 = {mat['A0_Pa']:.4g} Pa, eta0 = {mat['eta0_Pa_s']:.4g} Pa·s, p = {mat['p']}, s = {mat['s']}, "
+          f"R = {mat['range']}  →  raw A = {mat['A_raw']:.4g} {mat['A_raw_unit']}, f = {mat['f_raw_N_s_per_m']:.4g} N·s/m")
+    print(f"  pairs: {info['pairs_interacting']} interacting at rest, {info['pair_candidates']} candidates (cutoff + skin)")
+    print(f"  contact candidates: left {info['contact_candidates']['left']}, right {info['contact_candidates']['right']}; "
+          f"glued: left {info['glued']['left']}, right {info['glued']['right']}")
+    print(f"  elastic: C11 = {el['C11_GPa']:.4g} GPa, C12 = {el['C12_GPa']:.4g} GPa, C44 = {el['C44_GPa']:.4g} GPa; "
+          f"Saint-Venant T/θ = {info['saint_venant_Nm_per_rad']:.4g} N·m/rad")
+    print(f"  critical explicit step: {info['critical_dt_s']:.4g} s (undamped), {info['critical_dt_damped_s']:.4g} s (damped)")
+    print(f"  load: {info['load']['rate_deg_s']:.4g} °/s, control every {info['load']['control_interval_s']:.3g} s, "
+          f"backlash ±{info['backlash_deg']:.3g}°")
+    for s in info["segments"]:
+        end = f"{s['angle_deg']:.4g}° past its start" if s["end"] == "angle" else s["end"].replace("_", " ")
+        print(f"    mode {s['mode']} {s['name']:<18} direction {s['direction']:+d}  until {end}")
+    return 0
+
+
+def _parse_options(items):
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--option {item!r} is not KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+def _cmd_run(args) -> int:
+    from .backends import get_backend
+    from .backends.results import RunWriter
+
+    if args.time_scale is not None:
+        args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
+    scene, model = _load(args)
+    cls = get_backend(args.backend)
+    options = _parse_options(args.option)
+    if args.dt is not None:
+        options["dt"] = args.dt
+    if args.tol is not None:
+        options["tol"] = args.tol
+    if args.unsafe_dt:
+        options["unsafe_dt"] = True
+    backend = cls(model, **options)
+    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{'x'.join(map(str, model.lattice.shape))}-{cls.name}"
+    writer = RunWriter(out, backend)
+    result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
+    summary = result.summary()
+    summary["outputs"] = writer.outputs
+    warn = None
+    if result.max_kinetic_ratio > 0.05:
+        warn = (f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the torsion modes "
+                f"(> 5%): the run is not quasi-static; lower --time-scale")
+        summary["warnings"] = [warn]
+    if args.json:
+        _print_json(summary)
+    else:
+        _print_summary(summary)
+    if warn:
+        print(f"macromol: warning: {warn}", file=sys.stderr)
+    return 0 if result.ok else 1
+
+
+def _print_summary(s) -> None:
+    print(f"{s['backend']} on {s['scene']} [{'x'.join(map(str, s['lattice']))}]: {s['status']} — {s['message']}")
+    print(f"  simulated {s['simulated_s']:.4g} s in {s['wall_s']:.3g} s wall (+{s['compile_s']:.3g} s compile), "
+          f"{s['steps']} steps, modes seen {s['modes_seen']}")
+    st = s["statistics"]
+    print(f"  rejected {st['rejected_steps']}, force evaluations {st['force_evaluations']}, Jacobians {st['jacobian_evaluations']}, "
+          f"Newton iterations {st['newton_iterations']}, neighbour rebuilds {st['neighbour_rebuilds']}")
+    for mode, T in s["peak_torque_Nm"].items():
+        print(f"  peak torque, mode {mode}: {T:10.4g} N·m")
+    for mode, tw in s["residual_twist_deg"].items():
+        print(f"  residual twist after mode {mode}: {tw:10.4g}°")
+    print(f"  hysteresis loop energy {s['loop_energy_J']:.4g} J; energy-ledger residual {s['energy_residual_rel']:.3g} of the driven work")
+    print(f"  outputs: {s['outputs']['samples']}, {s['outputs']['run']}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="macromol", description="Macro-molecule model of the reversed torsion of an AlMg6 bar: "
+                                "run it, check it, measure what each integrator's answer costs.")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("scenes", help="list the bundled scenes")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_scenes)
+    s = sub.add_parser("show", help="print the model a scene builds (lattice, law, contacts, stability limit, schedule)")
+    _scene_args(s)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_show)
+    s = sub.add_parser("run", help="run a scene's load schedule with one back end")
+    _scene_args(s)
+    s.add_argument("--backend", default="numba-hht", help="back end name (default: %(default)s)")
+    s.add_argument("--dt", type=float, help="fixed step [s] (the knob of fixed-step back ends)")
+    s.add_argument("--tol", type=float, help="tolerance (the knob of adaptive back ends)")
+    s.add_argument("--time-scale", type=float, help="run the schedule K times faster (quasi-static acceleration)")
+    s.add_argument("--unsafe-dt", action="store_true", help="explicit: allow a dt above the critical step")
+    s.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
+    s.add_argument("--out", help="output folder (default: runs/SCENE-LATTICE-BACKEND)")
+    s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_run)
+    return p
+
+
+def main(argv=None) -> int:
+    from .backends.base import BackendError
+    from .core.scene import SceneError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (SceneError, BackendError, ValueError) as exc:
+        print(f"macromol: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into `head` and the like
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,92 @@
+"""Torque–twist curves from a run's samples: the paper's Fig. 11 form and its figures.
+
+Contract: pure functions over a samples DataFrame (columns ``t, theta_R, theta_L, twist,
+torque, mode``): backlash removal, peak torque of each torsion mode, residual twist after
+each unloading, hysteresis loop energy, and the L2 distance between two curves over twist.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["BACKLASH_MODES", "TORSION_MODES", "UNLOADING_MODES", "remove_backlash", "curve_figures", "curve_distance"]
+
+BACKLASH_MODES = (1, 4, 7)
+TORSION_MODES = (2, 5, 8)
+UNLOADING_MODES = (3, 6, 9)
+
+
+def remove_backlash(samples: pd.DataFrame) -> pd.DataFrame:
+    """Samples without the backlash modes, with ``twist_nb`` = twist less the backlash travel.
+
+    The drive turns freely in modes 1, 4 and 7; the paper's Fig. 11 omits them, so the
+    curve's twist axis is the driven-grip angle minus the left-grip angle minus the angle
+    travelled in backlash so far (zero at first contact).
+    """
+    df = samples.sort_values("t", kind="stable")
+    in_backlash = df["mode"].isin(BACKLASH_MODES).to_numpy()
+    dtw = np.diff(df["twist"].to_numpy(), prepend=df["twist"].to_numpy()[:1])
+    # travel during a backlash mode: increments whose END sample is in backlash
+    offset = np.cumsum(np.where(in_backlash, dtw, 0.0))
+    out = df.assign(twist_nb=df["twist"].to_numpy() - offset)
+    return out[~in_backlash].reset_index(drop=True)
+
+
+def curve_figures(samples: pd.DataFrame) -> dict:
+    """Peak torque of each torsion mode, residual twist after each unloading, loop energy.
+
+    ``peak_torque_Nm`` {mode: signed torque of largest magnitude}; ``residual_twist_deg``
+    {mode: twist (backlash removed) at the end of the unloading, in degrees};
+    ``loop_energy_J`` = ∫ T d(twist) over the curve without backlash (the hysteresis area
+    for a closed loop, the net work into the bar otherwise).
+    """
+    nb = remove_backlash(samples)
+    peaks, residual = {}, {}
+    for mode in TORSION_MODES:
+        seg = nb[nb["mode"] == mode]
+        if len(seg):
+            i = int(np.argmax(np.abs(seg["torque"].to_numpy())))
+            peaks[mode] = float(seg["torque"].to_numpy()[i])
+    for mode in UNLOADING_MODES:
+        seg = nb[nb["mode"] == mode]
+        if len(seg):
+            residual[mode] = float(np.degrees(seg["twist_nb"].to_numpy()[-1]))
+    tw = nb["twist_nb"].to_numpy()
+    T = nb["torque"].to_numpy()
+    loop = float(np.sum(0.5 * (T[1:] + T[:-1]) * np.diff(tw))) if len(tw) > 1 else 0.0
+    return {"peak_torque_Nm": peaks, "residual_twist_deg": residual, "loop_energy_J": loop}
+
+
+def curve_distance(a: pd.DataFrame, b: pd.DataFrame, points: int = 400) -> float:
+    """L2 distance of two torque–twist curves over twist, relative to the peak torque.
+
+    Each torsion/unloading mode present in both is resampled on a common twist grid
+    (backlash removed) — the curves are multi-valued in twist, so they are compared mode
+    by mode — and ``sqrt(mean((T_a − T_b)²)) / max|T_a|`` is returned.
+    """
+    na, nb = remove_backlash(a), remove_backlash(b)
+    errs, npts = 0.0, 0
+    for mode in sorted(set(na["mode"]) & set(nb["mode"])):
+        sa, sb = na[na["mode"] == mode], nb[nb["mode"] == mode]
+        if len(sa) < 2 or len(sb) < 2:
+            continue
+        lo = max(sa["twist_nb"].min(), sb["twist_nb"].min())
+        hi = min(sa["twist_nb"].max(), sb["twist_nb"].max())
+        if hi <= lo:
+            continue
+        grid = np.linspace(lo, hi, points)
+        ta = _interp_monotone(sa, grid)
+        tb = _interp_monotone(sb, grid)
+        errs += float(np.sum((ta - tb) ** 2))
+        npts += points
+    if npts == 0:
+        raise ValueError("the two curves share no torsion or unloading mode with overlapping twist")
+    scale = float(np.max(np.abs(na["torque"].to_numpy())))
+    return float(np.sqrt(errs / npts) / scale)
+
+
+def _interp_monotone(seg: pd.DataFrame, grid: np.ndarray) -> np.ndarray:
+    tw = seg["twist_nb"].to_numpy()
+    T = seg["torque"].to_numpy()
+    order = np.argsort(tw, kind="stable")
+    return np.interp(grid, tw[order], T[order])

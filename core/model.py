@@ -1,0 +1,458 @@
+"""Model assembly: plain arrays every back end consumes, and the pure-numpy reference.
+
+Contract: :func:`build_model` turns a validated scene into a :class:`Model` (positions,
+masses, pair candidates within cutoff + skin, grip contact candidates or glued layers,
+parameters, load controller). :meth:`Model.evaluate` is the reference right-hand side of
+paper eq. (2) — generalised forces, accelerations, grip torques, energy terms and rates —
+with, on request, its analytic sparse Jacobian with respect to positions and velocities.
+Generalised coordinates: the free particles' positions (3 per particle, particle-major),
+then the left grip's angle when the grips are sockets.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .contact import ContactParameters, contact_forces
+from .forcelaw import ForceLaw, lattice_distances, shear_stiffness_factor
+from .grips import GripContacts, contact_candidates, glued_layers, saint_venant_stiffness, socket_half_width
+from .lattice import Lattice, build_lattice, pair_candidates
+from .schedule import LoadController, build_segments
+
+__all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "ENERGY_TERMS", "DISSIPATION_TERMS"]
+
+ENERGY_TERMS = ("kinetic", "pair", "contact", "spring", "gravity")
+DISSIPATION_TERMS = ("pair", "contact", "friction", "grip")
+
+
+@dataclass(frozen=True)
+class RotorParameters:
+    """Left grip: inertia J [kg·m²] on a torsional spring k [N·m/rad] and damper c [N·m·s/rad] to ground."""
+
+    inertia: float
+    stiffness: float
+    damping: float
+
+
+@dataclass
+class Evaluation:
+    """One evaluation of the reference right-hand side at (q, v, θ_R, ω_R).
+
+    ``force`` generalised forces; ``acceleration`` = force / mass; ``torque`` the curve torque
+    (left element, or reaction of the left glued layer); ``drive_torque`` the torque the drive
+    applies to the right grip; ``contact_torque`` raw contact torques on (left, right) grips;
+    ``energy`` dict of stored energies; ``rates`` dict with ``driven_power`` and the
+    dissipation rates (all ≥ 0); ``stiffness`` = ∂force/∂q and ``damping`` = ∂force/∂v as
+    CSR matrices when the Jacobian was requested.
+    """
+
+    force: np.ndarray
+    acceleration: np.ndarray
+    torque: float
+    drive_torque: float
+    contact_torque: tuple
+    energy: dict
+    rates: dict
+    positions: np.ndarray
+    stiffness: sp.csr_matrix | None = None
+    damping: sp.csr_matrix | None = None
+
+
+@dataclass(frozen=True)
+class Model:
+    """Everything a back end needs, as plain arrays and numbers (SI units).
+
+    Attributes
+    ----------
+    lattice : Lattice
+    law : ForceLaw
+    pairs : ndarray (P, 2)
+        Pair candidates: all pairs closer than ``cutoff + skin`` at rest.
+    skin : float
+        Verlet skin [m].
+    free : ndarray
+        Indices of the particles that are degrees of freedom.
+    glued_left, glued_right : ndarray
+        Particles moving with the left (fixed) and right (driven) grip, clamped scene only.
+    contacts : GripContacts
+        (particle, face) contact candidates; empty for glued grips.
+    contact : ContactParameters
+    rotor : RotorParameters or None
+        The left grip rotor (socket grips only).
+    gravity : float
+        Gravity along -z [m/s²].
+    controller : LoadController
+    backlash : float
+        Free rotation each way [rad].
+    saint_venant : float
+        Continuum torsional stiffness of the part with the lattice's C44 [N·m/rad].
+    corner_particle : int
+        The particle of paper Fig. 10 (lower right-hand corner of the right grip).
+    """
+
+    lattice: Lattice
+    law: ForceLaw
+    pairs: np.ndarray
+    skin: float
+    free: np.ndarray
+    glued_left: np.ndarray
+    glued_right: np.ndarray
+    contacts: GripContacts
+    contact: ContactParameters
+    rotor: RotorParameters | None
+    gravity: float
+    controller: LoadController
+    backlash: float
+    saint_venant: float
+    corner_particle: int
+    scene: object = None
+    slot: np.ndarray = field(default=None, repr=False)
+
+    # ---- layout ----------------------------------------------------------------------------
+    @property
+    def n_free(self) -> int:
+        return len(self.free)
+
+    @property
+    def ndof(self) -> int:
+        return 3 * self.n_free + (1 if self.rotor is not None else 0)
+
+    @property
+    def rotor_dof(self) -> int | None:
+        return 3 * self.n_free if self.rotor is not None else None
+
+    @property
+    def mass_vector(self) -> np.ndarray:
+        m = np.repeat(self.lattice.masses[self.free], 3)
+        if self.rotor is not None:
+            m = np.append(m, self.rotor.inertia)
+        return m
+
+    def initial_state(self):
+        """(q0, v0): the undeformed lattice at rest, left grip at zero."""
+        q = self.lattice.positions[self.free].ravel().copy()
+        if self.rotor is not None:
+            q = np.append(q, 0.0)
+        return q, np.zeros_like(q)
+
+    def left_angle(self, q) -> float:
+        return float(q[self.rotor_dof]) if self.rotor is not None else 0.0
+
+    def positions(self, q, theta_R: float) -> np.ndarray:
+        """All particle positions [m] (free ones from q, glued ones from their grips)."""
+        pos = self.lattice.positions.copy()
+        pos[self.free] = np.asarray(q)[: 3 * self.n_free].reshape(-1, 3)
+        if len(self.glued_right):
+            pos[self.glued_right] = _rotate_x(self.lattice.positions[self.glued_right], theta_R)
+        return pos
+
+    def velocities(self, v, theta_R: float, omega_R: float) -> np.ndarray:
+        vel = np.zeros_like(self.lattice.positions)
+        vel[self.free] = np.asarray(v)[: 3 * self.n_free].reshape(-1, 3)
+        if len(self.glued_right):
+            p = _rotate_x(self.lattice.positions[self.glued_right], theta_R)
+            vel[self.glued_right] = omega_R * np.stack([np.zeros(len(p)), -p[:, 2], p[:, 1]], axis=1)
+        return vel
+
+    # ---- the reference right-hand side --------------------------------------------------
+    def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False) -> Evaluation:
+        """Reference right-hand side of paper eq. (2) at one state (pure numpy).
+
+        ``m_j r̈_j = Σ_k F_jk + F_j,left + F_j,right (+ m_j g)`` with F_jk from eq. (3) along
+        the line of centres, contact forces from :func:`contact_forces`, and, for socket
+        grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``.
+        """
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        pos = self.positions(q, theta_R)
+        vel = self.velocities(v, theta_R, omega_R)
+        N = self.lattice.n
+        law = self.law
+        force = np.zeros((N, 3))
+        # pairs — eq. (3): F > 0 pulls j towards k
+        j, k = self.pairs[:, 0], self.pairs[:, 1]
+        d = pos[j] - pos[k]
+        x = np.linalg.norm(d, axis=1)
+        u = d / x[:, None]
+        w = vel[j] - vel[k]
+        xdot = np.einsum("ij,ij->i", u, w)
+        inside = x < law.cutoff
+        Fpos = law.positional_force(x)
+        fcoef = np.where(inside, law.f, 0.0)
+        F = Fpos + fcoef * xdot
+        fj = -F[:, None] * u
+        np.add.at(force, j, fj)
+        np.add.at(force, k, -fj)
+        energy = {t: 0.0 for t in ENERGY_TERMS}
+        rates = {"driven_power": 0.0, **{t: 0.0 for t in DISSIPATION_TERMS}}
+        energy["pair"] = float(np.sum(law.potential(x)))
+        rates["pair"] = float(np.sum(fcoef * xdot**2))
+
+        theta_L = self.left_angle(q)
+        omega_L = float(v[self.rotor_dof]) if self.rotor is not None else 0.0
+        contact_torque = [0.0, 0.0]
+        ct = None
+        if len(self.contacts.particle):
+            cp = self.contacts.particle
+            grip = self.contacts.grip
+            th = np.where(grip == 0, theta_L, theta_R)
+            om = np.where(grip == 0, omega_L, omega_R)
+            ct = contact_forces(pos[cp], vel[cp], th, om, self.contacts.local_normal, self.contacts.offset,
+                                self.contact, jacobian=jacobian)
+            np.add.at(force, cp, ct["force"])
+            contact_torque = [float(ct["torque"][grip == 0].sum()), float(ct["torque"][grip == 1].sum())]
+            energy["contact"] = float(ct["energy"].sum())
+            rates["contact"] = float(ct["dissipation_normal"].sum())
+            rates["friction"] = float(ct["dissipation_friction"].sum())
+        m = self.lattice.masses
+        if self.gravity:
+            force[:, 2] -= m * self.gravity
+            energy["gravity"] = float(np.sum(m[self.free] * self.gravity * pos[self.free, 2]))
+
+        Q = np.zeros(self.ndof)
+        Q[: 3 * self.n_free] = force[self.free].ravel()
+        if self.rotor is not None:
+            r = self.rotor
+            element = r.stiffness * theta_L + r.damping * omega_L
+            Q[self.rotor_dof] = contact_torque[0] - element
+            torque = element
+            drive_torque = -contact_torque[1]
+            energy["spring"] = 0.5 * r.stiffness * theta_L**2
+            energy["kinetic"] += 0.5 * r.inertia * omega_L**2
+            rates["grip"] = r.damping * omega_L**2
+        else:
+            # glued: reaction torques of the glued layers, (p × F)_x summed
+            torque = float(np.sum(_moment_x(pos[self.glued_left], force[self.glued_left])))
+            drive_torque = -float(np.sum(_moment_x(pos[self.glued_right], force[self.glued_right])))
+            contact_torque = [torque, -drive_torque]
+        energy["kinetic"] += 0.5 * float(np.sum(m[self.free][:, None] * vel[self.free] ** 2))
+        rates["driven_power"] = drive_torque * omega_R
+        acc = Q / self.mass_vector
+        ev = Evaluation(Q, acc, float(torque), float(drive_torque), tuple(contact_torque), energy, rates, pos)
+        if jacobian:
+            ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, inside, ct, omega_L)
+        return ev
+
+    def _jacobian(self, x, u, F, w, fcoef, inside, ct, omega_L):
+        """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks."""
+        law = self.law
+        n3 = 3 * self.n_free
+        rows_K, cols_K, vals_K = [], [], []
+        rows_C, cols_C, vals_C = [], [], []
+        I3 = np.eye(3)
+        # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
+        kpos = law.stiffness(x)
+        Pu = I3[None] - u[:, :, None] * u[:, None, :]
+        wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
+        Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)
+        Bvv = -fcoef[:, None, None] * u[:, :, None] * u[:, None, :]
+        sj, sk = self.slot[self.pairs[:, 0]], self.slot[self.pairs[:, 1]]
+        for a, sa in (("j", sj), ("k", sk)):
+            for b, sb in (("j", sj), ("k", sk)):
+                sign = 1.0 if a == b else -1.0
+                ok = (sa >= 0) & (sb >= 0)
+                _blocks(rows_K, cols_K, vals_K, sa[ok], sb[ok], sign * Brr[ok])
+                _blocks(rows_C, cols_C, vals_C, sa[ok], sb[ok], sign * Bvv[ok])
+        if ct is not None:
+            cs = self.slot[self.contacts.particle]
+            ok = cs >= 0
+            _blocks(rows_K, cols_K, vals_K, cs[ok], cs[ok], ct["dF_dp"][ok])
+            _blocks(rows_C, cols_C, vals_C, cs[ok], cs[ok], ct["dF_dv"][ok])
+            if self.rotor is not None:
+                rd = self.rotor_dof
+                left = ok & (self.contacts.grip == 0)
+                idx = (3 * cs[left][:, None] + np.arange(3)).ravel()
+                for rows, cols, vals, dF, dT in ((rows_K, cols_K, vals_K, ct["dF_dtheta"], ct["dT_dp"]),
+                                                 (rows_C, cols_C, vals_C, ct["dF_domega"], ct["dT_dv"])):
+                    rows.append(idx); cols.append(np.full(len(idx), rd)); vals.append(dF[left].ravel())
+                    rows.append(np.full(len(idx), rd)); cols.append(idx); vals.append(dT[left].ravel())
+                lg = self.contacts.grip == 0
+                rows_K.append([rd]); cols_K.append([rd]); vals_K.append([ct["dT_dtheta"][lg].sum() - self.rotor.stiffness])
+                rows_C.append([rd]); cols_C.append([rd]); vals_C.append([ct["dT_domega"][lg].sum() - self.rotor.damping])
+        elif self.rotor is not None:
+            rd = self.rotor_dof
+            rows_K.append([rd]); cols_K.append([rd]); vals_K.append([-self.rotor.stiffness])
+            rows_C.append([rd]); cols_C.append([rd]); vals_C.append([-self.rotor.damping])
+        shape = (self.ndof, self.ndof)
+        K = _csr(rows_K, cols_K, vals_K, shape)
+        C = _csr(rows_C, cols_C, vals_C, shape)
+        return K, C
+
+    # ---- linear properties at rest ------------------------------------------------------
+    def rest_matrices(self, include_contact: bool = True):
+        """Stiffness K = -∂Q/∂q and damping C = -∂Q/∂v at rest (CSR).
+
+        With ``include_contact`` every contact candidate is given its linearised contact
+        stiffness and damping at the reference penetration along its face normal: the
+        explicit step must stay stable once the grips bite.
+        """
+        q, v = self.initial_state()
+        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True)
+        K, C = -ev.stiffness, -ev.damping
+        if include_contact and len(self.contacts.particle) and self.scene is not None:
+            k_lin, c_lin = self.contact_linear
+            cs = self.slot[self.contacts.particle]
+            ok = cs >= 0
+            e = self.contacts.local_normal[ok]
+            blocks = e[:, :, None] * e[:, None, :]
+            r, c_, vk = [], [], []
+            _blocks(r, c_, vk, cs[ok], cs[ok], blocks)
+            E = _csr(r, c_, vk, K.shape)
+            K = K + k_lin * E
+            C = C + c_lin * E
+        return K.tocsr(), C.tocsr()
+
+    @property
+    def contact_linear(self):
+        """(k_lin, c_lin): linearised contact stiffness and damping at the reference penetration."""
+        c = self.contact
+        d_ref = c.damping_depth
+        k_lin = c.stiffness * c.exponent * d_ref ** (c.exponent - 1.0)
+        return k_lin, c.damping
+
+    def critical_time_step(self) -> dict:
+        """Explicit stability limit from the largest eigenvalue of M⁻¹K at rest.
+
+        Returns ``critical_dt`` = 2/ω_max (central difference, undamped), ``omega_max``,
+        ``zeta_max`` (modal damping ratio of that mode) and ``critical_dt_damped`` = the
+        smallest ``(2/ω)(√(1+ζ²) − ζ)`` over the modes (dense) or over the top mode and the
+        left-grip rotor (large models).
+        """
+        K, C = self.rest_matrices()
+        m = self.mass_vector
+        s = 1.0 / np.sqrt(m)
+        Kt = sp.diags(s) @ K @ sp.diags(s)
+        Ct = sp.diags(s) @ C @ sp.diags(s)
+        if self.ndof <= 2500:
+            lam, vec = np.linalg.eigh(Kt.toarray())
+            lam = np.maximum(lam, 0.0)
+            omega = np.sqrt(lam)
+            zeta = np.einsum("ij,ij->j", vec, Ct.toarray() @ vec) / (2.0 * np.where(omega > 0, omega, np.inf))
+            i = int(np.argmax(omega))
+            with np.errstate(divide="ignore"):
+                dts = np.where(omega > 0, 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta), np.inf)
+            return {"critical_dt": 2.0 / omega[i], "omega_max": float(omega[i]), "zeta_max": float(zeta[i]),
+                    "critical_dt_damped": float(dts.min())}
+        from scipy.sparse.linalg import eigsh
+
+        lam, vec = eigsh(Kt, k=1, which="LA")
+        omega = float(np.sqrt(lam[0]))
+        x = vec[:, 0]
+        zeta = float(x @ (Ct @ x)) / (2 * omega)
+        dt = 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta)
+        if self.rotor is not None:
+            r = self.rotor
+            wr = np.sqrt(r.stiffness / r.inertia)
+            zr = r.damping / (2 * np.sqrt(r.stiffness * r.inertia))
+            dt = min(dt, 2.0 / wr * (np.sqrt(1 + zr**2) - zr))
+        return {"critical_dt": 2.0 / omega, "omega_max": omega, "zeta_max": zeta, "critical_dt_damped": float(dt)}
+
+    def interacting_pairs_at_rest(self) -> int:
+        """Pairs closer than the cutoff in the undeformed lattice."""
+        p = self.lattice.positions
+        x = np.linalg.norm(p[self.pairs[:, 0]] - p[self.pairs[:, 1]], axis=1)
+        return int(np.sum(x < self.law.cutoff * (1 - 1e-12)))
+
+
+def _rotate_x(p, theta):
+    c, s = np.cos(theta), np.sin(theta)
+    return np.stack([p[:, 0], c * p[:, 1] - s * p[:, 2], s * p[:, 1] + c * p[:, 2]], axis=1)
+
+
+def _moment_x(p, F):
+    return p[:, 1] * F[:, 2] - p[:, 2] * F[:, 1]
+
+
+def _blocks(rows, cols, vals, si, sj, B):
+    """Append 3×3 blocks B[m] at (slot si[m], slot sj[m])."""
+    if len(si) == 0:
+        return
+    a = np.arange(3)
+    r = 3 * si[:, None, None] + a[None, :, None]
+    c = 3 * sj[:, None, None] + a[None, None, :]
+    rows.append(np.broadcast_to(r, B.shape).ravel())
+    cols.append(np.broadcast_to(c, B.shape).ravel())
+    vals.append(np.asarray(B).ravel())
+
+
+def _csr(rows, cols, vals, shape):
+    if not rows:
+        return sp.csr_matrix(shape)
+    return sp.coo_matrix((np.concatenate([np.asarray(v, float) for v in vals]),
+                          (np.concatenate([np.asarray(r) for r in rows]), np.concatenate([np.asarray(c) for c in cols]))),
+                         shape=shape).tocsr()
+
+
+def build_model(scene, lattice: str | tuple | None = None) -> Model:
+    """Assemble the :class:`Model` of a validated scene (DESIGN §2 decisions applied here).
+
+    ``lattice`` (a preset name, "NXxNYxNZ" or a shape tuple) overrides the scene's.
+    """
+    from .scene import parse_lattice
+
+    spec = scene.specimen
+    if lattice is not None:
+        shape = tuple(lattice) if not isinstance(lattice, str) else parse_lattice(lattice, spec.length, spec.width)
+        scene = scene.replace(lattice=shape)  # re-validates (grip depth against nx, ...)
+    lat = build_lattice(scene.lattice, spec.length, spec.width, spec.density)
+    mat = scene.material
+    A0 = mat.A0 if mat.A0 is not None else mat.shear_modulus / shear_stiffness_factor(mat.interaction_range, mat.p, mat.s)
+    law = ForceLaw(spacing=lat.spacing, A0=A0, eta0=mat.eta0, p=mat.p, s=mat.s, interaction_range=mat.interaction_range)
+    skin = scene.numerics.pair_skin * lat.spacing
+    pairs = pair_candidates(lat.positions, law.cutoff + skin)
+    C44 = law.elastic_constants()["C44"]
+    K_sv = saint_venant_stiffness(C44, spec.width, spec.length)
+    mass = float(lat.masses[0])
+
+    grips = scene.grips
+    depth = grips.depth_layers
+    glued = grips.kind == "glued"
+    # contact constants: linearised stiffness at the reference penetration = ratio × stiffest bond;
+    # damping = ratio × critical damping of one particle on that spring (Adams' guidance)
+    cs = scene.contact
+    k_bond = float(np.max(law.stiffness(lattice_distances(law.interaction_range) * lat.spacing)))
+    d_ref = cs.reference_penetration * lat.spacing
+    k_lin = cs.stiffness_ratio * k_bond
+    k_c = k_lin / (cs.exponent * d_ref ** (cs.exponent - 1.0))
+    c_c = cs.damping_ratio * 2.0 * np.sqrt(k_lin * mass)
+    contact = ContactParameters(k_c, cs.exponent, c_c, d_ref, cs.friction, cs.stiction_velocity, cs.radius)
+
+    if glued:
+        gl, gr = glued_layers(lat, depth)
+        free = np.setdiff1d(np.arange(lat.n), np.concatenate([gl, gr]))
+        empty = np.zeros(0)
+        contacts = GripContacts(empty.astype(np.int64), empty.astype(np.int64), np.zeros((0, 3)), empty, empty.astype(str))
+        rotor = None
+    else:
+        gl = gr = np.zeros(0, dtype=np.int64)
+        free = np.arange(lat.n)
+        clearance = socket_half_width(spec.width / 2, grips.backlash, cs.radius) - spec.width / 2 - cs.radius
+        gap = grips.axial_gap if grips.axial_gap is not None else clearance
+        contacts = contact_candidates(lat, depth, grips.backlash, cs.radius, gap)
+        k_g = grips.left_stiffness_ratio * K_sv
+        J = grips.left_inertia
+        rotor = RotorParameters(J, k_g, grips.left_damping_ratio * 2.0 * np.sqrt(k_g * J))
+    slot = np.full(lat.n, -1, dtype=np.int64)
+    slot[free] = np.arange(len(free))
+
+    load = scene.load
+    segments = build_segments(load.schedule, load.angles, load.initial_backlash, load.unload, glued)
+    rate = load.rate * load.time_scale
+    torque_unit = K_sv * np.radians(1e-3)  # the torque of a 0.001° elastic twist of the part
+    theta_start = 0.0
+    if not glued and not load.initial_backlash:
+        theta_start = segments[0].direction * grips.backlash  # start at contact onset
+    controller = LoadController(
+        segments=segments,
+        rate=rate,
+        control_interval=load.control_angle / rate,
+        contact_torque=load.contact_torque if load.contact_torque is not None else torque_unit,
+        zero_torque=load.zero_torque if load.zero_torque is not None else torque_unit,
+        theta_start=theta_start,
+    )
+    nx, ny, nz = lat.shape
+    corner = lat.index(nx - 1, ny - 1, 0)  # right grip, y = +h ("right-hand"), z = -h ("lower")
+    return Model(lat, law, pairs, skin, free, gl, gr, contacts, contact, rotor,
+                 scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot)

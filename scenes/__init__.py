@@ -1,0 +1,1 @@
+"""Bundled scene files (TOML); this package exists so that they ship as package data."""

@@ -1,0 +1,1 @@
+"""Verification suite: checks that measure figures and return verdicts."""
