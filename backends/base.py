@@ -296,8 +296,11 @@ class Backend(abc.ABC):
                 self._check(Q, aux, e_guard)
                 mode = ctrl.mode(cs)
                 new = ctrl.update(cs, self.t, aux[AUX["torque"]], aux[AUX["drive_torque"]])
-                if mode in (2, 5, 8):
-                    internal = aux[AUX["U_pair"]] + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
+                seg = ctrl.segment(cs)
+                if seg.end == "angle" and abs(theta - cs.theta0) >= 0.1 * seg.angle:
+                    # past the start-up transient of the torsion mode (first 10 % of its angle)
+                    # stored elastic energy relative to the rest lattice (U_pair is a binding energy < 0)
+                    internal = (aux[AUX["U_pair"]] - rows[0]["U_pair"]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
                     if internal > e_guard:
                         max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
                 if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:

@@ -53,7 +53,7 @@ class NumbaHHT(Backend):
         "min_dt": Option(1e-12, _positive, "a step > 0 s", "smallest step before the run stops"),
         "max_dt": Option(None, _positive, "a step > 0 s", "largest step (default: the control interval)"),
         "newton_tol": Option(1e-3, lambda x: 0 < x < 1, "a number in (0, 1)", "Newton stops when the position correction is below newton_tol × the step's error allowance"),
-        "max_newton": Option(10, lambda n: n >= 1, "an integer ≥ 1", "Newton iterations before the step is retried smaller", convert=int),
+        "max_newton": Option(15, lambda n: n >= 1, "an integer ≥ 1", "Newton iterations before the step is retried smaller", convert=int),
         "evaluator": Option("compiled", lambda s: s in ("compiled", "reference"), "'compiled' or 'reference'", "force kernels", convert=str),
     }
 
@@ -82,6 +82,7 @@ class NumbaHHT(Backend):
         self.lu = None
         self.lu_h = None
         self._omega = 0.0
+        self._substep = False
 
     def _measure(self, theta, omega):
         Q, aux = self.ev.forces(self.q, self.v, theta, omega)
@@ -115,10 +116,12 @@ class NumbaHHT(Backend):
         allowance = (self.opts["tol"] if self.opts["dt"] is None else 1e-6) * self.length_scale
         target = self.opts["newton_tol"] * allowance
         refreshed = False
-        if self.lu is None or self.lu_h != h:
+        # modified Newton: a tangent factorised for a step within ±30 % still converges
+        if self.lu is None or abs(h / self.lu_h - 1.0) > 0.3:
             self._factor(q_pred + h * h * be * a, v_pred + h * ga * a, th1, omega, h)
             refreshed = True
         prev = np.inf
+        growing = 0
         for it in range(self.opts["max_newton"]):
             q1 = q_pred + h * h * be * a
             v1 = v_pred + h * ga * a
@@ -137,12 +140,12 @@ class NumbaHHT(Backend):
                 Q1, aux1 = self.ev.forces(q1, v1, th1, omega)
                 self.stats.force_evaluations += 1
                 return q1, v1, a, Q1, aux1
-            if corr > 0.5 * prev or it == self.opts["max_newton"] - 1:
-                if refreshed and corr > prev:
-                    return None  # diverging even with a fresh tangent
-                # slow convergence with an old tangent: refresh it at the current iterate
-                self._factor(q1, v1, th1, omega, h)
-                refreshed = True
+            growing = growing + 1 if corr > prev else 0
+            if growing >= 3:
+                return None  # diverging: retry with a smaller step
+            if corr > 0.5 * prev:
+                # slow convergence (contact onset, an old tangent): refresh it at the iterate
+                self._factor(q_pred + h * h * be * a, v_pred + h * ga * a, th1, omega, h)
             prev = corr
         return None
 
@@ -160,7 +163,9 @@ class NumbaHHT(Backend):
         tol_len = self.opts["tol"] * self.length_scale
         c_lte = abs(self.beta - 1.0 / 6.0)
         while self.t < t_end - 1e-15 * max(1.0, t_end):
-            h_nominal = self.opts["dt"] if fixed else min(self.h, max_dt)
+            if fixed and not self._substep:
+                self.h = self.opts["dt"]
+            h_nominal = min(self.h, max_dt)
             remaining = t_end - self.t
             h = min(h_nominal, remaining)
             if remaining - h < 1e-3 * h_nominal:  # do not leave a sliver at the control instant
@@ -169,10 +174,9 @@ class NumbaHHT(Backend):
             if res is None:
                 self.stats.rejected_steps += 1
                 self.lu = None
-                if fixed:
-                    raise Divergence(Status.NEWTON_FAILED, self.t, "Newton iteration",
-                                     f"no convergence in {self.opts['max_newton']} iterations at the fixed dt = {h:.3g} s")
+                # fixed-step mode too retries a failed step in substeps (counted as rejected)
                 self.h = 0.25 * h
+                self._substep = fixed
                 if self.h < min_dt:
                     raise Divergence(Status.NEWTON_FAILED, self.t, "Newton iteration",
                                      f"no convergence even at dt = {h:.3g} s (min_dt = {min_dt:.3g} s)")
@@ -193,7 +197,10 @@ class NumbaHHT(Backend):
                 new_h = h * min(2.0, max(0.2, factor))
                 if h == h_nominal or new_h < h:
                     self.h = new_h if abs(new_h / h - 1.0) > 0.2 else h
-            # accept
+            # accept; after a substep the fixed step grows back
+            if fixed and self._substep:
+                self.h = min(2.0 * h, self.opts["dt"])
+                self._substep = self.h < self.opts["dt"]
             rates_n = self.aux[list(RATE_INDEX)]
             rates_1 = aux1[list(RATE_INDEX)]
             self.work += 0.5 * h * (rates_n + rates_1)

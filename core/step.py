@@ -46,12 +46,13 @@ def step_second_derivative(x, x0, h0, x1, h1):
 
 
 def step_second_derivative_jump(x0, h0, x1, h1):
-    """Size of the jump of d²STEP/dx² at x0 and at x1 (equal magnitude, opposite sign).
+    """Jumps of d²STEP/dx² at x0 and at x1.
 
-    Returns ``(jump_at_x0, jump_at_x1)`` = (S''(x0⁺) − S''(x0⁻), S''(x1⁺) − S''(x1⁻)).
+    Returns ``(jump_at_x0, jump_at_x1)`` = (S''(x0⁺) − S''(x0⁻), S''(x1⁺) − S''(x1⁻)); both
+    equal ``6 (h1 − h0)/(x1 − x0)²`` (at x0 it goes 0 → +a, at x1 it goes −a → 0).
     """
     a = 6.0 * (h1 - h0) / (x1 - x0) ** 2
-    return a, a  # at x0: 0 → +a ; at x1: −a → 0
+    return a, a
 
 
 def eq4_coefficients(s: float, l: float):

@@ -3,7 +3,7 @@
 Profiles
 --------
 ci  : deterministic (derandomize), 50 examples, no deadline, print the reproduction blob.
-dev : 25 random examples, no deadline (the default for local runs).
+dev : 25 random examples, no deadline (the default for local runs; random even under CI=1).
 
 The profile is taken from ``HYPOTHESIS_PROFILE``; when it is unset and ``CI`` is set, "ci".
 """
@@ -14,7 +14,7 @@ import os
 from hypothesis import settings
 
 settings.register_profile("ci", derandomize=True, max_examples=50, deadline=None, print_blob=True)
-settings.register_profile("dev", max_examples=25, deadline=None)
+settings.register_profile("dev", max_examples=25, deadline=None, derandomize=False)
 
 
 def _profile_name() -> str:

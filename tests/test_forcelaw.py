@@ -30,13 +30,13 @@ eta_values = st.floats(0.0, 1e6)
 
 
 @st.composite
-def laws(draw, R=None, p=None):
+def laws(draw, R=None, p=None, s=s_values):
     return ForceLaw(
         spacing=draw(spacings),
         A0=draw(A0_values),
         eta0=draw(eta_values),
         p=draw(p_values) if p is None else p,
-        s=draw(s_values),
+        s=draw(s),
         interaction_range=draw(r_values) if R is None else R,
     )
 
@@ -54,13 +54,28 @@ def u(law, xi):
     return law.potential(np.asarray(xi, dtype=float) * law.spacing) / (law.A0 * law.spacing**3)
 
 
+def u_rounding(law, xi):
+    """Bound on the rounding of the exact potential (dimensionless): it is evaluated as
+    polynomials in t = ξ - c, so ≈ 2 deg eps Σ|c_k||t|^k of the piece used, plus the error of
+    the coefficients themselves (products and integration of polynomials): against a 40-digit
+    mpmath quadrature that is ≤ 5e-16 in u for s ≤ 0.95 (it grows like 1/(1-s)³ beyond,
+    which the first term covers), hence the 1e-14 floor."""
+    c, xs, R, u_inner, u_outer = law._potential_pieces
+    t = abs(float(xi) - c)
+    bound = 0.0
+    for P in (u_inner, u_outer):
+        coef = np.abs(P.coef)
+        bound = max(bound, 2 * len(coef) * EPS * float(np.sum(coef * t ** np.arange(len(coef)))))
+    return bound + 1e-14
+
+
 # ----------------------------------------------------------------------- roots (eq. 1)
 def test_short_range_roots_are_eq1_exactly():
     r2, r3 = math.sqrt(2.0), math.sqrt(3.0)
     eq1 = np.array([1.0, (r2 + 1) / 2, r2, (r2 + r3) / 2, r3, (r3 + 2) / 2, 2.0])
     roots = force_roots(2)
     assert roots.shape == (7,)
-    np.testing.assert_allclose(roots, eq1, rtol=2 * EPS, atol=0)
+    np.testing.assert_array_equal(roots, eq1)  # bit for bit
 
 
 def test_medium_range_has_15_roots_and_no_sqrt7():
@@ -117,7 +132,8 @@ def test_nearest_neighbour_stiffness_vanishes_for_p_at_least_1(law, p):
 @given(laws())
 def test_stiffness_at_cutoff_is_zero(law):
     # DESIGN: "at 2l it is zero because S'(2l)=0" (and S(2l)=0 and 2l is a root)
-    assert dphi(law, float(law.interaction_range)) == 0.0
+    # exactly 0 in exact arithmetic; x = R l, x/l may round to just below R (O((ξ-R)²) there)
+    assert abs(dphi(law, float(law.interaction_range))) <= 1e-24
 
 
 @given(laws(), st.floats(0.5 + 1e-6, 1.0 - 1e-6))
@@ -136,24 +152,29 @@ def test_stretched_nearest_pair_attracts(law, frac):
 
 
 # ----------------------------------------------------------------------- cutoff
-@given(laws(), st.floats(1.0, 5.0), st.floats(-1e3, 1e3))
+@given(laws(), st.floats(1.0 + 1e-12, 5.0), st.floats(-1e3, 1e3))
 def test_force_and_damping_vanish_at_and_beyond_cutoff(law, factor, xdot):
-    x = np.array([law.cutoff, factor * law.cutoff, np.nextafter(law.cutoff, np.inf)])
-    assert np.all(law.positional_force(x) == 0.0)
-    assert np.all(law.force(x, xdot) == 0.0)
-    assert np.all(law.damping_coefficient(x) == 0.0)
-    assert np.all(law.stiffness(x) == 0.0)
-    assert np.all(law.potential(x) == 0.0)
+    beyond = np.array([factor * law.cutoff, law.cutoff * (1 + 4 * EPS), 10 * law.cutoff])
+    assert np.all(law.positional_force(beyond) == 0.0)
+    assert np.all(law.force(beyond, xdot) == 0.0)
+    assert np.all(law.damping_coefficient(beyond) == 0.0)
+    assert np.all(law.stiffness(beyond) == 0.0)
+    assert np.all(law.potential(beyond) == 0.0)
+    # at x = R l itself the damping is off (x < cutoff is false) and the positional law is
+    # zero up to rounding: x/l may round to just below R, where φ, φ', u are O((ξ-R)²)
+    xc = law.cutoff
+    assert law.damping_coefficient(xc) == 0.0
+    assert law.force(xc, xdot) == law.positional_force(xc)
+    assert abs(float(law.positional_force(xc))) <= 1e-30 * law.force_scale
+    assert abs(float(law.stiffness(xc))) <= 1e-24 * law.A0 * law.spacing
+    assert abs(float(law.potential(xc))) <= 4 * u_rounding(law, law.interaction_range) * law.A0 * law.spacing**3
     # just inside, the damping acts with the raw f of eq. (3)
-    xin = np.nextafter(law.cutoff, 0.0)
+    xin = np.nextafter(law.cutoff, 0.0) * (1 - 4 * EPS)
     assert law.damping_coefficient(xin) == law.f
-    assert law.force(xin, xdot) - law.positional_force(xin) == pytest.approx(law.f * xdot, rel=1e-12, abs=1e-300)
+    assert float(law.force(xin, xdot) - law.positional_force(xin)) == pytest.approx(law.f * xdot, rel=1e-12, abs=1e-300)
 
 
 # ----------------------------------------------------------------------- smoothness (C¹, not C²)
-H = 1e-5  # dimensionless one-sided step
-
-
 def one_sided(f, x0, h):
     """Left/right limits (linear extrapolation, error h²|f''|) and one-sided derivatives
     (second-order one-sided differences, error h²|f'''|/3)."""
@@ -164,22 +185,34 @@ def one_sided(f, x0, h):
     return left, right, dleft, dright
 
 
-# |φ''| ≤ 240 and |φ'''| ≤ ~1e4 on [1, R] over the whole parameter space (measured on a grid):
-# value limits agree to 240 h² ≈ 2.4e-8, derivative limits to ~1e4 h²/3 ≈ 3e-7.  A jump of
-# the envelope or of its slope would show at the size of φ itself (≥ 1e-6 at these points)
-# or of φ·S' (S' ~ 1/(R(1-s)) ≥ 0.5).
-VALUE_TOL, SLOPE_TOL = 1e-7, 1e-6
+def envelope_width(law):
+    return law.interaction_range * (1.0 - law.s)  # w = R(1-s), in units of l
+
+
+# The one-sided step is h = 1e-4 w, w = R(1-s) the envelope width. With φ = P S, S a cubic
+# of curvature 6/w² and third derivative 12/w³, and |P''| ≤ 240, |P'''| ≲ 1e4 on [1, R]:
+#   value limits:  h²|φ''|  ≤ 1e-8 (6|φ| + 3 w|φ'| + 240 w²)
+#   slope limits:  h²|φ'''|/3 ≤ 1e-8 (4|φ|/w + 6|φ'| + 360 w + 4e3 w²)
+# A jump in value would be of the size of φ, one in slope of φ S' ~ |φ|/w: ≥ 1e4× these.
+def value_tol(f0, df0, w):
+    return 1e-7 * (abs(f0) + w * abs(df0) + 240 * w * w) + 64 * EPS * abs(f0) + 1e-300
+
+
+def slope_tol(f0, df0, w):
+    return 1e-7 * (abs(f0) / w + abs(df0) + 360 * w + 4e3 * w * w) + 64 * EPS * abs(f0) / (1e-4 * w)
 
 
 @pytest.mark.parametrize("where", ["envelope_start", "cutoff"])
 @given(law=laws())
 def test_force_is_c1_at_envelope_ends(law, where):
     x0 = law.envelope_start / law.spacing if where == "envelope_start" else float(law.interaction_range)
-    left, right, dl, dr = one_sided(lambda xi: float(phi(law, xi)), x0, H)
-    assert abs(left - right) <= VALUE_TOL * max(1.0, abs(phi(law, x0)))
-    assert abs(dl - dr) <= SLOPE_TOL
-    k0 = float(dphi(law, x0))
-    assert abs(dl - k0) <= SLOPE_TOL and abs(dr - k0) <= SLOPE_TOL
+    w = envelope_width(law)
+    left, right, dl, dr = one_sided(lambda xi: float(phi(law, xi)), x0, 1e-4 * w)
+    f0, k0 = float(phi(law, x0)), float(dphi(law, x0))
+    assert abs(left - right) <= value_tol(f0, k0, w)
+    assert abs(left - f0) <= value_tol(f0, k0, w)
+    assert abs(dl - dr) <= slope_tol(f0, k0, w)
+    assert abs(dl - k0) <= slope_tol(f0, k0, w) and abs(dr - k0) <= slope_tol(f0, k0, w)
 
 
 @pytest.mark.parametrize("where", ["envelope_start", "cutoff"])
@@ -187,12 +220,13 @@ def test_force_is_c1_at_envelope_ends(law, where):
 def test_envelope_is_c1_at_its_ends(law, where):
     R = law.interaction_range
     x0 = R * law.s if where == "envelope_start" else float(R)
+    w = envelope_width(law)
+    h = 1e-4 * w
     S = lambda xi: float(law._envelope(xi))  # noqa: E731
-    left, right, dl, dr = one_sided(S, x0, H)
-    # S is a cubic with |S''| ≤ 6/(R(1-s))² ≤ 6e6/4 on [R s, R]: value limits exact to h²|S''|
-    curv = 6.0 / (R * (1 - law.s)) ** 2
-    assert abs(left - right) <= 2 * curv * H**2 + 8 * EPS
-    assert abs(dl - dr) <= 8 * EPS / H
+    left, right, dl, dr = one_sided(S, x0, h)
+    # S is a cubic inside: limits exact to h² 6/w² = 6e-8, slopes to h² (12/w³)/3 = 4e-8/w
+    assert abs(left - right) <= 6e-8 + 8 * EPS
+    assert abs(dl - dr) <= 4e-8 / w + 16 * EPS / h
     assert float(law._envelope(x0)) == (1.0 if where == "envelope_start" else 0.0)
     assert float(law._envelope_derivative(x0)) == 0.0
 
@@ -213,7 +247,7 @@ def test_step_second_derivative_jump_matches_measurement(x0, width, h0, h1):
     for xe in (x0, x1):
         jumps.append(second_one_sided(f, xe, h, +1) - second_one_sided(f, xe, h, -1))
     expected = step_second_derivative_jump(x0, h0, x1, h1)
-    a = 6.0 * (h1 - h0) / width**2
+    a = 6.0 * (h1 - h0) / (x1 - x0) ** 2
     # rounding: 12 eps max|h| / h² relative to |a| → ≤ 2e-10 max|h|/|h1-h0| (here ≤ 1e-6)
     tol = 1e-6 * abs(a)
     assert abs(jumps[0] - expected[0]) <= tol, (jumps, expected)
@@ -222,18 +256,24 @@ def test_step_second_derivative_jump_matches_measurement(x0, width, h0, h1):
     assert expected == pytest.approx((a, a), rel=1e-14)
 
 
-@given(laws())
-def test_force_second_derivative_jump_at_envelope_start(law):
-    # φ = P·S with P smooth and S'' jumping by -6/(R(1-s))² at R s: φ'' jumps by P(Rs)·that
+@pytest.mark.parametrize("where", ["envelope_start", "cutoff"])
+@given(law=laws(s=st.floats(0.51, 0.95)))
+def test_force_second_derivative_jump(law, where):
+    # φ = P·S with P smooth and S'' jumping by -6/(R(1-s))² at R s and by the same at R:
+    # φ'' jumps by P(x0)·that. At the cutoff P(R) = 0 (R is a root), so F is C² there; the only
+    # second-derivative jump of the force is at the envelope start.
     R = law.interaction_range
-    xs = R * law.s
+    x0 = R * law.s if where == "envelope_start" else float(R)
+    w = envelope_width(law)
     f = lambda xi: float(phi(law, xi))  # noqa: E731
-    expected = float(phi(law, xs)) * (-6.0 / (R * (1 - law.s)) ** 2)
+    P0 = float(phi(law, x0)) if where == "envelope_start" else 0.0
+    expected = P0 * (-6.0 / w**2)
     est = []
-    for h in (2e-3 * (1 - law.s), 1e-3 * (1 - law.s)):
-        est.append(second_one_sided(f, xs, h, +1) - second_one_sided(f, xs, h, -1))
+    for h in (2e-4 * w, 1e-4 * w):
+        est.append(second_one_sided(f, x0, h, +1) - second_one_sided(f, x0, h, -1))
     jump = (4 * est[1] - est[0]) / 3  # Richardson: the one-sided formulas are O(h²)
-    # truncation ≲ 1e-6 (measured ≤ 1e-8 over the space); rounding 12 eps |φ|/h² ≲ 1e-9
+    # s ≤ 0.95 keeps the rounding 12 eps |φ|/h² small; measured error ≤ 2e-7 over the space,
+    # against natural sizes of φ'' here of 1e-3 .. 1 (s → 1 would need h ≪ w ≪ 1: rounding)
     assert abs(jump - expected) <= 1e-6 + 1e-4 * abs(expected), (jump, expected)
 
 
@@ -265,15 +305,16 @@ def test_eq4_as_printed_is_step_on_s_l_to_l(s, l, fracs):
 
 
 # ----------------------------------------------------------------------- exact potential
-@given(laws(), st.floats(0.5, 1.0))
+@given(laws(), st.floats(0.0, 1.0))
 def test_potential_derivative_is_force_central_differences(law, frac):
     R = law.interaction_range
     xi = 0.5 + frac * (1.1 * R - 0.5)
-    h = 1e-5
+    h = 1e-4 * envelope_width(law)
     du = (u(law, xi + h) - u(law, xi - h)) / (2 * h)
-    # truncation h²|φ''|/6 ≤ 240e-10/6 = 4e-9 ; rounding eps |u|/h with |u| ≲ 30 → 7e-10
-    tol = 5e-9 + 4 * EPS * abs(float(u(law, xi))) / h
-    assert abs(du - phi(law, xi)) <= tol, (xi, du, phi(law, xi))
+    # truncation h²|φ''|/6 ≤ 1e-8 w² (6|φ|/w² + 3|φ'|/w + 240)/6 ; rounding 4 eps |u|/h
+    f0, k0 = float(phi(law, xi)), float(dphi(law, xi))
+    tol = 1e-7 * (abs(f0) + h / 1e-4 * abs(k0) + 240 * (h / 1e-4) ** 2) + 2 * u_rounding(law, xi) / h
+    assert abs(du - f0) <= tol, (xi, du, f0, tol)
 
 
 @given(laws(), st.floats(0.5, 1.2), st.floats(0.5, 1.2))
@@ -281,21 +322,29 @@ def test_potential_difference_is_integral_of_force(law, fa, fb):
     R = law.interaction_range
     a, b = sorted((fa * R * law.spacing * 0.9, fb * R * law.spacing * 0.9))
     brk = [x for x in (law.envelope_start, law.cutoff) if a < x < b]
-    val, err = quad(law.positional_force, a, b, points=brk or None, epsabs=0.0, epsrel=1e-13, limit=200)
-    scale, _ = quad(lambda x: abs(law.positional_force(x)), a, b, points=brk or None, limit=200)
+    val, err = quad(law.positional_force, a, b, points=brk or None, epsabs=1e-15 * law.A0 * law.spacing**3,
+                    epsrel=1e-12, limit=200)
     dU = float(law.potential(b) - law.potential(a))
-    U_scale = abs(float(law.potential(a))) + abs(float(law.potential(b)))
-    assert abs(dU - val) <= 1e-11 * scale + 8 * EPS * U_scale + 1e-300, (dU, val)
+    # u is evaluated as polynomials in t = ξ - c: its rounding bound, in the energy unit A0 l³
+    ur = u_rounding(law, a / law.spacing) + u_rounding(law, b / law.spacing)
+    tol = 1e-12 * abs(val) + 2 * ur * law.A0 * law.spacing**3 + 2 * err
+    assert abs(dU - val) <= tol, (dU, val, tol)
 
 
 @given(laws())
 def test_potential_continuous_at_envelope_start_and_cutoff(law):
+    w = envelope_width(law)
     for x0 in (law.envelope_start / law.spacing, float(law.interaction_range)):
-        left, right, dl, dr = one_sided(lambda xi: float(u(law, xi)), x0, H)
-        # |u''| = |φ'| ≤ 1 → extrapolation error ≤ 1e-10; rounding 8 eps |u|
-        assert abs(left - right) <= 1e-10 + 16 * EPS * abs(float(u(law, x0)))
-        assert abs(dl - phi(law, x0)) <= 1e-8 and abs(dr - phi(law, x0)) <= 1e-8
-    assert float(law.potential(law.cutoff)) == 0.0
+        left, right, dl, dr = one_sided(lambda xi: float(u(law, xi)), x0, 1e-4 * w)
+        f0, k0 = float(phi(law, x0)), float(dphi(law, x0))
+        u0 = float(u(law, x0))
+        # u'' = φ' so the value limits agree to h²|φ'| ; slopes (u' = φ) to h²|φ''|/3
+        ur = u_rounding(law, x0)
+        assert abs(left - right) <= 1e-8 * w * w * abs(k0) + 4 * ur, (left, right, ur)
+        assert abs(dl - f0) <= value_tol(f0, k0, w) + 8 * ur / (1e-4 * w)
+        assert abs(dr - f0) <= value_tol(f0, k0, w) + 8 * ur / (1e-4 * w)
+    assert abs(float(law.potential(law.cutoff))) <= 4 * u_rounding(law, law.interaction_range) * law.A0 * law.spacing**3
+    assert float(law.potential(law.cutoff * (1 + 4 * EPS))) == 0.0
 
 
 # ----------------------------------------------------------------------- central-force symmetry
@@ -351,6 +400,22 @@ def _lattice_vectors(R):
     return np.array([v for v in itertools.product(rng, rng, rng) if 0 < sum(t * t for t in v) <= R * R], float)
 
 
+@given(laws())
+def test_elastic_constants_match_shell_sum(law):
+    # independent lattice sum C_ijkl = (1/2 l³) Σ_d k(|d|) |d|² n_i n_j n_k n_l, bond by bond
+    vec = _lattice_vectors(law.interaction_range)
+    C11 = C12 = 0.0
+    for v in vec:
+        d = float(np.linalg.norm(v))
+        k = float(law.stiffness(d * law.spacing))
+        n = v / d
+        C11 += 0.5 * k * d * d * n[0] ** 4 / law.spacing
+        C12 += 0.5 * k * d * d * n[0] ** 2 * n[1] ** 2 / law.spacing
+    c = law.elastic_constants()
+    assert c["C11"] == pytest.approx(C11, rel=1e-12)
+    assert c["C12"] == pytest.approx(C12, rel=1e-12)
+
+
 def _energy_density(law, F):
     """Energy per unit volume of the infinite lattice under the homogeneous deformation F."""
     vec = _lattice_vectors(law.interaction_range) * law.spacing
@@ -358,21 +423,20 @@ def _energy_density(law, F):
     return 0.5 * float(np.sum(law.potential(x))) / law.spacing**3
 
 
-@given(laws())
-def test_elastic_constants_match_strain_energy(law):
-    # independent check from the exact potential: W(ε) = W0 + ½ C ε² (no pre-stress: every
-    # lattice distance is a root); central second differences with ε = 1e-4
-    e = 1e-4
+@given(laws(R=2))
+def test_shear_constant_matches_strain_energy(law):
+    # Independent of the stiffness: from the exact potential, simple shear γ of the infinite
+    # lattice stores W(γ) = W0 + ½ C44 γ² + O(γ⁴) (no pre-stress: every lattice distance is a
+    # root; for R = 2 no bond crosses the cutoff under simple shear, so W is smooth).
+    # Richardson on central second differences, γ = 2e-3 and 1e-3: error O(γ⁴) ≲ 1e-9 relative.
     I = np.eye(3)
-    shear = np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]], float)  # simple shear γ: W = ½ C44 γ²
-    uni = np.array([[1, 0, 0], [0, 0, 0], [0, 0, 0]], float)  # uniaxial strain: W = ½ C11 ε²
+    G = np.array([[0, 1, 0], [0, 0, 0], [0, 0, 0]], float)
     W0 = _energy_density(law, I)
-    c = law.elastic_constants()
-    for G, key in ((shear, "C44"), (uni, "C11")):
-        d2 = (_energy_density(law, I + e * G) - 2 * W0 + _energy_density(law, I - e * G)) / e**2
-        # truncation ~ e² relative; rounding 4 eps |W0| / e² relative to C
-        tol = 1e-6 * abs(c[key]) + 8 * EPS * abs(W0) / e**2
-        assert abs(d2 - c[key]) <= tol, (key, d2, c[key])
+    D = lambda e: (_energy_density(law, I + e * G) - 2 * W0 + _energy_density(law, I - e * G)) / e**2  # noqa: E731
+    C44 = (4 * D(1e-3) - D(2e-3)) / 3
+    expected = law.elastic_constants()["C44"]
+    tol = 1e-6 * abs(expected) + 64 * EPS * abs(W0) / 1e-6
+    assert abs(C44 - expected) <= tol, (C44, expected)
 
 
 @given(A0_values, p_values, s_values, r_values)

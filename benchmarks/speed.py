@@ -1,0 +1,108 @@
+"""Speed figures of the compiled kernels and the Numba back ends (issue figures, asv helpers).
+
+Contract: small functions that each measure one figure on a freshly built model and return
+it (medians of repeats measured in one process): ns per pair-force evaluation, µs per
+explicit step, wall time of a run. ``python -m macromol.benchmarks.speed --json`` prints the
+table; asv benchmarks call the same functions so both report the same quantities.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+
+__all__ = ["pair_force_ns", "explicit_step_us", "hht_step_us", "run_wall_s", "main"]
+
+
+def _model(lattice: str, scene: str = "reversed-torsion", overrides=()):
+    from macromol.core import build_model, load_scene
+
+    return build_model(load_scene(scene, overrides=list(overrides)), lattice)
+
+
+def pair_force_ns(lattice: str, repeats: int = 7) -> float:
+    """Nanoseconds per pair-list entry of the compiled force kernel (median of repeats)."""
+    from macromol.backends.kernels import time_pair_force
+
+    return time_pair_force(_model(lattice), repeats=repeats)
+
+
+def explicit_step_us(lattice: str, steps: int = 20000, repeats: int = 5) -> float:
+    """Microseconds per explicit generalized-α step (compiled loop incl. Verlet checks), median.
+
+    The clamped scene (no contact) twisted slowly, so the figure is the lattice's own cost.
+    """
+    from macromol.backends import get_backend
+
+    m = _model(lattice, "clamped-torsion")
+    b = get_backend("numba-explicit")(m)
+    b.prepare()
+    q0, v0 = m.initial_state()
+    b._start(q0, v0, 0.0, 0.0)
+    omega = m.controller.rate
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        s0 = b.stats.steps
+        b._advance(b.t + steps * b.dt, omega * b.t, omega)
+        times.append((time.perf_counter() - t0) / (b.stats.steps - s0))
+    return statistics.median(times) * 1e6
+
+
+def hht_step_us(lattice: str, dt: float = 1e-5, steps: int = 300, repeats: int = 3) -> float:
+    """Microseconds per fixed-step HHT step (Newton, tangent refresh, LU) on the clamped scene."""
+    from macromol.backends import get_backend
+
+    m = _model(lattice, "clamped-torsion")
+    b = get_backend("numba-hht")(m, dt=dt)
+    b.prepare()
+    q0, v0 = m.initial_state()
+    b._start(q0, v0, 0.0, 0.0)
+    omega = m.controller.rate
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        s0 = b.stats.steps
+        b._advance(b.t + steps * dt, omega * b.t, omega)
+        times.append((time.perf_counter() - t0) / (b.stats.steps - s0))
+    return statistics.median(times) * 1e6
+
+
+def run_wall_s(lattice: str, backend: str, scene: str = "reversed-torsion", time_scale: float = 1.0, **options) -> dict:
+    """Wall and compile time of a whole run of the scene's schedule, with its status and steps."""
+    from macromol.backends import get_backend
+
+    m = _model(lattice, scene, [f"load.time_scale={time_scale}"])
+    b = get_backend(backend)(m, **options)
+    r = b.run()
+    return {"lattice": lattice, "backend": backend, "time_scale": time_scale, "status": r.status,
+            "wall_s": r.statistics["wall_s"], "compile_s": r.statistics["compile_s"], "steps": r.statistics["steps"],
+            "simulated_s": float(r.samples["t"].iloc[-1]), "modes_seen": r.modes_seen()}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m macromol.benchmarks.speed", description=__doc__.split("\n")[0])
+    p.add_argument("--pair-lattices", default="160,28x10x10")
+    p.add_argument("--step-lattices", default="160,28x10x10")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    out = {"pair_force_ns": {}, "explicit_step_us": {}, "hht_step_us": {}}
+    for lat in args.pair_lattices.split(","):
+        out["pair_force_ns"][lat] = pair_force_ns(lat)
+    for lat in args.step_lattices.split(","):
+        out["explicit_step_us"][lat] = explicit_step_us(lat)
+    for lat in ("16", "63", "160"):
+        out["hht_step_us"][lat] = hht_step_us(lat)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k, v in out.items():
+            print(k, {a: round(b, 3) for a, b in v.items()})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

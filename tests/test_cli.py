@@ -1,0 +1,82 @@
+"""The command line as a user types it: figures with --json, one-line errors, exit codes."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from macromol.cli import main
+
+SHOW_KEYS = {"particles", "lattice", "spacing_mm", "particle_mass_kg", "roots_mm", "pairs_interacting",
+             "pair_candidates", "contact_candidates", "elastic", "saint_venant_Nm_per_rad", "critical_dt_s", "segments"}
+RUN_KEYS = {"backend", "status", "wall_s", "compile_s", "steps", "modes_seen", "peak_torque_Nm",
+            "residual_twist_deg", "energy_residual_rel", "outputs"}
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_scenes_lists_the_bundled_three(capsys):
+    code, out, _ = run_cli(capsys, "scenes", "--json")
+    assert code == 0
+    assert {r["name"] for r in json.loads(out)} == {"reversed-torsion", "one-way-torsion", "clamped-torsion"}
+
+
+@pytest.mark.parametrize("lattice,particles,pairs", [("16", 16, 72), ("63", 63, 434), ("160", 160, 1320)])
+def test_show_json_figures(capsys, lattice, particles, pairs):
+    code, out, _ = run_cli(capsys, "show", "reversed-torsion", "--lattice", lattice, "--json")
+    assert code == 0
+    info = json.loads(out)
+    assert SHOW_KEYS <= set(info)
+    assert info["particles"] == particles and info["pairs_interacting"] == pairs
+    assert info["elastic"]["C44_GPa"] == pytest.approx(26.5, rel=1e-9)
+    assert info["elastic"]["C12_GPa"] == pytest.approx(info["elastic"]["C44_GPa"], rel=1e-12)
+    assert 1e-7 < info["critical_dt_s"] < 1e-6
+    assert [s["mode"] for s in info["segments"]] == list(range(1, 10))
+    assert len(info["roots_mm"]) == 7 and info["roots_mm"][0] == pytest.approx(info["spacing_mm"])
+
+
+def test_show_saint_venant_value(capsys):
+    _, out, _ = run_cli(capsys, "show", "--json")
+    info = json.loads(out)
+    # β G a⁴ / L with β = 0.1406, G = 26.5 GPa, a = 10 mm, L = 30 mm
+    assert info["saint_venant_Nm_per_rad"] == pytest.approx(0.1406 * 26.5e9 * 0.01**4 / 0.03, rel=1e-9)
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["show", "--lattice", "8x3x3"], "lattice.size = '8x3x3' is not cubic"),
+    (["show", "--set", "material.s=1.2"], "material.s = 1.2"),
+    (["show", "--set", "material.shear_modulus_Gpa=20"], "did you mean 'material.shear_modulus_GPa'"),
+    (["show", "no-such-scene"], "no-such-scene"),
+    (["run", "--backend", "numba-hhtt"], "did you mean 'numba-hht'"),
+    (["run", "clamped-torsion", "--option", "bogus=1"], "unknown option 'bogus'"),
+], ids=["lattice", "s", "key", "scene", "backend", "option"])
+def test_bad_input_is_one_line_exit_2(capsys, argv, needle):
+    code, out, err = run_cli(capsys, *argv)
+    assert code == 2
+    assert needle in err
+    assert err.count("\n") == 1 and err.startswith("macromol: error: ")
+
+
+def test_run_json_has_the_figures_and_writes_files(capsys, tmp_path):
+    out_dir = tmp_path / "r"
+    code, out, err = run_cli(capsys, "run", "clamped-torsion", "--set", "load.angles_deg=[1.0]", "--time-scale", "20",
+                             "--out", str(out_dir), "--json")
+    assert code == 0, err
+    s = json.loads(out)
+    assert RUN_KEYS <= set(s)
+    assert s["status"] == "completed" and s["modes_seen"] == [2, 3]
+    assert s["peak_torque_Nm"]["2"] > 0 and math.isfinite(s["energy_residual_rel"])
+    assert (out_dir / "samples.parquet").exists() and json.loads((out_dir / "run.json").read_text())["status"] == "completed"
+
+
+def test_run_time_scale_warns_when_not_quasi_static(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "run", "clamped-torsion", "--set", "load.angles_deg=[1.0]", "--time-scale", "30000",
+                             "--out", str(tmp_path / "fast"), "--json")
+    s = json.loads(out)
+    assert s["max_kinetic_ratio"] > 0.05
+    assert "not quasi-static" in err
