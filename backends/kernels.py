@@ -3,44 +3,58 @@
 Contract
 --------
 :class:`CompiledModel` flattens a :class:`~macromol.core.Model` once into contiguous arrays
-(:class:`ModelArrays`, a namedtuple numba passes as one argument) and answers the same
+(:class:`ModelArrays`, a namedtuple numba passes as ONE argument) and answers the same
 questions as the pure-numpy reference, fast:
 
-* ``forces(q, v, θ_R, ω_R) -> (Q, aux)``: generalised force of paper eq. (2) (layout of the
-  reference: the free particles' xyz, particle-major, then the left rotor angle when the
-  grips are sockets) and the aux vector (:data:`AUX_NAMES`, index constants ``AUX_*``).
-* ``jacobian(q, v, θ_R, ω_R) -> (K, C)``: ∂Q/∂q and ∂Q/∂v as CSR, exactly the blocks of
-  ``Model._jacobian``; the sparsity pattern is cached per neighbour-list build.
+* ``forces(q, v, θ_R, ω_R) -> (Q, aux)``: generalised force of paper eq. (2) in the layout of
+  the reference (the free particles' xyz, particle-major, then the left rotor angle when the
+  grips are sockets) and the aux vector (:data:`AUX_NAMES`, index constants ``AUX_*``, the
+  order of ``backends/layout.py``). Fresh arrays each call.
+* ``jacobian(q, v, θ_R, ω_R) -> (K, C)``: ∂Q/∂q and ∂Q/∂v as CSR, the blocks of
+  ``Model._jacobian``; the sparsity pattern (COO → CSR map) is cached per neighbour-list
+  build, so a call only refills the data arrays.
 * ``evaluate(q, v, θ_R, ω_R)``: a dict with the keys and meaning of the reference
   :class:`~macromol.core.model.Evaluation` (force, acceleration, torque, drive_torque,
   contact_torque, energy, rates, positions), for one-to-one comparisons.
 
-The pair list is a Verlet list: every pair closer than ``cutoff + skin`` at the positions
-of the last build (cell list, O(N)). ``forces``/``jacobian`` rebuild it when any particle
-(free or glued) has moved more than ``skin/2`` since that build, so no interacting pair is
-ever missed (two particles that each moved ≤ skin/2 approached by ≤ skin).
-A non-finite position makes ``forces`` return NaN everywhere (never a partial answer).
+Agreement with the reference is to round-off (same formulas in the same form: the product
+form of φ, Adams STEP, the exact piecewise-polynomial potential, the contact law); only the
+order of summation differs.
 
-Calling convention of the low-level kernels (all ``@njit(cache=True, fastmath=False)``,
-callable from other njit code, no allocation in the force path)::
+Neighbour list: a Verlet list of every pair closer than ``cutoff + skin`` at the positions
+of the last build (cell list, O(N), :func:`build_neighbours`), int64 (P, 2), j < k, sorted.
+``forces``/``jacobian`` rebuild it when any particle (free or glued) has moved more than
+``skin/2`` since that build, so no interacting pair is ever missed (two particles that each
+moved ≤ skin/2 came closer by ≤ skin). A non-finite state makes ``forces`` return NaN
+everywhere (never a partial answer, never an exception).
 
-    m = cm.args                     # ModelArrays: the model arrays + scratch, ONE argument
-    pairs = cm.neighbours           # int64 (P, 2), j < k, sorted
+Low-level kernels
+-----------------
+All ``@njit(cache=True, fastmath=False, error_model="numpy")``, callable from other njit
+code (the integrators' compiled time loops), flat array arguments, preallocated outputs, no
+allocation in the force path::
+
+    m = cm.args                     # ModelArrays: model arrays + scratch, passed as ONE argument
+    pairs = cm.neighbours           # or from build_neighbours / refresh_neighbours
     Q = np.empty(cm.ndof); aux = np.empty(N_AUX)
     generalized_force(q, v, theta_R, omega_R, m, pairs, Q, aux, with_energy)
-    n = jacobian_size(m, pairs)     # triplet count; depends on the pair list only
-    jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC)
-    pairs, status = refresh_neighbours(q, theta_R, m, pairs, pos_build)   # in a time loop
+    pairs, status = refresh_neighbours(q, theta_R, m, pairs, pos_build)  # Verlet check in a loop
+    n = jacobian_size(m, pairs)     # depends on the pair list only
+    jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC)   # COO
+    jacobian_csr_data(q, v, theta_R, omega_R, m, pairs, index, dataK, dataC)        # cached map
 
 ``with_energy=False`` skips the potentials (aux U_* and KE are then 0); torques, driven
-power and dissipation rates are always filled. ``m`` holds scratch arrays (``pos``, ``vel``,
-``frc``, ``jtmp``): a kernel call overwrites them, so concurrent callers each need their own
-copy (``m._replace(pos=np.empty_like(m.pos), ...)``, see :meth:`CompiledModel.private_args`).
+power and dissipation rates are always filled. ``m`` carries scratch arrays (``state``: the
+position/velocity/force row of every particle; ``pbuf``/``ibuf``: pair batches; ``jtmp``,
+``jdiag``: Jacobian work): every call overwrites them, so concurrent callers each need their
+own copy (:meth:`CompiledModel.private_args`). ``pairs`` must hold valid indices (not
+checked). From Python each kernel call costs a few µs of dispatch (numba unboxes the tuple);
+compiled callers pay none.
 
-Physics (each kernel names its source): pair force = paper eq. (3) in the product form of
-the reference ``A0 l² (ξ-1)^p Π(ξ-α_i) STEP(ξ, R s, 1, R, 0) + f ẋ`` with the exact piecewise
-polynomial potential of ``ForceLaw._potential_pieces`` (Horner in t = ξ − c); equations of
-motion = paper eq. (2); contact = DESIGN grip contact (Adams IMPACT normal force + regularised
+Physics, each kernel naming its source: pair force = paper eq. (3),
+``F = A0 l² (ξ-1)^p Π(ξ-α_i) STEP(ξ, R s, 1, R, 0) + f ẋ`` (F > 0 attraction), potential =
+its exact antiderivative (``ForceLaw._potential_pieces``, Horner in t = ξ − c); equations of
+motion = paper eq. (2); grip contact per DESIGN (Adams IMPACT normal force and regularised
 Coulomb friction at the particle centre, :mod:`macromol.core.contact`); left rotor
 ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``.
 """
@@ -56,7 +70,7 @@ from numba import njit
 
 __all__ = [
     "AUX_NAMES", "N_AUX", "ModelArrays", "CompiledModel", "flatten_model",
-    "generalized_force", "jacobian_size", "jacobian_triplets", "fill_positions",
+    "generalized_force", "jacobian_size", "jacobian_triplets", "jacobian_csr_data", "fill_positions",
     "neighbour_status", "build_neighbours", "refresh_neighbours", "time_pair_force",
     "AUX_TORQUE", "AUX_DRIVE_TORQUE", "AUX_CONTACT_TORQUE_LEFT", "AUX_CONTACT_TORQUE_RIGHT",
     "AUX_U_PAIR", "AUX_U_CONTACT", "AUX_U_SPRING", "AUX_U_GRAVITY", "AUX_KE", "AUX_DRIVEN_POWER",
@@ -108,8 +122,8 @@ ModelArrays = namedtuple("ModelArrays", [
     "cutoff",            # R l [m]
     "skin",              # Verlet skin [m]
     "pot_c",             # centre c of the potential polynomials (t = ξ - c)
-    "pot_inner",         # coefficients (low → high) of u on ξ < R s
-    "pot_outer",         # coefficients of u on R s ≤ ξ < R
+    "pot_inner",         # coefficients (low → high) of u on ξ < R s, zero-padded
+    "pot_outer",         # coefficients of u on R s ≤ ξ < R, zero-padded to the same length
     # grip contacts (DESIGN: Adams IMPACT + regularised Coulomb friction)
     "c_particle", "c_grip", "c_normal", "c_offset",
     "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
@@ -117,9 +131,18 @@ ModelArrays = namedtuple("ModelArrays", [
     "has_rotor", "rotor_J", "rotor_k", "rotor_c",
     "gravity",           # along -z [m/s²]
     "n_free", "ndof",
-    # scratch (overwritten by every call)
-    "pos", "vel", "frc", "jtmp",
+    # scratch, overwritten by every call
+    "state",             # (N, 9): position (0:3), velocity (3:6), force (6:9) of every particle
+    "pbuf",              # (6, BATCH) float batch buffers of the pair kernel
+    "ibuf",              # (2, BATCH) uint64 batch buffers (row offsets of j and k in state)
+    "jtmp",              # (30, 3) small vectors and 3×3 blocks of the Jacobian kernels
+    "jdiag",             # (N, 18) diagonal blocks ∂F_i/∂r_i (0:9) and ∂F_i/∂v_i (9:18), row-major
 ])
+
+#: list entries per batch of the pair kernel: the law is evaluated in vectorised passes over
+#: a batch that stays in L1 (64 to 512 measured within noise of each other)
+BATCH = 256
+_KERNEL = dict(cache=True, fastmath=False, error_model="numpy")  # numpy semantics: x/0 → inf/nan
 
 
 def _f64(a, shape=None):
@@ -144,6 +167,14 @@ def flatten_model(model) -> ModelArrays:
     N = lat.n
     c, xs, R, u_inner, u_outer = law._potential_pieces
     roots = np.concatenate([np.ones(law.p), law.unit_roots])  # = law._all_roots(): product order
+    assert len(roots) >= 2, "the pair kernel peels the first and last root off its product loop"
+    # both potential pieces padded with zero high-order coefficients to one length: Horner
+    # through leading zeros is exact (0·t + 0 = 0), and one length lets the pair kernel pick
+    # the piece per pair inside a single vectorised Horner pass
+    pot_inner, pot_outer = _coefficients(u_inner), _coefficients(u_outer)
+    n_pot = max(len(pot_inner), len(pot_outer))
+    pot_inner = np.concatenate([pot_inner, np.zeros(n_pot - len(pot_inner))])
+    pot_outer = np.concatenate([pot_outer, np.zeros(n_pot - len(pot_outer))])
     cts = model.contacts
     rotor = model.rotor
     n_free = len(model.free)
@@ -168,8 +199,8 @@ def flatten_model(model) -> ModelArrays:
         cutoff=float(law.cutoff),
         skin=float(model.skin),
         pot_c=float(c),
-        pot_inner=_coefficients(u_inner),
-        pot_outer=_coefficients(u_outer),
+        pot_inner=pot_inner,
+        pot_outer=pot_outer,
         c_particle=_i64(cts.particle),
         c_grip=_i64(cts.grip),
         c_normal=_f64(cts.local_normal, (-1, 3)),
@@ -184,168 +215,296 @@ def flatten_model(model) -> ModelArrays:
         gravity=float(model.gravity),
         n_free=int(n_free),
         ndof=int(model.ndof),
-        pos=np.zeros((N, 3)), vel=np.zeros((N, 3)), frc=np.zeros((N, 3)),
-        jtmp=np.zeros((16, 3)),
+        state=np.zeros((N, 9)),
+        pbuf=np.zeros((6, BATCH)),
+        ibuf=np.zeros((2, BATCH), dtype=np.uint64),
+        jtmp=np.zeros((30, 3)),
+        jdiag=np.zeros((N, 18)),
     )
 
 
 # =============================================================================================
-# state → particle positions and velocities
+# state → particle positions and velocities (columns 0:3 and 3:6 of m.state)
 # =============================================================================================
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL, inline="always")
+def _row(i):
+    """Offset of particle i's row in the flat state view. Unsigned, so numba emits no
+    negative-index wraparound code for the W[...] accesses (measurably faster)."""
+    return np.uint64(i) * np.uint64(9)
+
+
+@njit(**_KERNEL)
 def fill_positions(q, theta_R, m):
-    """Positions of all particles into ``m.pos`` (free from q, glued right turned by θ_R about x)."""
-    pos = m.pos
+    """Positions of all particles into ``m.state[:, 0:3]`` (free from q, glued right turned by θ_R about x)."""
+    W = m.state.reshape(m.state.size)  # flat view: row i at 9 i
+    u1 = np.uint64(1)
+    u2 = np.uint64(2)
     rest = m.rest
     for i in range(m.glued_left.shape[0]):
         p = m.glued_left[i]
-        pos[p, 0] = rest[p, 0]
-        pos[p, 1] = rest[p, 1]
-        pos[p, 2] = rest[p, 2]
+        b = _row(p)
+        W[b] = rest[p, 0]
+        W[b + u1] = rest[p, 1]
+        W[b + u2] = rest[p, 2]
     free = m.free
     for s in range(free.shape[0]):
-        p = free[s]
-        pos[p, 0] = q[3 * s]
-        pos[p, 1] = q[3 * s + 1]
-        pos[p, 2] = q[3 * s + 2]
+        b = _row(free[s])
+        W[b] = q[3 * s]
+        W[b + u1] = q[3 * s + 1]
+        W[b + u2] = q[3 * s + 2]
     nr = m.glued_right.shape[0]
     if nr:
         c = math.cos(theta_R)
         sn = math.sin(theta_R)
         gr = m.glued_right_rest
         for r in range(nr):
-            p = m.glued_right[r]
-            pos[p, 0] = gr[r, 0]
-            pos[p, 1] = c * gr[r, 1] - sn * gr[r, 2]
-            pos[p, 2] = sn * gr[r, 1] + c * gr[r, 2]
+            b = _row(m.glued_right[r])
+            W[b] = gr[r, 0]
+            W[b + u1] = c * gr[r, 1] - sn * gr[r, 2]
+            W[b + u2] = sn * gr[r, 1] + c * gr[r, 2]
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def _fill_state(q, v, theta_R, omega_R, m):
-    """Positions and velocities of all particles into the scratch ``m.pos``, ``m.vel``."""
-    fill_positions(q, theta_R, m)
-    vel = m.vel
-    for i in range(m.glued_left.shape[0]):
-        p = m.glued_left[i]
-        vel[p, 0] = 0.0
-        vel[p, 1] = 0.0
-        vel[p, 2] = 0.0
+    """Positions, velocities and zeroed forces of all particles into ``m.state``.
+
+    One pass writing whole rows (free, glued left, glued right partition the particles):
+    the state of a large model lives in L2, and each extra pass over it costs as much as
+    the pair work of a few hundred pairs.
+    """
+    W = m.state.reshape(m.state.size)
+    u1 = np.uint64(1)
+    u2 = np.uint64(2)
+    u3 = np.uint64(3)
+    u4 = np.uint64(4)
+    u5 = np.uint64(5)
+    u6 = np.uint64(6)
+    u7 = np.uint64(7)
+    u8 = np.uint64(8)
     free = m.free
     for s in range(free.shape[0]):
-        p = free[s]
-        vel[p, 0] = v[3 * s]
-        vel[p, 1] = v[3 * s + 1]
-        vel[p, 2] = v[3 * s + 2]
-    pos = m.pos
-    for r in range(m.glued_right.shape[0]):
-        p = m.glued_right[r]
-        # rigid rotation about x: v = ω x̂ × p
-        vel[p, 0] = 0.0
-        vel[p, 1] = omega_R * (-pos[p, 2])
-        vel[p, 2] = omega_R * pos[p, 1]
+        b = _row(free[s])
+        W[b] = q[3 * s]
+        W[b + u1] = q[3 * s + 1]
+        W[b + u2] = q[3 * s + 2]
+        W[b + u3] = v[3 * s]
+        W[b + u4] = v[3 * s + 1]
+        W[b + u5] = v[3 * s + 2]
+        W[b + u6] = 0.0
+        W[b + u7] = 0.0
+        W[b + u8] = 0.0
+    rest = m.rest
+    for i in range(m.glued_left.shape[0]):
+        p = m.glued_left[i]
+        b = _row(p)
+        W[b] = rest[p, 0]  # the left grip of the clamped scene is fixed
+        W[b + u1] = rest[p, 1]
+        W[b + u2] = rest[p, 2]
+        for c in range(3, 9):
+            W[b + np.uint64(c)] = 0.0
+    nr = m.glued_right.shape[0]
+    if nr:
+        c = math.cos(theta_R)
+        sn = math.sin(theta_R)
+        gr = m.glued_right_rest
+        for r in range(nr):
+            b = _row(m.glued_right[r])
+            y = c * gr[r, 1] - sn * gr[r, 2]
+            z = sn * gr[r, 1] + c * gr[r, 2]
+            W[b] = gr[r, 0]
+            W[b + u1] = y
+            W[b + u2] = z
+            # rigid rotation about x: v = ω x̂ × p
+            W[b + u3] = 0.0
+            W[b + u4] = omega_R * (-z)
+            W[b + u5] = omega_R * y
+            W[b + u6] = 0.0
+            W[b + u7] = 0.0
+            W[b + u8] = 0.0
 
 
 # =============================================================================================
 # pair force law, paper eq. (3)
 # =============================================================================================
-@njit(cache=True, fastmath=False, inline="always")
+@njit(**_KERNEL, inline="always")
 def _envelope(xi, xi_s, xi_R):
     """STEP(ξ, R s, 1, R, 0) and its derivative (Adams STEP, cubic; 1 below R s, 0 above R)."""
-    if xi <= xi_s:
-        return 1.0, 0.0
     w = xi_R - xi_s
-    d = (xi - xi_s) / w
-    if d >= 1.0:
-        return 0.0, 0.0
+    d = min(max((xi - xi_s) / w, 0.0), 1.0)
     return 1.0 - d * d * (3.0 - 2.0 * d), -6.0 * d * (1.0 - d) / w
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _horner(coef, t):
-    n = coef.shape[0]
-    acc = coef[n - 1]
-    for i in range(n - 2, -1, -1):
-        acc = acc * t + coef[i]
-    return acc
+@njit(**_KERNEL)
+def _pair_forces(pairs, m, with_energy):
+    """Accumulate the pair forces of eq. (3) into the force columns of ``m.state``.
 
+    ``F = A0 l² (ξ-1)^p Π(ξ-α_i) S(ξ) + f ẋ`` (F > 0 attraction) along the line of centres:
+    ``F_j = -F u``, ``F_k = +F u``, ``u = (r_j - r_k)/x``. Returns (U_pair, D_pair_rate).
 
-@njit(cache=True, fastmath=False, inline="always")
-def _potential(xi, m):
-    """Dimensionless u(ξ) = -∫_ξ^R φ: the reference's exact piecewise antiderivative of eq. (3)."""
-    if xi >= m.xi_R:
-        return 0.0
-    t = xi - m.pot_c
-    if xi < m.xi_s:
-        return _horner(m.pot_inner, t)
-    return _horner(m.pot_outer, t)
-
-
-@njit(cache=True, fastmath=False)
-def _pair_forces(pairs, pos, vel, frc, m, with_energy):
-    """Accumulate the pair forces of eq. (3) into ``frc``; returns (U_pair, D_pair_rate).
-
-    ``F = A0 l² (ξ-1)^p Π(ξ-α_i) S(ξ) + f ẋ`` (F > 0 attraction) acts along the line of
-    centres: ``F_j = -F u``, ``F_k = +F u`` with ``u = (r_j - r_k)/x``. Pairs at or beyond
-    the cutoff contribute exactly zero in the reference (S = 0, no damping), so they are
-    skipped before the square root; NaN distances are not skipped (they must propagate).
+    Work in batches of BATCH list entries, in three passes (a plain one-pass scalar loop
+    measured ≈10.5 ns per list entry on the development machine, this ≈7.5):
+    1. gather + compaction (scalar, branch-free): r² of every entry; r² and the state-row
+       offsets of j and k are kept for the pairs inside the cutoff only (the reference gives
+       exactly zero beyond it: S = 0 and no damping). NaN distances are kept: they propagate.
+    2. the positional law (vectorised by LLVM: contiguous batch arrays, no branches, one
+       pass per root of the product) — the product form and STEP of the reference.
+    3. damping ``f ẋ`` and scatter (scalar); d = r_j - r_k is recomputed here (cheaper than
+       storing it for every entry in pass 1) and j's force is accumulated in registers over
+       its run of entries (the list is sorted by j).
+    State rows are addressed through unsigned offsets (no negative-index wraparound code).
     """
+    W = m.state.reshape(m.state.size)  # view: row i at 9 i
+    br2 = m.pbuf[0]   # r² (pass 1), then ξ (pass 2)
+    binv = m.pbuf[1]  # 1/x
+    bF = m.pbuf[2]    # positional force
+    bfd = m.pbuf[3]   # damping coefficient: f inside the cutoff, else 0
+    bt = m.pbuf[4]    # t = ξ - c (energy only)
+    bu = m.pbuf[5]    # u(ξ) (energy only)
+    bjb = m.ibuf[0]   # row offset of j in W
+    bkb = m.ibuf[1]   # row offset of k in W
     roots = m.roots
-    nr = roots.shape[0]
+    nr = roots.shape[0]  # ≥ 7
+    r_first = roots[0]
+    r_last = roots[nr - 1]
     inv_l = m.inv_spacing
     xi_s = m.xi_s
     xi_R = m.xi_R
+    w = xi_R - xi_s
+    pot_c = m.pot_c
+    pot_inner = m.pot_inner
+    pot_outer = m.pot_outer
+    n_pot = pot_inner.shape[0]
     cutoff = m.cutoff
     cut2 = cutoff * cutoff
     fs = m.force_scale
     f = m.f
-    damped = f != 0.0
+    u1 = np.uint64(1)
+    u2 = np.uint64(2)
+    u3 = np.uint64(3)
+    u4 = np.uint64(4)
+    u5 = np.uint64(5)
+    u6 = np.uint64(6)
+    u7 = np.uint64(7)
+    u8 = np.uint64(8)
     U = 0.0
     D = 0.0
-    for p in range(pairs.shape[0]):
-        j = pairs[p, 0]
-        k = pairs[p, 1]
-        dx = pos[j, 0] - pos[k, 0]
-        dy = pos[j, 1] - pos[k, 1]
-        dz = pos[j, 2] - pos[k, 2]
-        r2 = dx * dx + dy * dy + dz * dz
-        if r2 >= cut2:
-            continue
-        x = math.sqrt(r2)
-        inv_x = 1.0 / x
-        ux = dx * inv_x
-        uy = dy * inv_x
-        uz = dz * inv_x
-        xi = x * inv_l
-        # product form of φ, like the reference (monomials would cancel catastrophically)
-        poly = 1.0
-        for i in range(nr):
-            poly *= xi - roots[i]
-        if xi > xi_s:
-            S, _ = _envelope(xi, xi_s, xi_R)
-            poly *= S
-        F = fs * poly
-        if damped and x < cutoff:
-            xdot = ux * (vel[j, 0] - vel[k, 0]) + uy * (vel[j, 1] - vel[k, 1]) + uz * (vel[j, 2] - vel[k, 2])
-            F += f * xdot
-            D += f * xdot * xdot
+    P = pairs.shape[0]
+    jl = -1                 # j whose position is cached (pass 1)
+    jbl = np.uint64(0)
+    pjx = 0.0
+    pjy = 0.0
+    pjz = 0.0
+    run = False             # a j-run is open (pass 3)
+    bj = np.uint64(0)
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    qjx = 0.0
+    qjy = 0.0
+    qjz = 0.0
+    vjx = 0.0
+    vjy = 0.0
+    vjz = 0.0
+    for start in range(0, P, BATCH):
+        stop = min(start + BATCH, P)
+        # ---- pass 1: distances, keep the pairs inside the cutoff (branch-free compaction)
+        n = 0
+        for p in range(start, stop):
+            j = pairs[p, 0]
+            if j != jl:
+                jl = j
+                jbl = _row(j)
+                pjx = W[jbl]
+                pjy = W[jbl + u1]
+                pjz = W[jbl + u2]
+            kb = _row(pairs[p, 1])
+            dx = pjx - W[kb]
+            dy = pjy - W[kb + u1]
+            dz = pjz - W[kb + u2]
+            r2 = dx * dx + dy * dy + dz * dz
+            br2[n] = r2
+            bjb[n] = jbl
+            bkb[n] = kb
+            n += 0 if r2 >= cut2 else 1
+        # ---- pass 2: positional force of eq. (3), vectorised over the batch
+        for i in range(n):
+            x = math.sqrt(br2[i])
+            binv[i] = 1.0 / x
+            bfd[i] = f if x < cutoff else 0.0  # damping only where the pair interacts
+            xi = x * inv_l
+            br2[i] = xi
+            bF[i] = xi - r_first
+        for r in range(1, nr - 1):  # (ξ-1)^p Π(ξ-α_i): product form, in the reference's order
+            a = roots[r]
+            for i in range(n):
+                bF[i] *= br2[i] - a
+        for i in range(n):  # last root, × STEP(ξ, R s, 1, R, 0) (d clipped to [0, 1] like Adams STEP)
+            xi = br2[i]
+            d = min(max((xi - xi_s) / w, 0.0), 1.0)
+            bF[i] = fs * ((bF[i] * (xi - r_last)) * (1.0 - d * d * (3.0 - 2.0 * d)))
         if with_energy:
-            U += _potential(xi, m)
-        fx = F * ux
-        fy = F * uy
-        fz = F * uz
-        frc[j, 0] -= fx
-        frc[j, 1] -= fy
-        frc[j, 2] -= fz
-        frc[k, 0] += fx
-        frc[k, 1] += fy
-        frc[k, 2] += fz
+            # u(ξ): Horner over the padded coefficients of the piece of each pair, one
+            # vectorised pass per coefficient (a scalar Horner per pair is latency-bound)
+            for i in range(n):
+                bt[i] = br2[i] - pot_c
+                bu[i] = 0.0
+            for c in range(n_pot - 1, -1, -1):
+                ci = pot_inner[c]
+                co = pot_outer[c]
+                for i in range(n):
+                    bu[i] = bu[i] * bt[i] + (ci if br2[i] < xi_s else co)
+            for i in range(n):
+                U += bu[i] if br2[i] < xi_R else 0.0
+        # ---- pass 3: damping f ẋ, scatter F_j = -F u, F_k = +F u
+        for i in range(n):
+            jb = bjb[i]
+            if jb != bj or not run:
+                if run:
+                    W[bj + u6] += ax
+                    W[bj + u7] += ay
+                    W[bj + u8] += az
+                run = True
+                bj = jb
+                ax = 0.0
+                ay = 0.0
+                az = 0.0
+                qjx = W[jb]
+                qjy = W[jb + u1]
+                qjz = W[jb + u2]
+                vjx = W[jb + u3]
+                vjy = W[jb + u4]
+                vjz = W[jb + u5]
+            kb = bkb[i]
+            # recomputing d here is cheaper than storing it for every entry in pass 1
+            dx = qjx - W[kb]
+            dy = qjy - W[kb + u1]
+            dz = qjz - W[kb + u2]
+            inv_x = binv[i]
+            xdot = (dx * (vjx - W[kb + u3]) + dy * (vjy - W[kb + u4]) + dz * (vjz - W[kb + u5])) * inv_x
+            fd = bfd[i]
+            F = bF[i] + fd * xdot
+            D += fd * xdot * xdot
+            Fi = F * inv_x
+            fx = Fi * dx
+            fy = Fi * dy
+            fz = Fi * dz
+            ax -= fx
+            ay -= fy
+            az -= fz
+            W[kb + u6] += fx
+            W[kb + u7] += fy
+            W[kb + u8] += fz
+    if run:
+        W[bj + u6] += ax
+        W[bj + u7] += ay
+        W[bj + u8] += az
     return U * m.energy_scale, D
 
 
 # =============================================================================================
 # grip contact (DESIGN: Adams IMPACT normal force, regularised Coulomb friction)
 # =============================================================================================
-@njit(cache=True, fastmath=False, inline="always")
+@njit(**_KERNEL, inline="always")
 def _friction_phi(s, mu, vs):
     """φ(s) = μ(s)/s of the regularised friction (smooth at s = 0) and s φ'(s)."""
     if s < vs:
@@ -354,18 +513,16 @@ def _friction_phi(s, mu, vs):
     return mu / s, -mu / s
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
-    """Contact forces into ``m.frc``; torques, energy and dissipation rates into aux.
+    """Contact forces into ``m.state``; grip torques, energy and dissipation rates into aux.
 
     Face ``e·p = w`` with ``e = R(θ) e'``; ``δ = e·p + r - w``; ``Fn = max(0, k δ^e +
     STEP(δ, 0, 0, d, c) δ̇)`` for δ > 0; friction ``F_T = -Fn φ(|v_t|) v_t`` with the slip
     velocity taken at the particle centre relative to the turning face; torque on the grip
     about x ``T = -F·(x̂ × p)``. Mirrors :func:`macromol.core.contact.contact_forces`.
     """
-    pos = m.pos
-    vel = m.vel
-    frc = m.frc
+    st = m.state
     k = m.c_k
     ex = m.c_exp
     cmax = m.c_damp
@@ -395,26 +552,24 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
         ex_ = nx
         ey_ = ca * ny - sa * nz
         ez_ = sa * ny + ca * nz
-        px = pos[i, 0]
-        py = pos[i, 1]
-        pz = pos[i, 2]
+        px = st[i, 0]
+        py = st[i, 1]
+        pz = st[i, 2]
         delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
         if not delta > 0.0:
             continue  # inactive: zero force, torque, energy and rates in the reference
         # g = x̂ × p, v_rel = v - ω g
         gy = -pz
         gz = py
-        vrx = vel[i, 0]
-        vry = vel[i, 1] - om * gy
-        vrz = vel[i, 2] - om * gz
+        vrx = st[i, 3]
+        vry = st[i, 4] - om * gy
+        vrz = st[i, 5] - om * gz
         ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
         elastic = k * delta**ex
-        D = delta / dd
-        if D > 1.0:
-            D = 1.0
-        c_eff = cmax * D * D * (3.0 - 2.0 * D)
+        D = min(delta / dd, 1.0)
+        c_eff = cmax * D * D * (3.0 - 2.0 * D)  # STEP(δ, 0, 0, d, c)
         raw = elastic + c_eff * ddot
-        Fn = raw if raw > 0.0 else 0.0
+        Fn = raw if raw > 0.0 else 0.0  # never attractive
         vtx = vrx - ddot * ex_
         vty = vry - ddot * ey_
         vtz = vrz - ddot * ez_
@@ -424,9 +579,9 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
         Fx = -Fn * ex_ - Ft * vtx
         Fy = -Fn * ey_ - Ft * vty
         Fz = -Fn * ez_ - Ft * vtz
-        frc[i, 0] += Fx
-        frc[i, 1] += Fy
-        frc[i, 2] += Fz
+        st[i, 6] += Fx
+        st[i, 7] += Fy
+        st[i, 8] += Fz
         T = -(Fy * gy + Fz * gz)
         if m.c_grip[c] == 0:
             TL += T
@@ -446,22 +601,20 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
 # =============================================================================================
 # generalised force, paper eq. (2)
 # =============================================================================================
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_energy=True):
     """Generalised force Q of paper eq. (2) and the aux vector at (q, v, θ_R, ω_R).
 
     ``m_j r̈_j = Σ_k F_jk (eq. 3) + F_j,contact (+ m_j g)`` for the free particles and, with
     socket grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``. Glued grips: the curve torque
     is the reaction ``Σ (p × F)_x`` of the left glued layers, the drive torque minus that of
-    the right ones. ``pairs`` must hold every pair closer than the cutoff (the Verlet list).
+    the right ones. ``pairs`` must hold every pair closer than the cutoff, sorted by j for
+    speed (any order is correct), with valid indices 0 ≤ j, k < N (not checked).
     """
     _fill_state(q, v, theta_R, omega_R, m)
-    frc = m.frc
-    frc[:, :] = 0.0
     aux_out[:] = 0.0
-    pos = m.pos
-    vel = m.vel
-    U_pair, D_pair = _pair_forces(pairs, pos, vel, frc, m, with_energy)
+    st = m.state
+    U_pair, D_pair = _pair_forces(pairs, m, with_energy)
     aux_out[AUX_D_PAIR] = D_pair
     rd = 3 * m.n_free
     theta_L = 0.0
@@ -474,14 +627,14 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
     mass = m.mass
     g = m.gravity
     if g != 0.0:
-        for i in range(frc.shape[0]):
-            frc[i, 2] -= mass[i] * g
+        for i in range(st.shape[0]):
+            st[i, 8] -= mass[i] * g
     free = m.free
     for s in range(free.shape[0]):
         p = free[s]
-        Q_out[3 * s] = frc[p, 0]
-        Q_out[3 * s + 1] = frc[p, 1]
-        Q_out[3 * s + 2] = frc[p, 2]
+        Q_out[3 * s] = st[p, 6]
+        Q_out[3 * s + 1] = st[p, 7]
+        Q_out[3 * s + 2] = st[p, 8]
     KE = 0.0
     if m.has_rotor:
         element = m.rotor_k * theta_L + m.rotor_c * omega_L
@@ -497,11 +650,11 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
         torque = 0.0
         for i in range(m.glued_left.shape[0]):
             p = m.glued_left[i]
-            torque += pos[p, 1] * frc[p, 2] - pos[p, 2] * frc[p, 1]
+            torque += st[p, 1] * st[p, 8] - st[p, 2] * st[p, 7]
         right = 0.0
         for i in range(m.glued_right.shape[0]):
             p = m.glued_right[i]
-            right += pos[p, 1] * frc[p, 2] - pos[p, 2] * frc[p, 1]
+            right += st[p, 1] * st[p, 8] - st[p, 2] * st[p, 7]
         drive_torque = -right
         aux_out[AUX_CONTACT_TORQUE_LEFT] = torque
         aux_out[AUX_CONTACT_TORQUE_RIGHT] = -drive_torque
@@ -514,8 +667,8 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
         for s in range(free.shape[0]):
             p = free[s]
             mp = mass[p]
-            KE += 0.5 * mp * (vel[p, 0] * vel[p, 0] + vel[p, 1] * vel[p, 1] + vel[p, 2] * vel[p, 2])
-            Ug += mp * g * pos[p, 2]
+            KE += 0.5 * mp * (st[p, 3] * st[p, 3] + st[p, 4] * st[p, 4] + st[p, 5] * st[p, 5])
+            Ug += mp * g * st[p, 2]
         aux_out[AUX_U_GRAVITY] = Ug
         aux_out[AUX_KE] = KE
 
@@ -523,38 +676,62 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
 # =============================================================================================
 # analytic Jacobian ∂Q/∂q, ∂Q/∂v (COO triplets), as Model._jacobian
 # =============================================================================================
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def jacobian_size(m, pairs):
-    """Number of COO triplets :func:`jacobian_triplets` writes (a function of the pair list)."""
+    """Number of COO triplets :func:`jacobian_triplets` writes (a function of the pair list).
+
+    18 per pair of free particles (its two off-diagonal blocks), 9 per free particle (its
+    diagonal block, all pairs and contacts summed in place), 6 per left-grip contact of a
+    free particle and 1 for the rotor (socket grips).
+    """
     slot = m.slot
-    n = 0
+    n = 9 * m.n_free
     for p in range(pairs.shape[0]):
-        a = slot[pairs[p, 0]] >= 0
-        b = slot[pairs[p, 1]] >= 0
-        n += 9 * (int(a) + int(b) + 2 * int(a and b))
-    for c in range(m.c_particle.shape[0]):
-        if slot[m.c_particle[c]] >= 0:
-            n += 9
-            if m.has_rotor and m.c_grip[c] == 0:
-                n += 6
+        if slot[pairs[p, 0]] >= 0 and slot[pairs[p, 1]] >= 0:
+            n += 18
     if m.has_rotor:
         n += 1
+        for c in range(m.c_particle.shape[0]):
+            if slot[m.c_particle[c]] >= 0 and m.c_grip[c] == 0:
+                n += 6
     return n
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _put_block(rows, cols, vK, vC, t, r0, c0, sign, B, Bv):
+@njit(**_KERNEL, inline="always")
+def _emit(rows, cols, index, vK, vC, t, r, c, kval, cval):
+    """Write entry t: a COO triplet (empty ``index``), or, with the cached COO → CSR map,
+    add it straight into the CSR data arrays vK, vC (no triplet arrays: half the memory
+    traffic of the Jacobian)."""
+    if index.shape[0] == 0:
+        rows[t] = r
+        cols[t] = c
+        vK[t] = kval
+        vC[t] = cval
+    else:
+        i = index[t]
+        vK[i] += kval
+        vC[i] += cval
+
+
+@njit(**_KERNEL, inline="always")
+def _put_block(rows, cols, index, vK, vC, t, r0, c0, sign, B, Bv):
     for a in range(3):
         for b in range(3):
-            rows[t] = r0 + a
-            cols[t] = c0 + b
-            vK[t] = sign * B[a, b]
-            vC[t] = sign * Bv[a, b]
+            _emit(rows, cols, index, vK, vC, t, r0 + a, c0 + b, sign * B[a, b], sign * Bv[a, b])
             t += 1
     return t
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL, inline="always")
+def _add_block(dg, i, B, Bv):
+    """Sum a 3×3 block pair (∂/∂q, ∂/∂v) into particle i's diagonal block (row of m.jdiag)."""
+    for a in range(3):
+        for b in range(3):
+            dg[i, 3 * a + b] += B[a, b]
+            dg[i, 9 + 3 * a + b] += Bv[a, b]
+
+
+@njit(**_KERNEL)
 def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC):
     """COO triplets of K = ∂Q/∂q (valsK) and C = ∂Q/∂v (valsC) on one shared pattern.
 
@@ -562,19 +739,36 @@ def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC
     F (I-uuᵀ)/x]``, ``∂F_j/∂v_j = -f u uᵀ`` placed at (j,j), (k,k) with + and (j,k), (k,j)
     with −, free particles only; contact blocks ∂F/∂p, ∂F/∂v (DESIGN contact); rotor
     coupling ∂F/∂θ_L, ∂T/∂p and ``∂T/∂θ_L − k`` (eq. 2 rotor row). Duplicates are summed
-    by the CSR conversion. Returns the number of triplets written (= jacobian_size).
+    by the CSR conversion. Arrays of length :func:`jacobian_size`; returns the count written.
     """
+    return _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, rows[:0], valsK, valsC)
+
+
+@njit(**_KERNEL)
+def jacobian_csr_data(q, v, theta_R, omega_R, m, pairs, index, dataK, dataC):
+    """The same entries summed straight into CSR data arrays through ``index`` (triplet t →
+    CSR slot, from the pattern of :func:`jacobian_triplets` for this pair list)."""
+    dataK[:] = 0.0
+    dataC[:] = 0.0
+    return _jacobian_fill(q, v, theta_R, omega_R, m, pairs, index[:0], index[:0], index, dataK, dataC)
+
+
+@njit(**_KERNEL)
+def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, valsC):
+    """The Jacobian entries in a fixed order (see :func:`jacobian_triplets`), emitted as
+    triplets or into CSR data (:func:`_emit`); returns the number of entries."""
     _fill_state(q, v, theta_R, omega_R, m)
-    pos = m.pos
-    vel = m.vel
+    st = m.state
     slot = m.slot
+    dg = m.jdiag
+    dg[:, :] = 0.0
     roots = m.roots
     nr = roots.shape[0]
     inv_l = m.inv_spacing
     cutoff = m.cutoff
     cut2 = cutoff * cutoff
-    B = np.empty((3, 3))
-    Bv = np.empty((3, 3))
+    B = m.jtmp[24:27]   # ∂F_j/∂r_j of one pair (scratch: no allocation per call)
+    Bv = m.jtmp[27:30]  # ∂F_j/∂v_j
     t = 0
     for p in range(pairs.shape[0]):
         j = pairs[p, 0]
@@ -583,9 +777,9 @@ def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC
         sk = slot[k]
         if sj < 0 and sk < 0:
             continue
-        dx = pos[j, 0] - pos[k, 0]
-        dy = pos[j, 1] - pos[k, 1]
-        dz = pos[j, 2] - pos[k, 2]
+        dx = st[j, 0] - st[k, 0]
+        dy = st[j, 1] - st[k, 1]
+        dz = st[j, 2] - st[k, 2]
         r2 = dx * dx + dy * dy + dz * dz
         if r2 >= cut2:
             B[:, :] = 0.0
@@ -596,9 +790,9 @@ def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC
             u0 = dx * inv_x
             u1 = dy * inv_x
             u2 = dz * inv_x
-            w0 = vel[j, 0] - vel[k, 0]
-            w1 = vel[j, 1] - vel[k, 1]
-            w2 = vel[j, 2] - vel[k, 2]
+            w0 = st[j, 3] - st[k, 3]
+            w1 = st[j, 4] - st[k, 4]
+            w2 = st[j, 5] - st[k, 5]
             xdot = u0 * w0 + u1 * w1 + u2 * w2
             xi = x * inv_l
             poly = 1.0
@@ -637,30 +831,35 @@ def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC
             Bv[2, 0] = -fco * u2 * u0
             Bv[2, 1] = -fco * u2 * u1
             Bv[2, 2] = -fco * u2 * u2
+        # diagonal blocks are summed in place (one emitted block per particle, at the end):
+        # half the scattered writes of emitting (j,j) and (k,k) for every pair
         if sj >= 0:
-            t = _put_block(rows, cols, valsK, valsC, t, 3 * sj, 3 * sj, 1.0, B, Bv)
-        if sj >= 0 and sk >= 0:
-            t = _put_block(rows, cols, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
-            t = _put_block(rows, cols, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+            _add_block(dg, j, B, Bv)
         if sk >= 0:
-            t = _put_block(rows, cols, valsK, valsC, t, 3 * sk, 3 * sk, 1.0, B, Bv)
+            _add_block(dg, k, B, Bv)
+        if sj >= 0 and sk >= 0:
+            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
+            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
     rd = 3 * m.n_free
     if m.c_particle.shape[0]:
-        t = _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, B, Bv)
+        t = _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC, t, B, Bv)
     elif m.has_rotor:
-        rows[t] = rd
-        cols[t] = rd
-        valsK[t] = -m.rotor_k
-        valsC[t] = -m.rotor_c
+        _emit(rows, cols, index, valsK, valsC, t, rd, rd, -m.rotor_k, -m.rotor_c)
         t += 1
+    free = m.free
+    for s in range(free.shape[0]):
+        i = free[s]
+        for a in range(3):
+            for b in range(3):
+                _emit(rows, cols, index, valsK, valsC, t, 3 * s + a, 3 * s + b, dg[i, 3 * a + b], dg[i, 9 + 3 * a + b])
+                t += 1
     return t
 
 
-@njit(cache=True, fastmath=False)
-def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dFdp, dFdv):
+@njit(**_KERNEL)
+def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC, t, dFdp, dFdv):
     """Contact blocks of the Jacobian (mirrors the ``jacobian=True`` branch of contact_forces)."""
-    pos = m.pos
-    vel = m.vel
+    st = m.state
     slot = m.slot
     k = m.c_k
     ex = m.c_exp
@@ -688,9 +887,9 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dF
     dvt_dth = w[12]
     dvt_dom = w[13]
     Fv = w[14]
-    P = np.empty((3, 3))
-    FnG = np.empty((3, 3))
-    dvt_dp = np.empty((3, 3))
+    P = w[15:18]
+    FnG = w[18:21]
+    dvt_dp = w[21:24]
     dT_dth_left = 0.0
     dT_dom_left = 0.0
     for c in range(m.c_particle.shape[0]):
@@ -707,9 +906,9 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dF
         et[0] = 0.0
         et[1] = -e[2]
         et[2] = e[1]
-        px = pos[i, 0]
-        py = pos[i, 1]
-        pz = pos[i, 2]
+        px = st[i, 0]
+        py = st[i, 1]
+        pz = st[i, 2]
         delta = e[0] * px + e[1] * py + e[2] * pz + rad - m.c_offset[c]
         dF_dp_zero = not delta > 0.0
         dTth = 0.0
@@ -726,7 +925,7 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dF
             g[1] = -pz
             g[2] = py
             for a in range(3):
-                vrel[a] = vel[i, a] - om * g[a]
+                vrel[a] = st[i, 3 + a] - om * g[a]
             ddot = e[0] * vrel[0] + e[1] * vrel[1] + e[2] * vrel[2]
             pen = delta
             elastic = k * pen**ex
@@ -746,7 +945,7 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dF
                 Fv[a] = -Fn * e[a] - (Fn * phi) * vt[a]
                 A[a] = e[a] + phi * vt[a]
             if pushing:
-                sd = cmax * 6.0 * D * (1.0 - D) / dd if pen < dd else 0.0
+                sd = cmax * 6.0 * D * (1.0 - D) / dd  # STEP'(δ, 0, 0, d, c), zero once D = 1
                 dFn_ddelta = k * ex * pen ** (ex - 1.0) + sd * ddot
                 dFn_dddot = c_eff
             else:
@@ -800,45 +999,29 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, valsK, valsC, t, dF
             dT_dom_left += dTom
         if si < 0:
             continue
-        t = _put_block(rows, cols, valsK, valsC, t, 3 * si, 3 * si, 1.0, dFdp, dFdv)
+        _add_block(m.jdiag, i, dFdp, dFdv)
         if m.has_rotor and left:
             for a in range(3):
-                rows[t] = 3 * si + a
-                cols[t] = rd
-                valsK[t] = dFdth[a]
-                valsC[t] = dFdom[a]
+                _emit(rows, cols, index, valsK, valsC, t, 3 * si + a, rd, dFdth[a], dFdom[a])
                 t += 1
             for a in range(3):
-                rows[t] = rd
-                cols[t] = 3 * si + a
-                valsK[t] = dTdp[a]
-                valsC[t] = dTdv[a]
+                _emit(rows, cols, index, valsK, valsC, t, rd, 3 * si + a, dTdp[a], dTdv[a])
                 t += 1
     if m.has_rotor:
-        rows[t] = rd
-        cols[t] = rd
-        valsK[t] = dT_dth_left - m.rotor_k
-        valsC[t] = dT_dom_left - m.rotor_c
+        _emit(rows, cols, index, valsK, valsC, t, rd, rd, dT_dth_left - m.rotor_k, dT_dom_left - m.rotor_c)
         t += 1
     return t
-
-
-@njit(cache=True, fastmath=False)
-def _scatter_add(index, vals, out):
-    out[:] = 0.0
-    for i in range(index.shape[0]):
-        out[index[i]] += vals[i]
 
 
 # =============================================================================================
 # Verlet neighbour list on a cell list
 # =============================================================================================
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def neighbour_status(q, theta_R, m, pos_build, limit2):
     """0: list valid; 1: some particle moved more than √limit2 since the build (rebuild);
-    2: a non-finite position (no list can be built). Fills ``m.pos`` as a side effect."""
+    2: a non-finite position (no list can be built). Fills ``m.state[:, 0:3]`` as a side effect."""
     fill_positions(q, theta_R, m)
-    pos = m.pos
+    pos = m.state
     status = 0
     for i in range(pos.shape[0]):
         dx = pos[i, 0] - pos_build[i, 0]
@@ -852,13 +1035,16 @@ def neighbour_status(q, theta_R, m, pos_build, limit2):
     return status
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def build_neighbours(pos, radius):
     """All pairs (j, k), j < k, with ``|r_j - r_k| ≤ radius``: int64 (P, 2) sorted by (j, k).
 
-    Cell list with cells of side ≥ radius (27-cell stencil), O(N) for bounded density; the
-    grid is coarsened if the particles spread out so the cell count stays O(N). Raises
-    ValueError on a non-finite position.
+    ``pos`` is (N, ≥3): columns 0-2 are the positions (``m.state`` can be passed directly).
+
+    Cell list with cells of side ≥ radius (27-cell stencil, scanned as 9 contiguous z rows
+    of a cell-ordered copy of the positions), O(N) for bounded density; the grid is
+    coarsened if the particles spread out, so the cell count stays O(N). Raises ValueError
+    on a non-finite position.
     """
     n = pos.shape[0]
     if n < 2:
@@ -880,14 +1066,17 @@ def build_neighbours(pos, radius):
     cell = radius if radius > 0.0 else 1.0
     max_cells = 2 * n + 64
     nc = np.empty(3, dtype=np.int64)
-    while True:
-        total = 1
+    while True:  # in floating point first: a runaway particle must not overflow the ints
+        total_f = 1.0
         for a in range(3):
-            nc[a] = int((hi[a] - lo[a]) / cell) + 1
-            total *= nc[a]
-        if total <= max_cells:
+            total_f *= math.floor((hi[a] - lo[a]) / cell) + 1.0
+        if total_f <= max_cells:
             break
         cell *= 2.0
+    total = 1
+    for a in range(3):
+        nc[a] = int((hi[a] - lo[a]) / cell) + 1
+        total *= nc[a]
     inv = 1.0 / cell
     # counting sort of the particles by cell (stable: ascending index within a cell)
     ci = np.empty((n, 3), dtype=np.int64)
@@ -908,35 +1097,47 @@ def build_neighbours(pos, radius):
     for i in range(n):
         order[fill[cid[i]]] = i
         fill[cid[i]] += 1
+    # positions in cell order: the candidates of a cell row are read contiguously
+    ps = np.empty((n, 3))
+    for idx in range(n):
+        i = order[idx]
+        ps[idx, 0] = pos[i, 0]
+        ps[idx, 1] = pos[i, 1]
+        ps[idx, 2] = pos[i, 2]
     r2max = radius * radius
-    cap = 16 * n
+    cap = 16 * n + 64
     out = np.empty((cap, 2), dtype=np.int64)
     npairs = 0
-    for j in range(n):
+    for j in range(n):  # in index order: the output comes grouped by j
         first = npairs
         cx = ci[j, 0]
         cy = ci[j, 1]
         cz = ci[j, 2]
+        pjx = pos[j, 0]
+        pjy = pos[j, 1]
+        pjz = pos[j, 2]
+        z0 = max(cz - 1, 0)
+        z1 = min(cz + 1, nc[2] - 1)
         for ax in range(max(cx - 1, 0), min(cx + 2, nc[0])):
             for ay in range(max(cy - 1, 0), min(cy + 2, nc[1])):
-                for az in range(max(cz - 1, 0), min(cz + 2, nc[2])):
-                    c = (ax * nc[1] + ay) * nc[2] + az
-                    for idx in range(start[c], start[c + 1]):
-                        k = order[idx]
-                        if k <= j:
-                            continue
-                        dx = pos[j, 0] - pos[k, 0]
-                        dy = pos[j, 1] - pos[k, 1]
-                        dz = pos[j, 2] - pos[k, 2]
-                        if dx * dx + dy * dy + dz * dz <= r2max:
-                            if npairs == cap:  # grow (amortised doubling; rebuilds are rare)
-                                cap *= 2
-                                bigger = np.empty((cap, 2), dtype=np.int64)
-                                bigger[:npairs] = out[:npairs]
-                                out = bigger
-                            out[npairs, 0] = j
-                            out[npairs, 1] = k
-                            npairs += 1
+                # the (up to) three cells of a z row are consecutive in the cell order
+                row = (ax * nc[1] + ay) * nc[2]
+                lo_i = start[row + z0]
+                hi_i = start[row + z1 + 1]
+                if npairs + (hi_i - lo_i) > cap:  # grow (amortised doubling; builds are rare)
+                    cap = 2 * cap + (hi_i - lo_i)
+                    bigger = np.empty((cap, 2), dtype=np.int64)
+                    bigger[:npairs] = out[:npairs]
+                    out = bigger
+                for idx in range(lo_i, hi_i):
+                    k = order[idx]
+                    dx = pjx - ps[idx, 0]
+                    dy = pjy - ps[idx, 1]
+                    dz = pjz - ps[idx, 2]
+                    out[npairs, 0] = j
+                    out[npairs, 1] = k
+                    # branch-free accept (the test is unpredictable: ~15 % of candidates pass)
+                    npairs += 1 if (k > j and dx * dx + dy * dy + dz * dz <= r2max) else 0
         # insertion sort of this j's partners (nearly sorted already: cells follow x)
         for a in range(first + 1, npairs):
             key = out[a, 1]
@@ -948,7 +1149,7 @@ def build_neighbours(pos, radius):
     return out[:npairs].copy()
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
 def refresh_neighbours(q, theta_R, m, pairs, pos_build):
     """Verlet check for compiled time loops: ``(pairs, status)``.
 
@@ -958,12 +1159,23 @@ def refresh_neighbours(q, theta_R, m, pairs, pos_build):
     half = 0.5 * m.skin
     status = neighbour_status(q, theta_R, m, pos_build, half * half)
     if status == 1:
-        pairs = build_neighbours(m.pos, m.cutoff + m.skin)
-        pos_build[:, :] = m.pos
+        pairs = build_neighbours(m.state, m.cutoff + m.skin)
+        pos_build[:, :] = m.state[:, 0:3]
     return pairs, status
 
 
-@njit(cache=True, fastmath=False)
+@njit(**_KERNEL)
+def _checked_force(q, v, theta_R, omega_R, m, pairs, pos_build, limit2, Q_out, aux_out, with_energy):
+    """Verlet check, then the force if the list is valid: one Python→numba dispatch instead
+    of two (unboxing the ModelArrays tuple costs a few µs per call). Returns the status of
+    :func:`neighbour_status`; Q_out and aux_out are filled only for status 0."""
+    status = neighbour_status(q, theta_R, m, pos_build, limit2)
+    if status == 0:
+        generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_energy)
+    return status
+
+
+@njit(**_KERNEL)
 def _repeat_force(n, q, v, theta_R, omega_R, m, pairs, Q, aux):
     for _ in range(n):
         generalized_force(q, v, theta_R, omega_R, m, pairs, Q, aux, False)
@@ -984,8 +1196,9 @@ class CompiledModel:
         Current Verlet list (pairs within cutoff + skin at the last build).
     n_rebuilds : int
         Automatic rebuilds since construction (the initial build is not counted).
-    compile_seconds : float
-        Wall time of the first force call (numba compile, or load from its cache).
+    compile_seconds : float or None
+        Wall time of the first neighbour build and force call, made by the constructor
+        (numba compile, or load from its on-disk cache); None with ``warmup=False``.
     jacobian_compile_seconds : float or None
         The same for the first Jacobian call.
     pair_evaluations : int
@@ -1007,11 +1220,12 @@ class CompiledModel:
         self._pattern = None
         q0, v0 = model.initial_state()
         th0 = float(model.controller.theta_start) if model.controller is not None else 0.0
+        t0 = time.perf_counter()
         fill_positions(np.ascontiguousarray(q0, dtype=float), th0, self.args)
-        self._build()
+        self._build()  # the initial list, at the initial state
         if warmup:
-            t0 = time.perf_counter()
             self.forces(q0, v0, th0, 0.0)
+            # first build + first force call: numba compile, or its on-disk cache load
             self.compile_seconds = time.perf_counter() - t0
             self.pair_evaluations = 0
 
@@ -1021,9 +1235,9 @@ class CompiledModel:
         return self._pairs
 
     def _build(self):
-        """Build the list from the positions in ``args.pos``."""
-        self._pairs = build_neighbours(self.args.pos, self.radius)
-        self._pos_build = self.args.pos.copy()
+        """Build the list from the positions in ``args.state[:, 0:3]``."""
+        self._pairs = build_neighbours(self.args.state, self.radius)
+        self._pos_build = self.args.state[:, 0:3].copy()
         self.n_builds += 1
 
     def _update_neighbours(self, q, theta_R) -> bool:
@@ -1040,8 +1254,8 @@ class CompiledModel:
     def private_args(self) -> ModelArrays:
         """A copy of :attr:`args` with its own scratch arrays (for concurrent kernel calls)."""
         a = self.args
-        return a._replace(pos=np.empty_like(a.pos), vel=np.empty_like(a.vel), frc=np.empty_like(a.frc),
-                          jtmp=np.empty_like(a.jtmp))
+        return a._replace(state=np.zeros_like(a.state), pbuf=np.zeros_like(a.pbuf), ibuf=np.zeros_like(a.ibuf),
+                          jtmp=np.zeros_like(a.jtmp), jdiag=np.zeros_like(a.jdiag))
 
     def _state(self, q, v, theta_R, omega_R):
         q = np.ascontiguousarray(q, dtype=np.float64)
@@ -1053,7 +1267,7 @@ class CompiledModel:
     def positions(self, q, theta_R) -> np.ndarray:
         q = np.ascontiguousarray(q, dtype=np.float64)
         fill_positions(q, float(theta_R), self.args)
-        return self.args.pos.copy()
+        return self.args.state[:, 0:3].copy()
 
     # ---- force -----------------------------------------------------------------------------
     def forces(self, q, v, theta_R, omega_R, with_energy: bool = True):
@@ -1061,49 +1275,56 @@ class CompiledModel:
         q, v, theta_R, omega_R = self._state(q, v, theta_R, omega_R)
         Q = np.empty(self.ndof)
         aux = np.empty(N_AUX)
-        if not (self._update_neighbours(q, theta_R) and math.isfinite(theta_R)):
+        half = 0.5 * self.args.skin
+        status = _checked_force(q, v, theta_R, omega_R, self.args, self._pairs, self._pos_build, half * half,
+                                Q, aux, bool(with_energy))
+        if status == 1:  # stale list: rebuild at these positions, then evaluate
+            self._build()
+            self.n_rebuilds += 1
+            generalized_force(q, v, theta_R, omega_R, self.args, self._pairs, Q, aux, bool(with_energy))
+        if status == 2 or not math.isfinite(theta_R):
             Q[:] = np.nan
             aux[:] = np.nan
             return Q, aux
-        generalized_force(q, v, theta_R, omega_R, self.args, self._pairs, Q, aux, bool(with_energy))
         self.pair_evaluations += len(self._pairs)
         return Q, aux
 
     # ---- Jacobian --------------------------------------------------------------------------
     def _jacobian_pattern(self, q, v, theta_R, omega_R):
-        """COO buffers and the COO → CSR map, cached per neighbour-list build."""
+        """The COO → CSR map of the Jacobian, cached per neighbour-list build.
+
+        The triplet rows/cols depend only on the pair list, so the sort/unique that maps
+        them to CSR slots runs once per build; later calls only refill the data arrays
+        (:func:`jacobian_csr_data`, summing duplicates on the fly).
+        """
         key = (self.n_builds, id(self._pairs))
         if self._pattern is not None and self._pattern[0] == key:
             return self._pattern
         n = jacobian_size(self.args, self._pairs)
         rows = np.empty(n, dtype=np.int64)
         cols = np.empty(n, dtype=np.int64)
-        vK = np.empty(n)
-        vC = np.empty(n)
-        jacobian_triplets(q, v, theta_R, omega_R, self.args, self._pairs, rows, cols, vK, vC)
+        jacobian_triplets(q, v, theta_R, omega_R, self.args, self._pairs, rows, cols, np.empty(n), np.empty(n))
         nd = self.ndof
         uniq, inverse = np.unique(rows * nd + cols, return_inverse=True)
         indices = (uniq % nd).astype(np.int32 if nd < 2**31 else np.int64)
         indptr = np.zeros(nd + 1, dtype=indices.dtype)
         np.cumsum(np.bincount(uniq // nd, minlength=nd), out=indptr[1:])
-        self._pattern = (key, rows, cols, vK, vC, inverse.astype(np.int64).ravel(), indices, indptr)
+        self._pattern = (key, np.ascontiguousarray(inverse.ravel(), dtype=np.int64), indices, indptr)
         return self._pattern
 
     def jacobian(self, q, v, theta_R, omega_R):
         """(K, C) = (∂Q/∂q, ∂Q/∂v) as CSR matrices (duplicates summed), as Model._jacobian."""
         q, v, theta_R, omega_R = self._state(q, v, theta_R, omega_R)
         t0 = time.perf_counter()
-        if not self._update_neighbours(q, theta_R):
-            nan = np.full((self.ndof, self.ndof), np.nan)
-            return sp.csr_matrix(nan), sp.csr_matrix(nan)
-        _, rows, cols, vK, vC, index, indices, indptr = self._jacobian_pattern(q, v, theta_R, omega_R)
-        jacobian_triplets(q, v, theta_R, omega_R, self.args, self._pairs, rows, cols, vK, vC)
-        nnz = len(indices)
-        dK = np.empty(nnz)
-        dC = np.empty(nnz)
-        _scatter_add(index, vK, dK)
-        _scatter_add(index, vC, dC)
+        if not (self._update_neighbours(q, theta_R) and math.isfinite(theta_R)):
+            nan = sp.diags(np.full(self.ndof, np.nan)).tocsr()  # O(ndof), never a dense matrix
+            return nan, nan.copy()
+        _, index, indices, indptr = self._jacobian_pattern(q, v, theta_R, omega_R)
+        dK = np.empty(len(indices))
+        dC = np.empty(len(indices))
+        jacobian_csr_data(q, v, theta_R, omega_R, self.args, self._pairs, index, dK, dC)
         shape = (self.ndof, self.ndof)
+        # fresh index arrays: callers may modify the structure of what they get
         K = sp.csr_matrix((dK, indices.copy(), indptr.copy()), shape=shape)
         C = sp.csr_matrix((dC, indices.copy(), indptr.copy()), shape=shape)
         self.pair_evaluations += len(self._pairs)
@@ -1127,7 +1348,7 @@ class CompiledModel:
             "rates": {"driven_power": float(aux[AUX_DRIVEN_POWER]), "pair": float(aux[AUX_D_PAIR]),
                       "contact": float(aux[AUX_D_CONTACT]), "friction": float(aux[AUX_D_FRICTION]),
                       "grip": float(aux[AUX_D_GRIP])},
-            "positions": self.args.pos.copy(),
+            "positions": self.args.state[:, 0:3].copy(),
             "aux": aux,
         }
         if jacobian:
@@ -1135,15 +1356,18 @@ class CompiledModel:
         return out
 
 
-def time_pair_force(model, repeats: int = 7, min_seconds: float = 0.02, seed: int = 0) -> float:
+def time_pair_force(model, repeats: int = 7, min_seconds: float = 0.02, seed: int = 0, clock: str = "thread") -> float:
     """Nanoseconds per pair-list entry of the force-only path (median of ``repeats``).
 
     ``model`` is a Model or a CompiledModel. The state is the rest lattice with a small
     random displacement (well inside skin/2, no rebuild) and random velocities; the kernel
     (:func:`generalized_force`, ``with_energy=False``) is looped inside compiled code, as an
     integrator calls it, so no Python dispatch is timed. Divides by the number of entries of
-    the neighbour list (cutoff + skin), every O(N) part of the call included.
+    the neighbour list (cutoff + skin; about half of them interact at rest), every O(N) part
+    of the call included. ``clock="thread"`` times the CPU time of this thread (robust on a
+    shared machine), ``"wall"`` the elapsed time.
     """
+    timer = {"thread": time.thread_time, "wall": time.perf_counter}[clock]
     cm = model if isinstance(model, CompiledModel) else CompiledModel(model)
     m = cm.model
     rng = np.random.default_rng(seed)
@@ -1158,15 +1382,14 @@ def time_pair_force(model, repeats: int = 7, min_seconds: float = 0.02, seed: in
     _repeat_force(1, q, v, th, 0.0, args, pairs, Q, aux)
     n = 1
     while True:  # calibrate the inner loop count
-        t0 = time.perf_counter()
+        t0 = timer()
         _repeat_force(n, q, v, th, 0.0, args, pairs, Q, aux)
-        dt = time.perf_counter() - t0
-        if dt >= min_seconds:
+        if timer() - t0 >= min_seconds:
             break
         n *= 2
     times = []
     for _ in range(max(int(repeats), 1)):
-        t0 = time.perf_counter()
+        t0 = timer()
         _repeat_force(n, q, v, th, 0.0, args, pairs, Q, aux)
-        times.append((time.perf_counter() - t0) / n)
+        times.append((timer() - t0) / n)
     return float(np.median(times)) * 1e9 / max(len(pairs), 1)

@@ -125,7 +125,7 @@ def stability(opts: VerifyOptions) -> list[Record]:
                 claim = bool(np.all(short > 0))
                 figures["positive_at_all_four"] = claim
                 out.append(Record("root-stiffness", {"range": R, "p": p, "s": s}, figures,
-                                  "pass" if claim else "fail",
+                                  "claim-true" if claim else "claim-false",
                                   "paper: 'the derivative of the curve shall be positive in all the four points'; "
                                   "at 2l it is zero (S′(2l) = 0), for p ≥ 1 also at l"))
     return out
