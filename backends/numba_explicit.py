@@ -6,6 +6,15 @@ Contract: ``M [(1−α_m) a₊ + α_m aₙ] = Q(qₙ, vₙ, tₙ)`` with Newmark
 second order, spectral radius ρ_b at the bifurcation; ρ_b = 1 is the central-difference
 method. Stable for ``h ω_max ≤ Ω_s(ρ_b)``. The whole stretch between two control instants
 runs in one compiled loop (forces, Verlet-list refresh, work integrals); the knob is ``dt``.
+
+Friction: the regularised Coulomb law acts, in stick, as a damper of up to 1.5 μ Fn / v_s —
+at the contact forces of this problem some 10⁷ N·s/m, which no explicit step carries (the
+stable step would be ~1e-11 s). So friction alone is integrated implicitly, particle by
+particle (backward Euler on the slip): with the other forces of the step known, the slip
+speed s₊ at the end of the step solves ``s₊ + κ Fn μ(s₊) = s*`` (s* the slip the step would
+give without friction, κ = γ h / (m (1 − α_m))), and the friction force is ``Fn μ(s₊)``
+against the predicted slip. It is the reference law evaluated at the end of the step, stable
+for any stiction velocity, and tends to the explicit one as h → 0.
 """
 from __future__ import annotations
 
@@ -15,7 +24,8 @@ import numpy as np
 from numba import njit
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
-from .kernels import CompiledModel, generalized_force, refresh_neighbours
+from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_FRICTION, AUX_DRIVE_TORQUE,
+                      AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours)
 from .layout import RATE_INDEX
 
 __all__ = ["NumbaExplicit", "explicit_parameters", "stability_limit"]
@@ -59,8 +69,122 @@ def stability_limit(rho_b: float) -> float:
 
 
 @njit(cache=True, fastmath=False)
-def _advance(q, v, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega, t_a,
-             am, beta, gamma, m, pairs, pos_build, counters):
+def _slip_after_step(s_star, kFn, mu, vs):
+    """Solve ``s + κ Fn μ STEP(s, 0, 0, v_s, 1) = s*`` for s ∈ [0, s*] (monotone: Newton + bisection)."""
+    if s_star <= 0.0:
+        return 0.0
+    lo, hi = 0.0, s_star
+    s = s_star
+    for _ in range(60):
+        if s < vs:
+            d = s / vs
+            g = s + kFn * mu * d * d * (3.0 - 2.0 * d) - s_star
+            dg = 1.0 + kFn * mu * 6.0 * d * (1.0 - d) / vs
+        else:
+            g = s + kFn * mu - s_star
+            dg = 1.0
+        if g > 0.0:
+            hi = s
+        else:
+            lo = s
+        step = g / dg
+        s_new = s - step
+        if not (lo <= s_new <= hi):
+            s_new = 0.5 * (lo + hi)
+        if abs(s_new - s) <= 1e-15 * (s_star + vs):
+            return s_new
+        s = s_new
+    return s
+
+
+@njit(cache=True, fastmath=False)
+def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_energy, h, am, gamma):
+    """Generalised force of one explicit step at (q, v): every force of the kernel (its
+    friction switched off: ``m.c_mu`` must be 0), then friction per contact, implicit on the
+    slip (module docstring), added to Q, the grip torques, the driven power and D_friction."""
+    # velocity-dependent forces (pair and contact damping, the grip damper) at the lagged
+    # velocity (q_n − q_{n−1})/h: with v_n the scheme is the leapfrog rule for a decay, which
+    # is unstable at any step (measured: the 160 lattice blows up from rest at 0.4× the
+    # critical step); lagged, it is central difference's v_{n−1/2}, stable for h < 2/λ_C
+    generalized_force(q, v_lag, theta_R, omega_R, m, pairs, Q, aux, with_energy)
+    if mu == 0.0:
+        return
+    st = m.state
+    kappa_c = gamma * h / (1.0 - am)
+    rd = 3 * m.n_free
+    theta_L = q[rd] if m.has_rotor else 0.0
+    omega_L = v[rd] if m.has_rotor else 0.0
+    vs = m.c_vs
+    rad = m.c_radius
+    Df = 0.0
+    for c in range(m.c_particle.shape[0]):
+        i = m.c_particle[c]
+        si = m.slot[i]
+        if si < 0:
+            continue
+        if m.c_grip[c] == 0:
+            th, om = theta_L, omega_L
+        else:
+            th, om = theta_R, omega_R
+        ca = math.cos(th)
+        sa = math.sin(th)
+        nx, ny, nz = m.c_normal[c, 0], m.c_normal[c, 1], m.c_normal[c, 2]
+        ex_, ey_, ez_ = nx, ca * ny - sa * nz, sa * ny + ca * nz
+        px, py, pz = st[i, 0], st[i, 1], st[i, 2]
+        delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
+        if not delta > 0.0:
+            continue
+        gy, gz = -pz, py
+        vrx, vry, vrz = st[i, 3], st[i, 4] - om * gy, st[i, 5] - om * gz
+        ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
+        D = min(delta / m.c_depth, 1.0)
+        raw = m.c_k * delta**m.c_exp + m.c_damp * D * D * (3.0 - 2.0 * D) * ddot
+        if not raw > 0.0:
+            continue
+        Fn = raw
+        mi = m.mass[i]
+        # the particle's velocity at the end of the step without (further) friction
+        b = 3 * si
+        wx = v[b] + h * (1.0 - gamma) * a[b] + h * gamma * (Q[b] / mi - am * a[b]) / (1.0 - am)
+        wy = v[b + 1] + h * (1.0 - gamma) * a[b + 1] + h * gamma * (Q[b + 1] / mi - am * a[b + 1]) / (1.0 - am)
+        wz = v[b + 2] + h * (1.0 - gamma) * a[b + 2] + h * gamma * (Q[b + 2] / mi - am * a[b + 2]) / (1.0 - am)
+        # relative to the face, tangential part
+        wy -= om * gy
+        wz -= om * gz
+        wn = ex_ * wx + ey_ * wy + ez_ * wz
+        tx, ty, tz = wx - wn * ex_, wy - wn * ey_, wz - wn * ez_
+        s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if s_star <= 0.0:
+            continue
+        kFn = kappa_c / mi * Fn
+        s_new = _slip_after_step(s_star, kFn, mu, vs)
+        if s_new < vs:
+            d = s_new / vs
+            F = Fn * mu * d * d * (3.0 - 2.0 * d)
+        else:
+            F = Fn * mu
+        fx, fy, fz = -F * tx / s_star, -F * ty / s_star, -F * tz / s_star
+        Q[b] += fx
+        Q[b + 1] += fy
+        Q[b + 2] += fz
+        T = -(fy * gy + fz * gz)
+        if m.c_grip[c] == 0:
+            aux[AUX_CONTACT_TORQUE_LEFT] += T
+            if m.has_rotor:
+                Q[rd] += T
+        else:
+            aux[AUX_CONTACT_TORQUE_RIGHT] += T
+            aux[AUX_DRIVE_TORQUE] -= T
+            aux[AUX_DRIVEN_POWER] -= T * omega_R
+        # dissipation as the power of this force on the present slip (what the trapezoidal
+        # ledger integrates consistently), not on the predicted one
+        Df -= fx * (vrx - ddot * ex_) + fy * (vry - ddot * ey_) + fz * (vrz - ddot * ez_)
+    aux[AUX_D_FRICTION] += Df
+
+
+@njit(cache=True, fastmath=False)
+def _advance(q, v, v_lag, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega, t_a,
+             am, beta, gamma, m, mu, pairs, pos_build, counters):
     """Explicit generalized-α steps from t to t_end (uniform h ≤ dt landing on t_end).
 
     ``counters`` = [steps, rebuilds, failed]; failed = 1 when a position or force went
@@ -74,7 +198,9 @@ def _advance(q, v, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega
     nr = rate_idx.shape[0]
     old = np.empty(nr)
     c1 = 1.0 / (1.0 - am)
+    q_old = np.empty(ndof)
     for step in range(n):
+        q_old[:] = q
         for i in range(ndof):
             a_new = (Q[i] * minv[i] - am * a[i]) * c1
             q[i] += h * v[i] + h * h * ((0.5 - beta) * a[i] + beta * a_new)
@@ -90,7 +216,9 @@ def _advance(q, v, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega
             counters[1] += 1
         for r in range(nr):
             old[r] = aux[rate_idx[r]]
-        generalized_force(q, v, th, omega, m, pairs, Q, aux, False)
+        for i in range(ndof):
+            v_lag[i] = (q[i] - q_old[i]) / h
+        step_force(q, v, v_lag, a, th, omega, m, mu, pairs, Q, aux, False, h, am, gamma)
         for r in range(nr):
             work[r] += 0.5 * h * (old[r] + aux[rate_idx[r]])
         counters[0] += 1
@@ -133,42 +261,59 @@ class NumbaExplicit(Backend):
         self.opts["dt"] = dt
         self.am, self.beta, self.gamma = explicit_parameters(rho)
         self.cm = CompiledModel(m)
+        # friction is applied by step_force, implicitly on the slip: the kernel's own is off
+        self.mu = float(self.cm.args.c_mu)
+        self.args = self.cm.args._replace(c_mu=0.0)
         self.minv = 1.0 / m.mass_vector
         self.rate_idx = np.array(RATE_INDEX, dtype=np.int64)
         # compile the loop on a throw-away copy of the state
         q, v = m.initial_state()
         Q, aux = self.cm.forces(q, v, m.controller.theta_start, 0.0)
         pairs = self.cm.neighbours
-        _advance(q.copy(), v.copy(), np.zeros_like(q), Q.copy(), aux.copy(), self.minv, np.zeros(len(RATE_INDEX)),
+        scratch = self.cm.private_args()._replace(c_mu=0.0)
+        _advance(q.copy(), v.copy(), v.copy(), np.zeros_like(q), Q.copy(), aux.copy(), self.minv, np.zeros(len(RATE_INDEX)),
                  self.rate_idx, 0.0, dt, dt, m.controller.theta_start, 0.0, 0.0, self.am, self.beta, self.gamma,
-                 self.cm.private_args(), pairs, self.cm._pos_build.copy(), np.zeros(3, dtype=np.int64))
+                 scratch, self.mu, pairs, self.cm._pos_build.copy(), np.zeros(3, dtype=np.int64))
+
+    def _force(self, theta, omega, with_energy):
+        Q = np.empty(self.model.ndof)
+        aux = np.empty(N_AUX)
+        self.pairs, status = refresh_neighbours(self.q, theta, self.args, self.pairs, self.pos_build)
+        step_force(self.q, self.v, self.v_lag, self.a, theta, omega, self.args, self.mu, self.pairs, Q, aux,
+                   with_energy, self.dt, self.am, self.gamma)
+        if with_energy:  # kinetic energy of the state's own velocity, not the lagged one
+            aux[AUX_KE] = 0.5 * float(np.sum(self.model.mass_vector * self.v * self.v))
+        return Q, aux
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = q.copy(), v.copy(), t
-        self.Q, self.aux = self.cm.forces(self.q, self.v, theta, 0.0)
-        self.a = self.Q * self.minv
         self.pairs = self.cm.neighbours
         self.pos_build = self.cm._pos_build.copy()
+        self.a = np.zeros_like(self.q)
+        self.v_lag = self.v.copy()
+        self.aux = np.zeros(N_AUX)
+        self.Q, self.aux = self._force(theta, 0.0, False)
+        self.a = self.Q * self.minv
         self.counters = np.zeros(3, dtype=np.int64)
         self._omega = 0.0
         self.stats.force_evaluations += 1
 
     def _measure(self, theta, omega):
-        Q, aux = self.cm.forces(self.q, self.v, theta, omega)
+        Q, aux = self._force(theta, omega, True)
         self.stats.force_evaluations += 1
         return Q, aux
 
     def _advance(self, t_end, theta_a, omega):
         if omega != self._omega:  # drive rate jumps at a mode switch: forces with the new rate
-            generalized_force(self.q, self.v, theta_a, omega, self.cm.args, self.pairs, self.Q, self.aux, False)
+            self.Q, self.aux = self._force(theta_a, omega, False)
             self._omega = omega
         steps0 = int(self.counters[0])
-        self.pairs, t = _advance(self.q, self.v, self.a, self.Q, self.aux, self.minv, self.work, self.rate_idx,
+        self.pairs, t = _advance(self.q, self.v, self.v_lag, self.a, self.Q, self.aux, self.minv, self.work, self.rate_idx,
                                  self.t, t_end, self.dt, theta_a, omega, self.t, self.am, self.beta, self.gamma,
-                                 self.cm.args, self.pairs, self.pos_build, self.counters)
+                                 self.args, self.mu, self.pairs, self.pos_build, self.counters)
         self.stats.steps = int(self.counters[0])
         self.stats.force_evaluations += int(self.counters[0]) - steps0
-        self.stats.neighbour_rebuilds = int(self.counters[1]) + self.cm.n_rebuilds
+        self.stats.neighbour_rebuilds = int(self.counters[1])
         if self.counters[2]:
             self.t = t
             raise Divergence(Status.DIVERGED, t, "position or force became NaN or infinite",

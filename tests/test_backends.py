@@ -115,17 +115,35 @@ def test_static_stiffness_matches_a_linear_solve(hht_run, clamped16):
     assert slope == pytest.approx(T / theta, rel=2e-3)
 
 
-@pytest.mark.parametrize("name,knob,values", [("numba-hht", "dt", (4e-5, 2e-5, 1e-5)),
-                                              ("numba-explicit", "dt", (1e-7, 5e-8, 2.5e-8))],
-                         ids=["hht", "explicit"])
-def test_energy_residual_falls_as_dt_falls(name, knob, values):
-    m = small_model(scene="one-way-torsion", angle=1.0, time_scale=50.0, extra=["load.unload=true"])
+def contact_model():
+    """Socket grips, small backlash, 2° of torsion and unloading: contact, friction, spring-back."""
+    return small_model(scene="one-way-torsion", angle=2.0, time_scale=50.0,
+                       extra=["load.unload=true", "grips.backlash_deg=0.5"])
+
+
+def test_hht_energy_residual_falls_as_dt_falls():
+    """HHT's residual is its own numerical dissipation: it must fall with the step."""
+    m = contact_model()
     res = []
-    for val in values:
-        r = get_backend(name)(m, **{knob: val}).run()
+    for dt in (4e-5, 2e-5, 1e-5):
+        r = get_backend("numba-hht")(m, dt=dt).run()
         assert r.ok, r.message
         res.append(r.energy_residual_rel())
-    assert res[0] > res[1] > res[2], res
+    assert res[0] > 1.5 * res[1] > 2.25 * res[2], res
+
+
+def test_explicit_energy_residual_falls_as_dt_falls():
+    """The explicit ledger residual comes from the lagged damping velocity (first order):
+    measured 1.2e-5, 5.9e-6, 2.5e-6 of the driven work at dt = 1e-7, 5e-8, 2.5e-8 s."""
+    m = contact_model()
+    res = []
+    for dt in (1e-7, 5e-8, 2.5e-8):
+        r = get_backend("numba-explicit")(m, dt=dt).run()
+        assert r.ok, r.message
+        assert r.samples["D_friction"].iloc[-1] > 0.01 * r.samples["W_driven"].max()
+        res.append(r.energy_residual_rel())
+    assert res[0] > 1.5 * res[1] > 2.25 * res[2], res
+    assert res[0] < 1e-4
 
 
 def test_compiled_and_reference_evaluators_give_the_same_run():
@@ -157,3 +175,18 @@ def test_writer_keeps_finished_work_of_a_stopped_run(tmp_path):
     back = RunResult.load(tmp_path / "r")
     assert len(back.samples) == len(r.samples) > 1
     pd.testing.assert_frame_equal(back.samples, r.samples, check_dtype=False)
+
+
+def test_explicit_friction_matches_hht_in_socket_contact():
+    """Socket grips with friction: the explicit back end's implicit-on-slip friction gives the
+    curve of the implicit back end (friction is in stick most of the time here)."""
+    from macromol.core.curves import curve_distance
+
+    m = contact_model()
+    h = get_backend("numba-hht")(m, tol=1e-6).run()
+    e = get_backend("numba-explicit")(m).run()
+    assert h.ok and e.ok, (h.message, e.message)
+    assert h.samples["D_friction"].iloc[-1] > 0 and e.samples["D_friction"].iloc[-1] > 0
+    assert curve_distance(h.samples, e.samples) < 2e-3
+    assert e.summary()["residual_twist_deg"]["3"] == pytest.approx(h.summary()["residual_twist_deg"]["3"], abs=2e-3)
+    assert e.samples["D_friction"].iloc[-1] == pytest.approx(h.samples["D_friction"].iloc[-1], rel=0.05)
