@@ -206,6 +206,29 @@ def _print_summary(s) -> None:
     print(f"  outputs: {s['outputs']['samples']}, {s['outputs']['run']}")
 
 
+def _cmd_verify(args) -> int:
+    from .verification.checks import CHECKS, VerifyOptions
+
+    names = list(CHECKS) if not args.checks or args.checks == ["all"] else args.checks
+    for n in names:
+        if n not in CHECKS:
+            raise ValueError(f"check {n!r} is not available; allowed: {', '.join(CHECKS)} or all "
+                             f"(energy, convergence, agreement, extremes are not implemented yet)")
+    lattices = tuple(args.lattice.split(",")) if args.lattice else ("16", "63")
+    opts = VerifyOptions(scene=args.scene, lattices=lattices, full=args.full, overrides=tuple(args.overrides))
+    records = [r for n in names for r in CHECKS[n](opts)]
+    failed = [r for r in records if r.verdict == "fail"]
+    if args.json:
+        _print_json([r.as_dict() for r in records])
+    else:
+        for r in records:
+            case = ", ".join(f"{k}={v}" for k, v in r.case.items())
+            figs = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.figures.items())
+            print(f"{r.check:<15} {r.verdict:<12} {case:<40} {figs}")
+        print(f"{len(records)} cases, {len(failed)} failed")
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="macromol", description="Macro-molecule model of the reversed torsion of an AlMg6 bar: "
                                 "run it, check it, measure what each integrator's answer costs.")
@@ -230,6 +253,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_run)
+    s = sub.add_parser("verify", help="run verification checks (equilibrium, stability, continuum so far)")
+    s.add_argument("checks", nargs="*", help="check names or 'all' (default: all)")
+    s.add_argument("--scene", default="reversed-torsion")
+    s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_verify)
     return p
 
 

@@ -127,7 +127,7 @@ def stability(opts: VerifyOptions) -> list[Record]:
                 out.append(Record("root-stiffness", {"range": R, "p": p, "s": s}, figures,
                                   "claim-true" if claim else "claim-false",
                                   "paper: 'the derivative of the curve shall be positive in all the four points'; "
-                                  "at 2l it is zero (S′(2l) = 0), for p ≥ 1 also at l"))
+                                  "with R = 2 it is zero at 2l (S(2l) = 0 and 2l is a root), for p ≥ 1 also at l"))
     return out
 
 
