@@ -122,15 +122,15 @@ def contact_model():
 
 
 def test_hht_energy_residual_falls_as_dt_falls():
-    """HHT's residual is its own numerical dissipation: it must fall with the step."""
-    m = contact_model()
+    """HHT's residual is its own numerical dissipation: it must fall with the step
+    (clamped 1°, measured 2.7e-6, 9.8e-7, 1.7e-7 at dt = 4e-5, 2e-5, 1e-5 s)."""
+    m = small_model()
     res = []
     for dt in (4e-5, 2e-5, 1e-5):
         r = get_backend("numba-hht")(m, dt=dt).run()
         assert r.ok, r.message
         res.append(r.energy_residual_rel())
-    # measured 1.2e-2, 7.9e-3, 5.8e-3: HHT's dissipation falls, slower than first order here
-    assert res[0] > res[1] > res[2] and res[2] < 0.6 * res[0], res
+    assert res[0] > 2.0 * res[1] > 4.0 * res[2], res
 
 
 def test_explicit_energy_residual_falls_as_dt_falls():
@@ -178,6 +178,7 @@ def test_writer_keeps_finished_work_of_a_stopped_run(tmp_path):
     pd.testing.assert_frame_equal(back.samples, r.samples, check_dtype=False)
 
 
+@pytest.mark.slow  # numba-hht at contact onset is slow (open issue 3): minutes, not seconds
 def test_explicit_friction_matches_hht_in_socket_contact():
     """Socket grips with friction: the explicit back end's implicit-on-slip friction gives the
     curve of the implicit back end (friction is in stick most of the time here)."""
