@@ -349,6 +349,7 @@ class _Progress:
         self.bar = None
         self._last_ckpt = time.perf_counter()
         self._t0 = time.perf_counter()
+        self._last_ui = 0.0
         if not enabled:
             return
         from tqdm.auto import tqdm
@@ -362,7 +363,7 @@ class _Progress:
         if self.bar is None:
             return
         now = time.perf_counter()
-        if now - self._last_ui < 0.2 if hasattr(self, "_last_ui") else False:
+        if now - self._last_ui < 0.2:  # redraw at most five times a second
             return
         self._last_ui = now
         self.bar.n = min(t, self.total * 10)

@@ -40,6 +40,12 @@ def explicit_step_us(lattice: str, steps: int = 20000, repeats: int = 5) -> floa
     m = _model(lattice, "clamped-torsion")
     b = get_backend("numba-explicit")(m)
     b.prepare()
+    return _median_step_us(b, steps, b.dt, repeats)
+
+
+def _median_step_us(b, steps: int, dt: float, repeats: int) -> float:
+    """Median µs per step of ``repeats`` stretches of ``steps`` steps, driven at the scene's rate."""
+    m = b.model
     q0, v0 = m.initial_state()
     b._start(q0, v0, 0.0, 0.0)
     omega = m.controller.rate
@@ -47,7 +53,7 @@ def explicit_step_us(lattice: str, steps: int = 20000, repeats: int = 5) -> floa
     for _ in range(repeats):
         t0 = time.perf_counter()
         s0 = b.stats.steps
-        b._advance(b.t + steps * b.dt, omega * b.t, omega)
+        b._advance(b.t + steps * dt, omega * b.t, omega)
         times.append((time.perf_counter() - t0) / (b.stats.steps - s0))
     return statistics.median(times) * 1e6
 
@@ -59,16 +65,7 @@ def hht_step_us(lattice: str, dt: float = 1e-5, steps: int = 300, repeats: int =
     m = _model(lattice, "clamped-torsion")
     b = get_backend("numba-hht")(m, dt=dt)
     b.prepare()
-    q0, v0 = m.initial_state()
-    b._start(q0, v0, 0.0, 0.0)
-    omega = m.controller.rate
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        s0 = b.stats.steps
-        b._advance(b.t + steps * dt, omega * b.t, omega)
-        times.append((time.perf_counter() - t0) / (b.stats.steps - s0))
-    return statistics.median(times) * 1e6
+    return _median_step_us(b, steps, dt, repeats)
 
 
 def run_wall_s(lattice: str, backend: str, scene: str = "reversed-torsion", time_scale: float = 1.0, **options) -> dict:
