@@ -127,6 +127,7 @@ ModelArrays = namedtuple("ModelArrays", [
     # grip contacts (DESIGN: Adams IMPACT + regularised Coulomb friction)
     "c_particle", "c_grip", "c_normal", "c_offset",
     "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
+    "c_secant",          # 1.0: Jacobian uses max(tangent, secant) of the friction law (Newton tangent)
     # left rotor (socket grips)
     "has_rotor", "rotor_J", "rotor_k", "rotor_c",
     "gravity",           # along -z [m/s²]
@@ -208,6 +209,7 @@ def flatten_model(model) -> ModelArrays:
         c_k=float(con.stiffness), c_exp=float(con.exponent), c_damp=float(con.damping),
         c_depth=float(con.damping_depth), c_mu=float(con.friction), c_vs=float(con.stiction_velocity),
         c_radius=float(con.radius),
+        c_secant=0.0,
         has_rotor=rotor is not None,
         rotor_J=float(rotor.inertia) if rotor is not None else 0.0,
         rotor_k=float(rotor.stiffness) if rotor is not None else 0.0,
@@ -940,6 +942,12 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC
                 vt[a] = vrel[a] - ddot * e[a]
             s = math.sqrt(vt[0] * vt[0] + vt[1] * vt[1] + vt[2] * vt[2])
             phi, s_dphi = _friction_phi(s, mu, vs)
+            if m.c_secant > 0.0 and s_dphi < 0.0:
+                # Newton tangent, not the derivative: along the slip the friction law's slope
+                # is μ'(s) = φ + s φ' (zero once sliding), its secant is φ = μ(s)/s. Taking
+                # the larger keeps the linear model pointing at s = 0, so an iterate that
+                # slides is not thrown across the stick zone (the sigmoid's Newton cycle).
+                s_dphi = 0.0
             for a in range(3):
                 vhat[a] = vt[a] / s if s > 0.0 else 0.0
                 Fv[a] = -Fn * e[a] - (Fn * phi) * vt[a]

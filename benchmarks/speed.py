@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-__all__ = ["pair_force_ns", "explicit_step_us", "hht_step_us", "run_wall_s", "main"]
+__all__ = ["pair_force_ns", "explicit_step_us", "hht_step_us", "hht_factor_ms", "run_wall_s", "main"]
 
 
 def _model(lattice: str, scene: str = "reversed-torsion", overrides=()):
@@ -68,6 +68,33 @@ def hht_step_us(lattice: str, dt: float = 1e-5, steps: int = 300, repeats: int =
     return _median_step_us(b, steps, dt, repeats)
 
 
+def hht_factor_ms(lattice: str, dense: bool, repeats: int = 7) -> float:
+    """Milliseconds per HHT tangent refresh (Jacobian, iteration-matrix assembly, LU), median.
+
+    ``dense`` picks the compiled dense LU or SuperLU whatever the model's size: the figure
+    that sets :data:`macromol.backends.numba_hht.DENSE_LIMIT`.
+    """
+    from macromol.backends import get_backend, numba_hht
+
+    m = _model(lattice)
+    b = get_backend("numba-hht")(m)
+    b.prepare()
+    q, v = m.initial_state()
+    theta = m.controller.theta_start
+    saved = numba_hht.DENSE_LIMIT
+    numba_hht.DENSE_LIMIT = 10**9 if dense else 0
+    try:
+        b._factor(q, v, theta, 0.0, 1e-4)  # first call: allocation, pattern
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            b._factor(q, v, theta, 0.0, 1e-4)
+            times.append(time.perf_counter() - t0)
+    finally:
+        numba_hht.DENSE_LIMIT = saved
+    return statistics.median(times) * 1e3
+
+
 def run_wall_s(lattice: str, backend: str, scene: str = "reversed-torsion", time_scale: float = 1.0, **options) -> dict:
     """Wall and compile time of a whole run of the scene's schedule, with its status and steps."""
     from macromol.backends import get_backend
@@ -86,18 +113,19 @@ def main(argv=None) -> int:
     p.add_argument("--step-lattices", default="160,28x10x10")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    out = {"pair_force_ns": {}, "explicit_step_us": {}, "hht_step_us": {}}
+    out = {"pair_force_ns": {}, "explicit_step_us": {}, "hht_step_us": {}, "hht_factor_ms": {}}
     for lat in args.pair_lattices.split(","):
         out["pair_force_ns"][lat] = pair_force_ns(lat)
     for lat in args.step_lattices.split(","):
         out["explicit_step_us"][lat] = explicit_step_us(lat)
     for lat in ("16", "63", "160"):
         out["hht_step_us"][lat] = hht_step_us(lat)
+        out["hht_factor_ms"][lat] = {"dense": hht_factor_ms(lat, True), "sparse": hht_factor_ms(lat, False)}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         for k, v in out.items():
-            print(k, {a: round(b, 3) for a, b in v.items()})
+            print(k, v)
     return 0
 
 

@@ -178,7 +178,6 @@ def test_writer_keeps_finished_work_of_a_stopped_run(tmp_path):
     pd.testing.assert_frame_equal(back.samples, r.samples, check_dtype=False)
 
 
-@pytest.mark.slow  # numba-hht at contact onset is slow (open issue 3): minutes, not seconds
 def test_explicit_friction_matches_hht_in_socket_contact():
     """Socket grips with friction: the explicit back end's implicit-on-slip friction gives the
     curve of the implicit back end (friction is in stick most of the time here)."""
