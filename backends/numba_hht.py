@@ -36,7 +36,8 @@ __all__ = ["NumbaHHT", "make_evaluator"]
 
 # Up to this many DOF the compiled dense LU beats SuperLU. Measured (tangent assembly +
 # factorisation; ``macromol.benchmarks.speed.hht_factor_ms``, 2 shared cores):
-# 190 DOF (63) dense 0.63 ms vs sparse 1.3 ms; 481 DOF (160) dense 82 ms vs sparse 5.9 ms.
+# 49 DOF (16) dense 0.056 ms vs sparse 0.16 ms; 190 DOF (63) 0.56 vs 0.80 ms; 481 DOF (160)
+# 9.9 vs 4.2 ms (one run, shared machine).
 DENSE_LIMIT = 300
 
 _MIN_DAMPING = 1.0 / 16.0  # smallest Newton damping factor before the step is retried smaller

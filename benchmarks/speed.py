@@ -44,17 +44,21 @@ def explicit_step_us(lattice: str, steps: int = 20000, repeats: int = 5) -> floa
 
 
 def _median_step_us(b, steps: int, dt: float, repeats: int) -> float:
-    """Median µs per step of ``repeats`` stretches of ``steps`` steps, driven at the scene's rate."""
+    """Median µs per step of ``repeats`` stretches of ``steps`` steps, driven at the scene's rate.
+
+    Timed in CPU time of this thread (the kernels are single-threaded): on a shared machine
+    wall time also counts the time the scheduler gave to other processes.
+    """
     m = b.model
     q0, v0 = m.initial_state()
     b._start(q0, v0, 0.0, 0.0)
     omega = m.controller.rate
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         s0 = b.stats.steps
         b._advance(b.t + steps * dt, omega * b.t, omega)
-        times.append((time.perf_counter() - t0) / (b.stats.steps - s0))
+        times.append((time.thread_time() - t0) / (b.stats.steps - s0))
     return statistics.median(times) * 1e6
 
 

@@ -118,7 +118,7 @@ FIELDS: tuple[Field, ...] = (
     _F("load.control_angle_deg", "load.control_angle", "angle", "deg", 0.01, _bound(">", 0)),
     _F("load.contact_torque_Nm", "load.contact_torque", "torque", "N*m", None, _bound(">", 0)),
     _F("load.zero_torque_Nm", "load.zero_torque", "torque", "N*m", None, _bound(">", 0)),
-    _F("numerics.pair_skin", "numerics.pair_skin", "float", None, 0.3, _interval(0, 1, "[]")),
+    _F("numerics.pair_skin", "numerics.pair_skin", "float", None, 0.2, _interval(0, 1, "[]")),
     _F("output.sample_angle_deg", "output.sample_angle", "angle", "deg", 0.05, _bound(">", 0)),
     _F("environment.gravity_m_s2", "environment.gravity", "acceleration", "m/s2", 0.0, _ANY),
 )

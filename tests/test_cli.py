@@ -80,3 +80,33 @@ def test_run_time_scale_warns_when_not_quasi_static(capsys, tmp_path):
     s = json.loads(out)
     assert s["max_kinetic_ratio"] > 0.05
     assert "not quasi-static" in err
+
+
+def _completes_the_reversed_torsion(s):
+    assert s["status"] == "completed", s
+    assert s["modes_seen"] == list(range(1, 10))
+    peaks = s["peak_torque_Nm"]
+    assert set(peaks) == {"2", "5", "8"}
+    # torsion forward, backward, forward again: alternating signs, the reverse below the first
+    assert peaks["2"] > 0 > peaks["5"] and peaks["8"] > 0
+    assert abs(peaks["5"]) < peaks["2"]
+    assert set(s["residual_twist_deg"]) == {"3", "6", "9"}
+    assert s["energy_residual_rel"] < 1e-2
+
+
+def test_run_with_no_argument_completes_the_nine_modes(capsys, tmp_path, monkeypatch):
+    """The README's first command: the bundled scene, default lattice (16) and back end."""
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(capsys, "run", "--json", "--no-progress")
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["backend"] == "numba-hht"
+    _completes_the_reversed_torsion(s)
+
+
+@pytest.mark.parametrize("lattice", ["63", pytest.param("160", marks=pytest.mark.slow)])
+def test_hht_completes_the_nine_modes_on_the_finer_lattices(capsys, tmp_path, lattice):
+    code, out, err = run_cli(capsys, "run", "reversed-torsion", "--lattice", lattice, "--out", str(tmp_path / "r"),
+                             "--json", "--no-progress")
+    assert code == 0, err
+    _completes_the_reversed_torsion(json.loads(out))

@@ -216,7 +216,7 @@ def test_defaults_match_schema():
     assert s.load.contact_torque is None and s.load.zero_torque is None
     assert s.load.control_angle == pytest.approx(0.01 * DEG)
     assert s.output.sample_angle == pytest.approx(0.05 * DEG)
-    assert s.environment.gravity == 0.0 and s.numerics.pair_skin == 0.3
+    assert s.environment.gravity == 0.0 and s.numerics.pair_skin == 0.2
 
 
 def test_table_matches_dataclasses():
