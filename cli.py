@@ -167,8 +167,8 @@ def _cmd_run(args) -> int:
     options = _parse_options(args.option)
     if args.dt is not None:
         options["dt"] = args.dt
-    if args.tol is not None:
-        options["tol"] = args.tol
+    if args.tol is not None:  # the tolerance knob: "tol" (HHT) or "rtol" (scipy solvers)
+        options["rtol" if cls.capabilities.knob == "rtol" else "tol"] = args.tol
     if args.unsafe_dt:
         options["unsafe_dt"] = True
     backend = cls(model, **options)

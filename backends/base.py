@@ -8,6 +8,13 @@ with the driven grip at ``θ_R(t) = theta_a + omega (t − t_now)`` — and keep
 ``self.v``, ``self.t``, ``self.work`` (time integrals of the driven power and dissipation
 rates, accumulated at its own step resolution) and ``self.stats`` up to date.
 
+Before each ``_advance`` the run loop sets ``self.segment`` (the schedule segment being
+driven) and ``self.segment_end`` (its end time when known — an "angle" end — else inf). A
+back end with native events may use them: land on ``segment_end`` exactly, and return from
+``_advance`` early (``self.t < t_end``) where the segment's state condition ("contact",
+"zero_torque") becomes true; the controller then switches at ``self.t``. Back ends that
+ignore them advance to ``t_end`` and the controller samples the condition there.
+
 To add a back end: subclass :class:`Backend`, set ``name``, ``capabilities`` (data, not
 branches), ``options`` (each with default, check and help), implement the three methods,
 and register it with :func:`register`.
@@ -179,6 +186,8 @@ class Backend(abc.ABC):
         self.t = 0.0
         self.q = self.v = None
         self._prepared = False
+        self.segment = None  # set by the run loop before each _advance (see the module docstring)
+        self.segment_end = math.inf
 
     # ---- options -------------------------------------------------------------------------
     @classmethod
@@ -290,6 +299,8 @@ class Backend(abc.ABC):
             while not cs.finished:
                 t_next = ctrl.next_control_time(cs, self.t)
                 theta_a, omega = ctrl.drive(cs, self.t)
+                self.segment = ctrl.segment(cs)
+                self.segment_end = ctrl._angle_end_time(cs) if self.segment.end == "angle" else math.inf
                 self._advance(t_next, theta_a, omega)
                 theta, _ = ctrl.drive(cs, self.t)
                 Q, aux = self._measure(theta, omega)

@@ -1,0 +1,699 @@
+"""scipy's ODE solvers on the shared interface: ``scipy-radau``, ``scipy-bdf``, ``scipy-lsoda``, ``scipy-dop853``.
+
+Contract
+--------
+Paper eq. (2), ``M a = Q(q, v, θ_R(t), ω_R)``, in first-order form with the five work
+integrals of the energy ledger appended as extra components::
+
+    y = (q, v, W),   y' = (v,  M⁻¹ Q(q, v, θ_R, ω_R),  r(q, v, θ_R, ω_R))
+
+``r`` are the driven power and the dissipation rates (``aux[layout.RATE_INDEX]``), so
+``W = (W_driven, D_pair, D_contact, D_friction, D_grip)`` is integrated by the solver itself,
+to its own order and under its own error control (the ledger residual falls with rtol).
+The drive angle is linear within a schedule segment, ``θ_R(t) = θ_a + ω (t − t_a)``.
+
+* ``scipy-radau`` (Radau IIA, order 5) and ``scipy-bdf`` (NDF, orders 1–``max_order``) get
+  the analytic Jacobian of the first-order system,
+  ``J = [[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` with ``K = ∂Q/∂q``, ``C = ∂Q/∂v`` from the
+  compiled kernels (CSC sparse, or dense up to :data:`DENSE_LIMIT` components). The work
+  rows ∂r/∂(q, v) are left out: W feeds back into nothing, so the simplified Newton
+  iteration still converges at the rate of (q, v) and W follows one iteration behind.
+  Linear algebra (``linalg``): every iteration matrix the solvers factorise has the form
+  ``α I − β J``; with ``a = α/β`` its solve reduces exactly to the n×n second-order system
+  ``(a² M − a C − K) x_q = M b_v + (a M − C) b_q``, ``x_v = a x_q − b_q``, ``x_W = b_W / a``
+  (``b`` scaled by 1/β) — the HHT tangent's form, half the dimension of the first-order
+  matrix, so an eighth of the dense LU work. ``"reduced"`` (the default with the analytic
+  Jacobian) installs that solve as the solver's ``lu``/``solve_lu`` (LAPACK up to
+  :data:`REDUCED_DENSE_LIMIT` DOF, SuperLU above); ``"dense"`` / ``"sparse"`` leave the
+  2n+5 first-order matrix to scipy's own LAPACK / SuperLU path.
+* scipy's BDF is capped at order 2 by default (``max_order``): the lattice's lowest modes
+  have damping ratios of ~6 %, eigenvalues ~86° from the negative real axis, outside the
+  stability wedges of NDF orders 3–5 (80°, 66°, 51°). Uncapped, its error-based order
+  choice sits at order 3 and the step collapses to the stability limit (clamped 16, 1°:
+  158 000 steps, 56 s; capped at 2: 3 970 steps, 1.3 s).
+* ``scipy-lsoda`` (automatic Adams/BDF switching) takes a Jacobian dense or not at all (its
+  Fortran core has no sparse path): ``jacobian="analytic"`` hands it the dense ``J``,
+  ``"fd"`` lets it difference.
+* ``scipy-dop853`` (explicit Dormand–Prince, order 8) is the explicit high-order comparison:
+  its step is bounded by the stability limit (``≈ 2/ω_max``, see
+  :meth:`Model.critical_time_step`) and, in grip contact, by the stiff stick branch of the
+  friction law, so it is for short, contact-free cases only.
+
+The accuracy knob is ``rtol`` (``--tol`` on the command line). The absolute tolerance is
+``atol_i = rtol · atol_factor · s_i`` with the physical scale ``s_i`` of each component::
+
+    particle positions      s = l                      (lattice spacing)
+    particle velocities     s = ω_drive · a/2          (rim speed of the drive; a = bar width)
+    left-grip angle         s = (K_sv / k_g) · l/(a/2)  (the rotor deflection at the torque that
+                                                         turns the bar's rim by l; K_sv the
+                                                         Saint-Venant stiffness, k_g the grip spring)
+    left-grip rate          s = (K_sv / k_g) · ω_drive
+    work integrals          s = ½ K_sv (1°)²            (elastic energy of a 1° twist of the part)
+
+``ω_drive`` is the time-scaled drive rate. The rotor scales are the particle scales carried
+through the grip spring, so a unit of error means the same torque on either side of it
+(the curve torque is the rotor element's, ``k_g θ_L + c_g θ̇_L``).
+
+Stepping and the schedule
+-------------------------
+One :class:`scipy.integrate.OdeSolver` is kept per drive line (constant ω) and stepped on
+its own step-size sequence, past control instants; the state at a control instant comes
+from the solver's dense output. The solver is restarted only when ω changes (the angle ends
+of the schedule, which the base run loop announces as ``segment_end`` so the solver lands on
+them exactly) — or at every control instant with ``restart="control"``, the naive baseline
+kept for the measurement. The state conditions of the schedule ("contact", "zero torque")
+are located natively (``events=True``): within the stretch to the next control instant the
+condition is checked at every step end and at the control instant, and a crossing is
+bracketed on the dense output to ``event_xtol`` (Illinois false position), on the side
+where the condition holds; ``_advance`` then returns at the crossing and the controller
+switches there, not at the next control instant. The event is terminal for the stretch,
+not for the solver: the drive rate does not change at these conditions in any schedule of
+:func:`~macromol.core.schedule.build_segments`, so the solver goes on with its step history.
+
+Right-hand side: one compiled call per evaluation (:func:`_first_order_rhs`: Verlet check,
+generalised force, first-order assembly). The model arrays travel in a numba *structref*
+(:class:`_System`), so numba unboxes one pointer per call instead of the ~40 arrays of
+:class:`~macromol.backends.kernels.ModelArrays` (5 µs a call on the 16 lattice).
+
+Statistics: ``nfev``, ``njev``, ``nlu`` of the solvers (summed over restarts) plus the
+back end's own evaluations (event probes, the run loop's measurements) land in
+``force_evaluations``, ``jacobian_evaluations`` and ``factorizations``; ``steps`` counts
+accepted steps. scipy counts neither rejected steps nor Newton iterations, so those stay 0.
+Failures (``Required step size is less than spacing between numbers``, LSODA's error
+codes, a singular iteration matrix) end the run with ``step-too-small`` / ``newton-failed``
+and say what to change.
+"""
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+import scipy.integrate as si
+import scipy.sparse as sp
+from numba import njit, types
+from numba.experimental import structref
+from scipy.integrate._ivp import bdf as _bdf_module
+
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .kernels import AUX_DRIVE_TORQUE, AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
+from .layout import RATE_INDEX
+
+__all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance", "first_order_jacobian"]
+
+#: first-order Jacobians up to this many components are handed to the solvers dense
+DENSE_LIMIT = 250
+#: reduced (second-order) iteration matrices up to this many DOF are factorised by LAPACK
+REDUCED_DENSE_LIMIT = 300
+N_WORK = len(RATE_INDEX)
+_KERNEL = dict(cache=True, fastmath=False, error_model="numpy")
+
+
+# =============================================================================================
+# compiled right-hand side
+# =============================================================================================
+@structref.register
+class _SystemType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class _System(structref.StructRefProxy):
+    """The model arrays, neighbour list and drive line of one first-order system (numba structref)."""
+
+
+structref.define_proxy(_System, _SystemType, [
+    "m", "pairs", "pos_build", "inv_mass", "Q", "aux", "rate_index", "limit2",
+    "theta_ref", "t_ref", "omega", "n_rebuilds",
+])
+
+
+@njit(**_KERNEL)
+def _new_system(m, pairs, pos_build, inv_mass, rate_index, limit2):
+    return _System(m, pairs, pos_build, inv_mass, np.zeros(inv_mass.shape[0]), np.zeros(N_AUX),
+                   rate_index, limit2, 0.0, 0.0, 0.0, 0)
+
+
+@njit(**_KERNEL)
+def _set_drive(s, theta_ref, t_ref, omega):
+    s.theta_ref = theta_ref
+    s.t_ref = t_ref
+    s.omega = omega
+
+
+@njit(**_KERNEL)
+def _system_aux(s):
+    return s.aux
+
+
+@njit(**_KERNEL)
+def _system_rebuilds(s):
+    return s.n_rebuilds
+
+
+@njit(**_KERNEL)
+def _first_order_rhs(s, t, y, out):
+    """``out = (v, M⁻¹Q, rates)`` at (t, y); the drive from the structref's drive line.
+
+    Rebuilds the Verlet list when a particle moved more than skin/2 since its build; a
+    non-finite state gives NaN everywhere (the solver then rejects the step). Returns the
+    :func:`~macromol.backends.kernels.neighbour_status` code.
+    """
+    n = s.inv_mass.shape[0]
+    q = y[:n]
+    v = y[n:2 * n]
+    theta = s.theta_ref + s.omega * (t - s.t_ref)
+    status = neighbour_status(q, theta, s.m, s.pos_build, s.limit2)
+    if status == 2 or not math.isfinite(theta):
+        out[:] = np.nan
+        s.aux[:] = np.nan
+        return 2
+    if status == 1:
+        s.pairs = build_neighbours(s.m.state, s.m.cutoff + s.m.skin)
+        s.pos_build[:, :] = s.m.state[:, 0:3]
+        s.n_rebuilds += 1
+    generalized_force(q, v, theta, s.omega, s.m, s.pairs, s.Q, s.aux, False)
+    for i in range(n):
+        out[i] = v[i]
+        out[n + i] = s.Q[i] * s.inv_mass[i]
+    for k in range(s.rate_index.shape[0]):
+        out[2 * n + k] = s.aux[s.rate_index[k]]
+    return status
+
+
+# =============================================================================================
+# tolerances and the first-order Jacobian
+# =============================================================================================
+def absolute_tolerance(model, rtol: float, factor: float = 1.0) -> np.ndarray:
+    """Per-component atol of y = (q, v, W): ``rtol · factor · s_i`` (scales in the module docstring)."""
+    n = model.ndof
+    l = model.lattice.spacing
+    half = 0.5 * model.lattice.width
+    rate = abs(model.controller.rate)
+    s = np.empty(2 * n + N_WORK)
+    s[:n] = l
+    s[n:2 * n] = rate * half
+    if model.rotor is not None:
+        ratio = model.saint_venant / model.rotor.stiffness
+        s[model.rotor_dof] = ratio * l / half
+        s[n + model.rotor_dof] = ratio * rate
+    s[2 * n:] = 0.5 * model.saint_venant * math.radians(1.0) ** 2
+    return rtol * factor * s
+
+
+def first_order_jacobian(K, C, inv_mass, dense: bool):
+    """``[[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` (work rows left out, see module docstring)."""
+    n = len(inv_mass)
+    N = 2 * n + N_WORK
+    if dense:
+        J = np.zeros((N, N))
+        J[np.arange(n), n + np.arange(n)] = 1.0
+        J[n:2 * n, :n] = inv_mass[:, None] * K.toarray()
+        J[n:2 * n, n:2 * n] = inv_mass[:, None] * C.toarray()
+        return J
+    Minv = sp.diags(inv_mass)
+    return sp.bmat([[None, sp.identity(n), None],
+                    [Minv @ K, Minv @ C, None],
+                    [None, None, sp.csr_matrix((N_WORK, N_WORK))]], format="csc")
+
+
+def _positive(x):
+    return x > 0
+
+
+def _as_bool(value):
+    """Booleans as given on the command line (``-o events=false``) or in Python."""
+    if isinstance(value, bool):
+        return value
+    return {"true": True, "false": False, "1": True, "0": False}.get(str(value).strip().lower(), value)
+
+
+# =============================================================================================
+# the back ends
+# =============================================================================================
+class _ScipyBackend(Backend):
+    """One scipy OdeSolver per drive line, dense output at control instants, native events."""
+
+    method: ClassVar[str] = ""
+    solver_class: ClassVar[type] = None
+    common_options: ClassVar[dict] = {
+        "rtol": Option(1e-6, lambda x: 1e-13 <= x < 1, "a number in [1e-13, 1)", "relative tolerance (the accuracy knob)"),
+        "atol_factor": Option(1.0, _positive, "a number > 0", "multiplies every physical atol scale (module docstring)"),
+        "max_step": Option(None, _positive, "a step > 0 s", "largest step (default: unbounded)"),
+        "first_step": Option(None, _positive, "a step > 0 s", "first step (default: scipy's estimate)"),
+        "min_step": Option(None, _positive, "a step > 0 s", "stop (step-too-small) when an accepted step is shorter"),
+        "events": Option(True, lambda b: isinstance(b, bool), "true or false",
+                         "locate contact / zero torque on the dense output (else: at control instants)", convert=_as_bool),
+        "restart": Option("segment", lambda s: s in ("segment", "control"), "'segment' or 'control'",
+                          "keep the solver for a whole drive line, or restart it at every control instant (baseline)", convert=str),
+        "event_xtol": Option(None, _positive, "a time > 0 s", "event location tolerance (default 1e-9 × control interval)"),
+    }
+    options: ClassVar[dict] = common_options
+
+    # ---- set-up ----------------------------------------------------------------------------
+    def _prepare(self):
+        m = self.model
+        self.cm = CompiledModel(m)
+        self.n = m.ndof
+        self.N = 2 * self.n + N_WORK
+        self.inv_mass = 1.0 / np.asarray(m.mass_vector, dtype=float)
+        a = self.cm.args
+        q0, v0 = m.initial_state()
+        th0 = float(m.controller.theta_start)
+        pos_build = self.cm.positions(q0, th0)
+        self.sys = _new_system(a, build_neighbours(a.state, a.cutoff + a.skin), pos_build, self.inv_mass,
+                               np.asarray(RATE_INDEX, dtype=np.int64), (0.5 * a.skin) ** 2)
+        self._sys_aux = _system_aux(self.sys)  # the structref's aux buffer (shared memory)
+        self.atol = absolute_tolerance(m, self.opts["rtol"], self.opts["atol_factor"])
+        self.dense = self._use_dense()
+        self.xtol = self.opts["event_xtol"] or 1e-9 * m.controller.control_interval
+        # compile (or load from numba's cache) everything the run calls
+        self.solver = None
+        self._theta_ref, self._t_ref, self._omega = th0, 0.0, None
+        _set_drive(self.sys, th0, 0.0, 0.0)
+        y0 = np.concatenate([q0, v0, np.zeros(N_WORK)])
+        self._rhs(0.0, y0)
+        self._jac(0.0, y0)
+        self.cm.forces(q0, v0, th0, 0.0)
+
+    def _use_dense(self) -> bool:
+        return True
+
+    def _solver_kwargs(self) -> dict:
+        return {"jac": self._jac}
+
+    def _start(self, q, v, t, theta):
+        self.q, self.v, self.t = np.array(q, float), np.array(v, float), float(t)
+        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK)])
+        self.work = self.y[2 * self.n:].copy()
+        self.solver = None
+        self._theta_ref, self._t_ref, self._omega = float(theta), float(t), None
+        self._bound = math.inf
+        self._dense_out = None
+        self._done = {"nfev": 0, "njev": 0, "nlu": 0}
+        self._own_evals = self._own_jac = self._own_lu = 0
+        self._cached = None  # (t, y, theta, omega, Q, aux) of the last full evaluation
+        self._last_h = self.opts["first_step"]
+        self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
+
+    # ---- evaluations ---------------------------------------------------------------------------
+    def _rhs(self, t, y):
+        out = np.empty(self.N)  # fresh: the solvers keep references to returned derivatives
+        _first_order_rhs(self.sys, t, y, out)
+        return out
+
+    def _jac(self, t, y):
+        n = self.n
+        theta = self._theta(t)
+        K, C = self.cm.jacobian(y[:n], y[n:2 * n], theta, self._omega or 0.0)
+        self._n_jac = getattr(self, "_n_jac", 0) + 1
+        self._KC = (K, C, self._n_jac)  # the blocks of the J the solver factorises next (reduced solve)
+        return first_order_jacobian(K, C, self.inv_mass, self.dense)
+
+    def _theta(self, t):
+        """θ_R(t) on the current drive line (the one the structref holds)."""
+        return self._theta_ref + (self._omega or 0.0) * (t - self._t_ref)
+
+    def _probe(self, t, y):
+        """aux (torques, rates; no energies) at (t, y) on the solver's drive line."""
+        self._own_evals += 1
+        _first_order_rhs(self.sys, t, y, np.empty(self.N))
+        return self._sys_aux
+
+    def _measure(self, theta, omega):
+        c = self._cached
+        if c is not None and c[0] == self.t and c[2] == theta and c[3] == omega:
+            return c[4], c[5]
+        Q, aux = self.cm.forces(self.q, self.v, theta, omega)
+        self._own_evals += 1
+        self._cached = (self.t, None, theta, omega, Q, aux)
+        self._sync_stats()
+        return Q, aux
+
+    # ---- solver management -------------------------------------------------------------------
+    def _set_line(self, theta, t, omega):
+        """The drive line θ_R(t') = theta + omega (t' − t) of the RHS, the Jacobian and the probes."""
+        self._theta_ref, self._t_ref, self._omega = float(theta), float(t), float(omega)
+        _set_drive(self.sys, self._theta_ref, self._t_ref, self._omega)
+
+    def _new_solver(self, t, y, theta, omega, bound):
+        if self.solver is not None:
+            self._retire()
+        self._set_line(theta, t, omega)
+        kw = dict(rtol=self.opts["rtol"], atol=self.atol)
+        if self.opts["max_step"] is not None:
+            kw["max_step"] = self.opts["max_step"]
+        if self._last_h is not None:
+            kw["first_step"] = min(self._last_h, bound - t) if bound > t else None
+            if kw["first_step"] is None:
+                del kw["first_step"]
+        kw.update(self._solver_kwargs())
+        try:
+            self.solver = self.solver_class(self._rhs, t, y, bound, **kw)
+        except (np.linalg.LinAlgError, RuntimeError, ZeroDivisionError) as exc:
+            raise Divergence(Status.NEWTON_FAILED, t, "solver start", f"{type(exc).__name__}: {exc}") from None
+        self._bound = bound
+        self._dense_out = None
+        self.n_solvers += 1
+        self._configure(self.solver)
+
+    def _configure(self, solver):
+        """Adjust a fresh solver (the reduced linear algebra, the BDF order cap)."""
+
+    def _retire(self):
+        s = self.solver
+        for k in self._done:
+            self._done[k] += int(getattr(s, k, 0))
+        self.solver = None
+
+    def _sync_stats(self):
+        s = self.solver
+        st = self.stats
+        st.force_evaluations = self._done["nfev"] + (s.nfev if s is not None else 0) + self._own_evals
+        st.jacobian_evaluations = self._done["njev"] + (int(getattr(s, "njev", 0)) if s is not None else 0) + self._own_jac
+        st.factorizations = self._done["nlu"] + (int(getattr(s, "nlu", 0)) if s is not None else 0) + self._own_lu
+        st.neighbour_rebuilds = int(_system_rebuilds(self.sys)) + int(self.cm.n_rebuilds)
+
+    def _step(self):
+        s = self.solver
+        try:
+            message = s.step()
+        except (np.linalg.LinAlgError, RuntimeError, ZeroDivisionError) as exc:
+            # SuperLU: "Factor is exactly singular"; LAPACK: singular matrix
+            raise Divergence(Status.NEWTON_FAILED, s.t, "iteration matrix",
+                             f"{type(exc).__name__}: {exc} (I − h·J singular at h = {s.step_size or 0.0:.3g} s); "
+                             f"check the Jacobian or add damping") from None
+        self._dense_out = None
+        if s.status == "failed":
+            h = s.step_size if s.step_size is not None else float("nan")
+            text = str(message or "solver failed")
+            low = text.lower()
+            status = Status.NEWTON_FAILED if ("convergence" in low or "singular" in low) else Status.STEP_TOO_SMALL
+            raise Divergence(status, s.t, f"{self.method} step",
+                             f"scipy: {text.rstrip('.')}; last step {h:.3g} s at rtol = {self.opts['rtol']:.3g}")
+        self.stats.steps += 1
+        h = s.step_size
+        self._last_h = h
+        if self.opts["min_step"] is not None and h < self.opts["min_step"] and s.t < self._bound:
+            raise Divergence(Status.STEP_TOO_SMALL, s.t, f"{self.method} step",
+                             f"accepted step {h:.3g} s < min_step = {self.opts['min_step']:.3g} s")
+
+    def _at(self, t):
+        """y at t within the solver's last step (its end, or its dense output)."""
+        s = self.solver
+        if t == s.t:
+            return s.y.copy()
+        if self._dense_out is None:
+            self._dense_out = s.dense_output()
+        return self._dense_out(t)
+
+    def _set_state(self, t, y):
+        n = self.n
+        self.t = float(t)
+        self.y = y
+        self.q = y[:n].copy()
+        self.v = y[n:2 * n].copy()
+        self.work = y[2 * n:].copy()
+
+    def _relax(self, t, y, h):
+        """Carry (t, y) over [t, t + h] with Radau IIA (analytic J, reduced solve); return the end.
+
+        Used where the drive rate reverses: the velocities of particles in stick follow the
+        grip within ~1e-11 s (m v_s / (μ F_n)), a jump on the solvers' time scale. scipy's
+        BDF and LSODA see that jump in their error estimate at every step size down to
+        ~1e-12 s and stop (step-too-small, measured at the first reversal of the nine-mode
+        scene on 16); Radau, L-stable and stiffly accurate, steps over it. Its counters are
+        added to the statistics.
+        """
+        r = si.Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
+        r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
+        try:
+            while r.status == "running":
+                message = r.step()
+                self.stats.steps += 1
+        except (np.linalg.LinAlgError, RuntimeError, ZeroDivisionError) as exc:
+            message = f"{type(exc).__name__}: {exc}"
+            r.status = "failed"
+        for k in self._done:
+            self._done[k] += int(getattr(r, k, 0))
+        if r.status == "failed":
+            raise Divergence(Status.STEP_TOO_SMALL, r.t, "Radau start-up at the drive reversal",
+                             f"scipy: {message}; change relax_step (now {h:.3g} s)")
+        return r.t, r.y.copy()
+
+    # ---- the schedule's state conditions ---------------------------------------------------------
+    def _condition(self):
+        """``done(aux) -> bool`` of the current segment's state condition, or None (angle end)."""
+        seg = getattr(self, "segment", None)
+        if seg is None or not self.opts["events"] or seg.end not in ("contact", "zero_torque"):
+            return None
+        ctrl = self.model.controller
+        d = float(seg.direction)
+        if seg.end == "contact":
+            thr = ctrl.contact_torque
+            return lambda aux: d * aux[AUX_DRIVE_TORQUE] >= thr
+        thr = ctrl.zero_torque
+        return lambda aux: -d * aux[AUX_TORQUE] <= thr
+
+    def _locate(self, done, t_lo, t_hi):
+        """The crossing of ``done`` in (t_lo, t_hi] on the dense output: the first time found where it holds."""
+        seg = self.segment
+        ctrl = self.model.controller
+        if seg.end == "contact":
+            d, thr = float(seg.direction), ctrl.contact_torque
+            g = lambda aux: d * aux[AUX_DRIVE_TORQUE] - thr
+        else:
+            d, thr = float(seg.direction), ctrl.zero_torque
+            g = lambda aux: thr + d * aux[AUX_TORQUE]
+        g_lo = g(self._probe(t_lo, self._at(t_lo)))
+        g_hi = g(self._probe(t_hi, self._at(t_hi)))
+        side = 0
+        for _ in range(200):
+            if t_hi - t_lo <= self.xtol:
+                break
+            # Illinois false position, kept inside the bracket
+            t = t_hi - g_hi * (t_hi - t_lo) / (g_hi - g_lo) if g_hi != g_lo else 0.5 * (t_lo + t_hi)
+            width = t_hi - t_lo
+            t = min(max(t, t_lo + 0.01 * width), t_hi - 0.01 * width)
+            val = g(self._probe(t, self._at(t)))
+            if done(self._sys_aux):
+                t_hi, g_hi = t, val
+                if side == 1:
+                    g_lo *= 0.5
+                side = 1
+            else:
+                t_lo, g_lo = t, val
+                if side == -1:
+                    g_hi *= 0.5
+                side = -1
+        return t_hi
+
+    # ---- stepping ------------------------------------------------------------------------------
+    def _advance(self, t_end, theta_a, omega):
+        t_a = self.t
+        bound = getattr(self, "segment_end", math.inf)
+        bound = bound if bound >= t_end else math.inf
+        s = self.solver
+        restart = (s is None or omega != self._omega or self.opts["restart"] == "control"
+                   or abs(theta_a - self._theta(t_a)) > 1e-12 * max(1.0, abs(theta_a))
+                   or (bound < self._bound and s.t < bound) or s.status != "running" and s.t < t_end)
+        if restart:
+            reversal = s is not None and omega != self._omega
+            y = self.y
+            h0 = self.opts.get("relax_step")
+            if reversal and h0:
+                # the drive rate jumped: let the stick-friction velocities follow it (Radau)
+                # before the multistep solver starts
+                self._set_line(theta_a, t_a, omega)
+                t_a, y = self._relax(t_a, y, min(h0, 0.5 * (t_end - t_a)))
+                theta_a = self._theta(t_a)
+            self._new_solver(t_a, y, theta_a, omega, t_end if self.opts["restart"] == "control" else bound)
+        s = self.solver
+        done = self._condition()
+        if done is not None:
+            c = self._cached
+            aux0 = c[5] if (c is not None and c[0] == t_a) else self._probe(t_a, self.y)
+            if done(aux0):
+                done = None  # already met: the controller switches at the next control instant
+        t_lo = t_a
+        while True:
+            if s.t < t_end and s.status == "running":
+                self._step()
+                if done is None:
+                    continue
+                t_chk = min(s.t, t_end)
+            else:
+                t_chk = t_end
+            if done is not None:
+                if done(self._probe(t_chk, self._at(t_chk))):
+                    t_e = self._locate(done, max(t_lo, s.t_old if s.t_old is not None else t_lo), t_chk)
+                    self._finish(t_e)
+                    return
+                t_lo = t_chk
+            if t_chk >= t_end:
+                break
+        self._finish(t_end)
+
+    def _finish(self, t):
+        s = self.solver
+        if s.t < t:
+            raise Divergence(Status.STEP_TOO_SMALL, s.t, f"{self.method} solver", f"stopped short of t = {t:.6g} s")
+        self._set_state(t, self._at(t))
+        self._cached = None
+        self._sync_stats()
+
+
+def _radau_bdf_options():
+    return {**_ScipyBackend.common_options,
+            "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
+                               "the analytic Jacobian, or scipy's (dense) finite differences", convert=str),
+            "linalg": Option("auto", lambda s: s in ("auto", "reduced", "sparse", "dense"), "'auto', 'reduced', 'sparse' or 'dense'",
+                             "iteration matrix: the n×n second-order reduction (reduced; auto with the analytic Jacobian), "
+                             "or scipy's LU of the first-order matrix (dense: LAPACK, sparse: SuperLU)", convert=str)}
+
+
+class _ImplicitWithSparseJacobian(_ScipyBackend):
+    options = _radau_bdf_options()
+
+    def _use_dense(self):
+        la = self.opts["linalg"]
+        return la == "dense" or (la in ("auto", "reduced") and self.N <= DENSE_LIMIT)
+
+    def _solver_kwargs(self):
+        # "fd": scipy's (dense) finite differences, N evaluations a Jacobian, for comparison
+        return {"jac": self._jac} if self.opts["jacobian"] == "analytic" else {}
+
+    def _prepare(self):
+        if self.opts["linalg"] == "reduced" and self.opts["jacobian"] != "analytic":
+            raise BackendError(f"{self.name} option linalg = 'reduced' needs jacobian = 'analytic' "
+                               f"(the reduction uses the blocks K, C); allowed with jacobian = 'fd': 'auto', 'dense', 'sparse'")
+        super()._prepare()
+
+    def _configure(self, solver):
+        la = self.opts["linalg"]
+        if self.opts["jacobian"] == "analytic" and la in ("auto", "reduced"):
+            lu, solve = reduced_linear_algebra(solver, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
+            solver.lu, solver.solve_lu = lu, solve
+
+
+def reduced_linear_algebra(solver, n: int, mass, blocks):
+    """``(lu, solve_lu)`` for a Radau/BDF solver whose J is :func:`first_order_jacobian`'s.
+
+    ``lu(A)`` receives the solver's iteration matrix ``A = α I − β J`` and reads α = A[0, 0]
+    and β = −A[0, n] (J's first row is the identity block's); it factorises the n×n matrix
+    ``S = a² M − a C − K`` (a = α/β) of the blocks ``(K, C) = blocks()`` of the J that A was
+    formed from (the solver's current J is always the last one its ``jac`` returned; the
+    third item of ``blocks()`` numbers the Jacobians).
+    ``solve_lu(LU, b)`` then solves ``A x = b`` exactly (module docstring). Counts the
+    factorisations in ``solver.nlu`` as scipy's own ``lu`` does.
+    """
+    import scipy.linalg as sla
+    import scipy.sparse.linalg as spla
+
+    dense = n <= REDUCED_DENSE_LIMIT
+    cache = {}
+
+    def lu(A):
+        solver.nlu += 1
+        alpha, beta = A[0, 0], -A[0, n]
+        a = alpha / beta
+        K, C, key = blocks()
+        if dense:
+            if cache.get("key") != key:  # dense copies once per Jacobian, not per factorisation
+                cache.update(key=key, K=K.toarray(), C=C.toarray())
+            S = -(a * cache["C"] + cache["K"])
+            S[np.diag_indices(n)] += a * a * mass
+            f = sla.lu_factor(S, overwrite_a=True, check_finite=False)
+            fsolve = lambda r: sla.lu_solve(f, r, check_finite=False)
+        else:
+            S = (sp.diags(a * a * mass) - a * C - K).tocsc()
+            fsolve = spla.splu(S).solve
+        return fsolve, a, beta, C
+
+    def solve_lu(LU, b):
+        fsolve, a, beta, C = LU
+        b = b / beta
+        bq, bv, bw = b[:n], b[n:2 * n], b[2 * n:]
+        xq = fsolve(mass * (bv + a * bq) - C @ bq)
+        return np.concatenate([xq, a * xq - bq, bw / a])
+
+    return lu, solve_lu
+
+
+@register
+class ScipyRadau(_ImplicitWithSparseJacobian):
+    """Radau IIA (order 5, L-stable) on the analytic sparse Jacobian."""
+
+    name = "scipy-radau"
+    method = "Radau"
+    solver_class = si.Radau
+    capabilities = Capabilities(kind="implicit", order=5, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
+
+
+class _CappedBDF(si.BDF):
+    """scipy's BDF with its order capped at ``max_order``.
+
+    scipy's BDF has no order option: its order selection reads the module constant
+    ``scipy.integrate._ivp.bdf.MAX_ORDER`` (5) on every step. The cap lowers that constant
+    for the duration of this solver's own steps only (restored in ``finally``; single
+    threaded use). ``tests/test_scipy.py`` checks that the cap holds, so a scipy release
+    that changes this internal fails a test instead of silently ignoring the option.
+    """
+
+    max_order = 5
+
+    def _step_impl(self):
+        saved = _bdf_module.MAX_ORDER
+        _bdf_module.MAX_ORDER = min(self.max_order, saved)
+        try:
+            return super()._step_impl()
+        finally:
+            _bdf_module.MAX_ORDER = saved
+
+
+@register
+class ScipyBDF(_ImplicitWithSparseJacobian):
+    """Variable-order BDF (NDF, orders 1–``max_order``) on the analytic sparse Jacobian."""
+
+    name = "scipy-bdf"
+    method = "BDF"
+    solver_class = _CappedBDF
+    capabilities = Capabilities(kind="implicit", order=2, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
+    options = {**_radau_bdf_options(),
+               "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "max_order": Option(2, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
+                                   "highest BDF order (orders ≥ 3 are not A-stable: see the module docstring)", convert=int)}
+
+    def _configure(self, solver):
+        super()._configure(solver)
+        solver.max_order = self.opts["max_order"]
+
+
+@register
+class ScipyLSODA(_ScipyBackend):
+    """LSODA: Adams (non-stiff) / BDF (stiff) with automatic switching; dense Jacobian or none."""
+
+    name = "scipy-lsoda"
+    method = "LSODA"
+    solver_class = si.LSODA
+    capabilities = Capabilities(kind="implicit", order=12, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
+    options = {**_ScipyBackend.common_options,
+               "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
+                                  "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str)}
+
+    def _solver_kwargs(self):
+        return {"jac": self._jac} if self.opts["jacobian"] == "analytic" else {}
+
+
+@register
+class ScipyDOP853(_ScipyBackend):
+    """Explicit Dormand–Prince 8(5,3): the explicit high-order comparison (stability-bound steps)."""
+
+    name = "scipy-dop853"
+    method = "DOP853"
+    solver_class = si.DOP853
+    capabilities = Capabilities(kind="explicit", order=8, adaptive=True, native_events=True, uses_jacobian=False, knob="rtol")
+
+    def _solver_kwargs(self):
+        return {}
