@@ -70,6 +70,19 @@ switches there, not at the next control instant. The event is terminal for the s
 not for the solver: the drive rate does not change at these conditions in any schedule of
 :func:`~macromol.core.schedule.build_segments`, so the solver goes on with its step history.
 
+Where the drive reverses, the velocities of particles in frictional stick follow the grip
+within ~1e-11 s (``m v_s / (μ F_n)``): a jump on every solver's time scale. Radau, L-stable
+and stiffly accurate, steps over it; scipy's BDF and LSODA see it in their error estimate at
+every step size down to ~1e-12 s and stop. So ``scipy-bdf`` and ``scipy-lsoda`` carry the
+first ``relax_step`` (1 µs) after a reversal with Radau (counted in the statistics), then
+start their own solver.
+
+Known limit of the model at tight tolerances: the pair damping ``f ẋ`` switches off
+discontinuously at the cutoff ``2l``, where pairs of the rest lattice sit exactly (8 on the
+16 lattice). Below rtol ≈ 1e-7 Radau resolves each crossing (steps of ~2e-7 s, a Jacobian
+every other step). The wall limit (``max_wall_s``) is therefore also checked between solver
+steps, not only at control instants.
+
 Right-hand side: one compiled call per evaluation (:func:`_first_order_rhs`: Verlet check,
 generalised force, first-order assembly). The model arrays travel in a numba *structref*
 (:class:`_System`), so numba unboxes one pointer per call instead of the ~40 arrays of
@@ -86,6 +99,7 @@ and say what to change.
 from __future__ import annotations
 
 import math
+import time
 from typing import ClassVar
 
 import numpy as np
@@ -294,7 +308,19 @@ class _ScipyBackend(Backend):
         self._own_evals = self._own_jac = self._own_lu = 0
         self._cached = None  # (t, y, theta, omega, Q, aux) of the last full evaluation
         self._last_h = self.opts["first_step"]
+        self._deadline = getattr(self, "_deadline", None)
         self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
+
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None):
+        """:meth:`Backend.run`; the wall limit is also checked between solver steps.
+
+        One stretch between control instants can take many steps (contact onset, or the
+        damping switch at the cutoff at tight rtol), so the limit is enforced inside
+        ``_advance`` too and the run stops at the last control instant reached.
+        """
+        self._deadline = (time.perf_counter() + max_wall_s) if max_wall_s is not None else None
+        self._max_wall = max_wall_s
+        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s)
 
     # ---- evaluations ---------------------------------------------------------------------------
     def _rhs(self, t, y):
@@ -394,6 +420,8 @@ class _ScipyBackend(Backend):
         self.stats.steps += 1
         h = s.step_size
         self._last_h = h
+        if self._deadline is not None and self.stats.steps % 64 == 0 and time.perf_counter() > self._deadline:
+            raise Divergence(Status.WALL_LIMIT, self.t, "wall time", f"{self._max_wall:g} s, inside a stretch at solver t = {s.t:.6g} s")
         if self.opts["min_step"] is not None and h < self.opts["min_step"] and s.t < self._bound:
             raise Divergence(Status.STEP_TOO_SMALL, s.t, f"{self.method} step",
                              f"accepted step {h:.3g} s < min_step = {self.opts['min_step']:.3g} s")
@@ -494,12 +522,12 @@ class _ScipyBackend(Backend):
         bound = getattr(self, "segment_end", math.inf)
         bound = bound if bound >= t_end else math.inf
         s = self.solver
+        y = self.y
         restart = (s is None or omega != self._omega or self.opts["restart"] == "control"
                    or abs(theta_a - self._theta(t_a)) > 1e-12 * max(1.0, abs(theta_a))
                    or (bound < self._bound and s.t < bound) or s.status != "running" and s.t < t_end)
         if restart:
             reversal = s is not None and omega != self._omega
-            y = self.y
             h0 = self.opts.get("relax_step")
             if reversal and h0:
                 # the drive rate jumped: let the stick-friction velocities follow it (Radau)
@@ -512,7 +540,7 @@ class _ScipyBackend(Backend):
         done = self._condition()
         if done is not None:
             c = self._cached
-            aux0 = c[5] if (c is not None and c[0] == t_a) else self._probe(t_a, self.y)
+            aux0 = c[5] if (c is not None and c[0] == t_a) else self._probe(t_a, y)
             if done(aux0):
                 done = None  # already met: the controller switches at the next control instant
         t_lo = t_a

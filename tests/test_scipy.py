@@ -301,6 +301,14 @@ def test_nine_modes_on_16(name):
     r = get_backend(name)(m).run()
     assert r.ok, r.message
     assert r.modes_seen() == list(range(1, 10))
+    s = r.samples
+    ctrl = m.controller
+    for mode in (1, 4, 7):  # contact located on the dense output: the switch sample sits on the threshold
+        last = s[s["mode"] == mode].iloc[-1]
+        assert abs(last["drive_torque"]) == pytest.approx(ctrl.contact_torque, rel=1e-4)
+    for mode in (3, 6, 9):
+        last = s[s["mode"] == mode].iloc[-1]
+        assert abs(last["torque"]) == pytest.approx(ctrl.zero_torque, rel=1e-4)
 
 
 @pytest.mark.slow
