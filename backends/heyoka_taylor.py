@@ -1,0 +1,477 @@
+"""Taylor back end on heyoka (``heyoka``): the high-accuracy reference of the harness.
+
+Contract
+--------
+Integrates paper eq. (2) — pair law eq. (3) with the STEP envelope (eq. 4 read as STEP on
+[2sl, 2l], DESIGN §2), Adams IMPACT contact with regularised Coulomb friction, the left-grip
+rotor — with heyoka's adaptive Taylor method (order and step from ``tol``, the one accuracy
+knob: absolute on the scaled state of :mod:`.heyoka_model`, displacements in l and velocities
+in l/T0). The equations are built symbolically by :mod:`.heyoka_model` from the core's objects
+(:class:`~macromol.core.forcelaw.ForceLaw`, :class:`~macromol.core.contact.ContactParameters`,
+the grip geometry), with every material, damping, contact, grip and drive value a runtime
+``par[]``: a sweep over them, or a second run of the same model, reuses the compiled
+integrator (heyoka's in-memory and, from 7.10, on-disk JIT caches).
+
+* ``_prepare`` builds the expressions and JIT-compiles the integrator (compact mode by default);
+  the base times it as ``compile_s`` (``build_s`` and ``jit_s`` split it).
+* ``_advance(t_end, θ_a, ω)`` is one ``propagate_until`` of the integrator kept alive between
+  control instants; the drive ``θ_R(t) = θ_a + ω (t − t_a)`` lives in ``par[]`` and is reset
+  only when the rate changes (a mode switch).
+* The work integrals (driven work and the four dissipations, ``base.WORK_TERMS``) are ODE
+  components, so the energy ledger closes to the tolerance; ``_measure`` returns the compiled
+  kernels' ``(Q, aux)`` at the current state (an independent evaluation of the same law).
+* Switches (``switches``): ``"events"`` (default) locates every non-smooth point of the law
+  with a terminal event that flips a 0/1 flag in ``par[]`` (event function ``(2f − 1) h + η``,
+  direction-negative, with a hysteresis band η far below any tolerance); each callback also
+  sets the flags of switches crossed at the same instant (heyoka handles one terminal event
+  per step, and the symmetric lattice crosses switches in symmetric groups). ``"select"``
+  uses heyoka ``select()``, which only looks at the start of a step (kept to measure what
+  event location buys). In event mode the flags are checked against the geometry at every
+  control instant; a flag found wrong (a switch the events missed) is corrected and counted
+  (``missed_switches``, ``max_missed_switch``, :attr:`HeyokaTaylor.missed_log`): never silent.
+* Pairs: the core's candidate list (cutoff + skin at rest) is compiled in. At every control
+  instant the pairs outside it are searched (k-d tree); one closer than cutoff + skin/2
+  rebuilds the integrator with the new pairs (``new_pairs="rebuild"``, counted in
+  ``neighbour_rebuilds``, compile time added to ``compile_s``) or stops the run
+  (``"stop"``); one already inside the cutoff always stops it (the interval before was wrong).
+* Failures raise :class:`~macromol.backends.base.Divergence`: a non-finite state (DIVERGED),
+  more than ``max_steps`` steps in one control interval (STEP_TOO_SMALL), a pair that
+  entered the cutoff unseen (DIVERGED).
+
+Cost: an explicit method, stability-limited to steps of ~1-4 T0 by the lattice; in sticking
+contact the regularised friction's slip stiffness μ Fn / (m v_s) is ~100-200× the lattice's
+rate with the default v_s = 1 mm/s, and the step falls to ~1e-8 s. The back end warns once
+when that happens, with the rate and a projection of the remaining run time
+(docs/heyoka.md has the measurements).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+import heyoka as hy
+
+from .base import Backend, Capabilities, Divergence, Option, Statistics, Status, register
+from .heyoka_model import CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, build_system, parameter_values
+
+__all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
+
+#: time (units of T0) during which an event that just fired cannot fire again: heyoka's own
+#: estimate is infinite (so it uses 0) where the switch function has zero slope, as at rest
+EVENT_COOLDOWN = 1e-8
+#: a flag disagreeing with the geometry by more than this (l units, or the switch function's
+#: own units) at a control instant counts as a missed switch; smaller ones are round-off
+MISSED_THRESHOLD = 1e-10
+
+
+def taylor_order(tol: float) -> int:
+    """heyoka's Taylor order for a tolerance: ⌈−ln(tol)/2⌉ + 1 (8, 12, 15, 19 at 1e-6 … 1e-15)."""
+    return int(math.ceil(-math.log(tol) / 2.0)) + 1
+
+
+def _as_bool(x) -> bool:
+    if isinstance(x, str):
+        low = x.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(x)
+    if isinstance(x, (bool, np.bool_)) or x in (0, 1):
+        return bool(x)
+    raise ValueError(x)
+
+
+@dataclass
+class HeyokaStatistics(Statistics):
+    """The shared counters plus what a Taylor integrator with events has to report.
+
+    ``force_evaluations`` counts Taylor jets (one per step, each ~order× an evaluation of the
+    right-hand side) plus the kernels' evaluations for the samples.
+    """
+
+    taylor_order: int = 0
+    events: int = 0
+    missed_switches: int = 0
+    max_missed_switch: float = 0.0
+    simultaneous_switches: int = 0
+    build_s: float = 0.0
+    jit_s: float = 0.0
+    jit_cache_growth_bytes: int = -1
+    min_step_s: float = math.inf
+    max_step_s: float = 0.0
+
+
+class _Toggle:
+    """Terminal-event callback: flip one flag of ``par[]``, then catch up the others.
+
+    The event function is ``(2f − 1) h + η`` and the event direction-negative, so it fires
+    only when the state has crossed to the other side of the switch. heyoka processes one
+    terminal event per step: another switch crossed at the same instant (the lattice is
+    symmetric, so symmetric pairs and contacts cross together) would start the next step
+    already past its root and never fire, so every callback also sets each flag whose switch
+    function is past the switch (:meth:`HeyokaTaylor._catch_up`). The callback returns True:
+    the integration goes on from the switch on the new branch.
+    """
+
+    __slots__ = ("index", "owner")
+
+    def __init__(self, index, owner):
+        self.index, self.owner = index, owner
+
+    def __deepcopy__(self, memo):
+        # heyoka deep-copies event callbacks; share this one (it points at the back end)
+        return self
+
+    def __call__(self, ta, d_sgn):
+        self.owner._on_event(ta, self.index)
+        return True
+
+
+def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
+    """Flag values that agree with the geometry: h > 0 → 1, h < 0 → 0, and inside the
+    hysteresis band |h| ≤ band·η the flag as it is (either branch is right there).
+
+    A contact that starts to penetrate gets its gated flags from its switch functions, as
+    they are at the onset: push (raw/(k δ^e) → 1 as δ → 0), full = 0, slip from its speed.
+    """
+    P = len(S.pairs)
+    f = np.array(pars, copy=True)
+    if S.switches != "events":
+        return f
+
+    def put(start, step, count, h, kind, old):
+        keep = np.abs(h) <= band * HYSTERESIS[kind]
+        f[start: start + step * count: step] = np.where(keep, old, h > 0.0).astype(float)
+
+    pf = S.par["pair_flags"]
+    put(pf, 2, P, sv["inside"], "inside", f[pf: pf + 2 * P: 2])
+    put(pf + 1, 2, P, sv["envelope"], "envelope", f[pf + 1: pf + 2 * P: 2])
+    nc = len(sv["pen"])
+    if nc:
+        cf = S.par["contact_flags"]
+        old_pen = f[cf: cf + 4 * nc: 4].copy()
+        if use_slope:
+            # on the face within the band (a scene that starts at contact onset): the
+            # particle is pressing in when δ̇ > 0
+            on_face = np.abs(sv["pen"]) <= band * HYSTERESIS["pen"]
+            old_pen = np.where(on_face, sv["delta_dot"] > 0.0, old_pen > 0.5).astype(float)
+        put(cf, 4, nc, sv["pen"], "pen", old_pen)
+        onset = (f[cf: cf + 4 * nc: 4] > 0.5) & ~(np.asarray(pars[cf: cf + 4 * nc: 4]) > 0.5)
+        for m, kind in enumerate(CONTACT_FLAGS[1:], start=1):
+            old = np.asarray(pars[cf + m: cf + 4 * nc: 4], dtype=float)
+            if kind == "push":
+                old = np.where(onset, 1.0, old)  # raw grows from 0 with the penetration
+            put(cf + m, 4, nc, sv[kind], kind, old)
+    return f
+
+
+def _positive(x):
+    return x > 0
+
+
+@register
+class HeyokaTaylor(Backend):
+    """heyoka adaptive Taylor integrator with event-located switches (see the module docstring)."""
+
+    name = "heyoka"
+    # order at the default tol; the actual order follows tol (taylor_order, stats.taylor_order)
+    capabilities = Capabilities(kind="taylor", order=15, adaptive=True, native_events=True, uses_jacobian=False, knob="tol")
+    options = {
+        "tol": Option(1e-12, lambda x: 1e-16 <= x < 1, "a number in [1e-16, 1)",
+                      "heyoka tolerance (absolute on the scaled state: displacements in l, velocities in l/T0); sets order and step"),
+        "switches": Option("events", lambda s: s in ("events", "select"), "'events' or 'select'",
+                           "non-smooth points of the law: located by terminal events, or heyoka select() (start-of-step branch)", convert=str),
+        "compact_mode": Option(True, lambda b: isinstance(b, bool), "true or false",
+                               "heyoka compact mode (the default mode compiles for minutes even at 16 particles)", convert=_as_bool),
+        "parjit": Option(True, lambda b: isinstance(b, bool), "true or false", "parallel JIT compilation (compact mode)", convert=_as_bool),
+        "high_accuracy": Option(False, lambda b: isinstance(b, bool), "true or false",
+                                "heyoka high-accuracy mode (compensated sums), for tol near machine precision", convert=_as_bool),
+        "slip_eps": Option(1e-6, lambda x: 0 <= x <= 1e-2, "a number in [0, 0.01]",
+                           "slip-speed regularisation ε_v / v_s (keeps the |v_t| Taylor recurrence finite at zero slip)"),
+        "new_pairs": Option("rebuild", lambda s: s in ("rebuild", "stop"), "'rebuild' or 'stop'",
+                            "a pair outside the compiled list nearing the cutoff: recompile with it, or stop", convert=str),
+        "max_steps": Option(500_000, lambda n: n >= 1, "an integer ≥ 1",
+                            "Taylor steps allowed in one control interval before the run stops", convert=int),
+    }
+
+    def __init__(self, model, **options):
+        super().__init__(model, **options)
+        self.stats = HeyokaStatistics()
+        self.stats.taylor_order = taylor_order(self.opts["tol"])
+        self.n_events = 0
+        #: (t, flag, |h|) of the first missed switches found at control instants
+        self.missed_log = []
+
+    # ---- compile -------------------------------------------------------------------------
+    def _prepare(self):
+        from .kernels import CompiledModel
+
+        m = self.model
+        self.cm = CompiledModel(m)  # the kernels for _measure (numba compile or cache load)
+        self._compile(np.asarray(m.pairs, dtype=np.int64))
+
+    def _compile(self, pairs):
+        """Build the system for a pair list and JIT it; sets self.system, self.ta, self.pars0."""
+        t0 = time.perf_counter()
+        S = build_system(self.model, pairs, self.opts["switches"])
+        pars = parameter_values(self.model, S, self.opts["slip_eps"])
+        events = []
+        down = hy.event_direction.negative
+        for expr, kind, idx in S.events:
+            if kind in PAIR_FLAGS:
+                cb = _Toggle(S.pair_flag_index(idx, kind), self)
+            else:
+                cb = _Toggle(S.contact_flag_index(idx, kind), self)
+            events.append(hy.t_event(expr, callback=cb, direction=down, cooldown=EVENT_COOLDOWN))
+        t1 = time.perf_counter()
+        cache0 = _diskcache_size()
+        q0, v0 = self.model.initial_state()
+        ta = hy.taylor_adaptive(S.sys, S.to_state(q0, v0, np.zeros(5)), pars=pars[:S.n_pars_used], tol=self.opts["tol"],
+                                high_accuracy=self.opts["high_accuracy"], compact_mode=self.opts["compact_mode"],
+                                parjit=self.opts["parjit"], t_events=events)
+        t2 = time.perf_counter()
+        cache1 = _diskcache_size()
+        self.stats.build_s += t1 - t0
+        self.stats.jit_s += t2 - t1
+        if cache0 >= 0 and cache1 >= 0:
+            growth = cache1 - cache0
+            self.stats.jit_cache_growth_bytes = growth if self.stats.jit_cache_growth_bytes < 0 else self.stats.jit_cache_growth_bytes + growth
+        self.stats.taylor_order = int(ta.order)
+        self.system, self.ta, self.pars0 = S, ta, pars
+        N = self.model.lattice.n
+        self._pair_codes = np.sort(pairs[:, 0] * N + pairs[:, 1])
+
+    # ---- state ---------------------------------------------------------------------------
+    def _start(self, q, v, t, theta):
+        S = self.system
+        self.q, self.v, self.t = np.array(q, dtype=float), np.array(v, dtype=float), float(t)
+        self.work = np.zeros(5)
+        ta = self.ta
+        ta.state[:] = S.to_state(self.q, self.v, self.work)
+        ta.time = self.t / S.T0
+        pars = ta.pars
+        pars[:] = self.pars0[: len(pars)]
+        P = S.par
+        pars[P["theta_a"]], pars[P["omega"]], pars[P["tau_a"]] = theta, 0.0, ta.time
+        self._omega = 0.0
+        self._short_intervals, self._warned, self._wall0 = 0, False, time.perf_counter()
+        self._sync_flags(count=False)
+        if S.events:
+            ta.reset_cooldowns()
+
+    def _sync_flags(self, count: bool):
+        """Set every flag to the branch the geometry says; count disagreements beyond round-off.
+
+        Only flags that enter the right-hand side are compared: a pair's envelope flag while it
+        is inside the cutoff, a contact's push/full/slip flags while it penetrates.
+        """
+        S, ta = self.system, self.ta
+        if S.switches != "events":
+            return
+        pars = ta.pars
+        sv = S.switch_values(ta.state, pars, ta.time)
+        lo = S.par["pair_flags"]
+        old = np.array(pars[lo:])
+        new = _flags_from_values(S, sv, pars, use_slope=not count)[lo:]
+        if count:
+            live = _live_mask(S, new)
+            wrong = np.nonzero((new != old) & live)[0]
+            if len(wrong):
+                # how far past the switch each wrong flag was (the size of the error it caused)
+                miss = np.abs(_switch_array(S, sv)[wrong])
+                real = miss > MISSED_THRESHOLD
+                self.stats.missed_switches += int(np.sum(real))
+                if np.any(real):
+                    self.stats.max_missed_switch = max(self.stats.max_missed_switch, float(miss.max()))
+                # keep the first few for diagnosis: (t, which flag, how far past its switch)
+                for w, g in zip(wrong[real], miss[real]):
+                    if len(self.missed_log) < 100:
+                        self.missed_log.append((self.t, _flag_name(S, int(w)), float(g)))
+        pars[lo:] = new
+
+    def _on_event(self, ta, index):
+        """An event callback: flip flag ``index``, then set every other flag whose switch
+        function is past its switch by more than half the band (see :class:`_Toggle`)."""
+        S = self.system
+        pars = ta.pars
+        self.n_events += 1
+        flags = np.array(pars)
+        flags[index] = 1.0 - flags[index]
+        sv = S.switch_values(ta.state, flags, ta.time)
+        lo = S.par["pair_flags"]
+        new = _flags_from_values(S, sv, flags, use_slope=False, band=0.5)
+        new[index] = flags[index]  # the switch that fired sits on its root: keep its flip
+        self.stats.simultaneous_switches += int(np.count_nonzero(new[lo:] != flags[lo:]))
+        pars[lo:] = new[lo:]
+
+    def _measure(self, theta, omega):
+        Q, aux = self.cm.forces(self.q, self.v, theta, omega)
+        self.stats.force_evaluations += 1
+        return Q, aux
+
+    # ---- stepping ------------------------------------------------------------------------
+    def _advance(self, t_end, theta_a, omega):
+        S, ta = self.system, self.ta
+        P = S.par
+        pars = ta.pars
+        tau = ta.time
+        t_a = self.t
+        th_now = pars[P["theta_a"]] + pars[P["omega"]] * (tau - pars[P["tau_a"]])
+        if omega != self._omega or abs(theta_a - th_now) > 1e-12 * max(1.0, abs(theta_a)):
+            # a mode switch: the drive rate jumps, and with it δ̇ and the slip at the right grip
+            pars[P["theta_a"]], pars[P["omega"]], pars[P["tau_a"]] = theta_a, omega * S.T0, tau
+            self._omega = omega
+            self._sync_flags(count=False)
+        if S.sentinel:
+            # keep it at zero: only its derivatives matter, and a large value would loosen
+            # heyoka's (relative above 1) tolerance for the whole state
+            ta.state[S.sentinel_index] = 0.0
+        n_ev0 = self.n_events
+        res = ta.propagate_until(t_end / S.T0, max_steps=self.opts["max_steps"])
+        outcome, min_h, max_h, nsteps = res[0], res[1], res[2], int(res[3])
+        st = self.stats
+        st.steps += nsteps
+        st.force_evaluations += nsteps
+        st.events = self.n_events
+        if nsteps and math.isfinite(min_h):
+            st.min_step_s = min(st.min_step_s, float(min_h) * S.T0)
+            st.max_step_s = max(st.max_step_s, float(max_h) * S.T0)
+        if outcome != hy.taylor_outcome.time_limit:
+            t_reached = float(ta.time) * S.T0
+            self._copy_state(t_reached)
+            if outcome == hy.taylor_outcome.err_nf_state:
+                raise Divergence(Status.DIVERGED, t_reached, "Taylor state became non-finite",
+                                 f"after {nsteps} steps and {self.n_events - n_ev0} events of this control interval")
+            if outcome == hy.taylor_outcome.step_limit:
+                raise Divergence(Status.STEP_TOO_SMALL, t_reached, "Taylor step",
+                                 f"{nsteps} steps in one control interval (max_steps), smallest {float(min_h) * S.T0:.3g} s; "
+                                 f"raise max_steps or loosen tol")
+            raise Divergence(Status.DIVERGED, t_reached, "Taylor integration", f"unexpected outcome {outcome}")
+        self._copy_state(t_end)
+        self._sync_flags(count=True)
+        self._check_pairs(theta_a + omega * (t_end - t_a))
+        self._watch_step(nsteps, t_end - t_a)
+
+    def _watch_step(self, nsteps, dt):
+        """Warn once when steps stay far below the lattice's: stiff friction (explicit method)."""
+        S = self.system
+        short = nsteps > 0 and dt / nsteps < 0.05 * S.T0  # lattice-limited steps are ~1-4 T0
+        self._short_intervals = self._short_intervals + 1 if short else 0
+        if self._short_intervals != 5 or self._warned:
+            return
+        self._warned = True
+        import warnings
+
+        from .base import _estimated_duration
+
+        rate = S.friction_stiffness(self.ta.state, self.ta.pars, self.ta.time) / S.T0
+        h = dt / nsteps
+        wall_per_step = (time.perf_counter() - self._wall0) / max(self.stats.steps, 1)
+        todo = max(_estimated_duration(self.model) - self.t, 0.0)
+        eta_h = todo / h * wall_per_step / 3600.0
+        why = (f"the regularised friction's slip stiffness μ Fn/(m v_s) reaches {rate:.3g} 1/s against the lattice's "
+               f"{1.0 / S.T0:.3g} 1/s, and an explicit Taylor step must stay below ~order/rate"
+               if rate * S.T0 > 10.0 else "(not friction: contact onsets or a fast transient)")
+        warnings.warn(f"heyoka: Taylor steps of {h:.3g} s for 5 control intervals at t = {self.t:.4g} s, "
+                      f"{S.T0 / h:.0f}× below the lattice's; {why}. At this rate the rest of the schedule "
+                      f"(~{todo:.3g} s simulated) needs ~{eta_h:.3g} h. A larger contact.stiction_velocity_mm_s "
+                      f"(less stiff friction) or an implicit back end (numba-hht) avoids it.", RuntimeWarning, stacklevel=2)
+
+    def _copy_state(self, t):
+        self.q, self.v, self.work = self.system.from_state(self.ta.state)
+        self.t = t
+
+    # ---- the compiled pair list --------------------------------------------------------------
+    def _check_pairs(self, theta):
+        """Stop or rebuild when a pair outside the compiled list nears the cutoff (never silent)."""
+        from scipy.spatial import cKDTree
+
+        m = self.model
+        law = m.law
+        N = m.lattice.n
+        pos = self.cm.positions(self.q, theta)
+        reach = law.cutoff + 0.5 * m.skin
+        close = cKDTree(pos).query_pairs(reach, output_type="ndarray")
+        if len(close) == 0:
+            return
+        close = np.sort(close.astype(np.int64), axis=1)
+        new = ~np.isin(close[:, 0] * N + close[:, 1], self._pair_codes)
+        if not np.any(new):
+            return
+        nj, nk = close[new, 0], close[new, 1]
+        d = np.linalg.norm(pos[nj] - pos[nk], axis=1)
+        i = int(np.argmin(d))
+        l = law.spacing
+        what = f"pair ({nj[i]}, {nk[i]}), not in the compiled list, is {d[i] / l:.4f} l apart (cutoff {law.interaction_range} l)"
+        if d[i] < law.cutoff:
+            raise Divergence(Status.DIVERGED, self.t, "pair list",
+                             f"{what}: it interacted unseen; raise numerics.pair_skin")
+        if self.opts["new_pairs"] == "stop":
+            raise Divergence(Status.DIVERGED, self.t, "pair list",
+                             f"{what}, within cutoff + skin/2; rerun with new_pairs=rebuild or a larger numerics.pair_skin")
+        self._rebuild(pos)
+
+    def _rebuild(self, pos):
+        """Recompile with the pairs within cutoff + skin now (plus the old ones), keep the state."""
+        from scipy.spatial import cKDTree
+
+        m = self.model
+        N = m.lattice.n
+        old_S, old_ta = self.system, self.ta
+        near = np.sort(cKDTree(pos).query_pairs(m.law.cutoff + m.skin, output_type="ndarray").astype(np.int64), axis=1)
+        codes = np.union1d(self._pair_codes, near[:, 0] * N + near[:, 1])
+        pairs = np.stack([codes // N, codes % N], axis=1)
+        state, tau, pars_old = np.array(old_ta.state), old_ta.time, np.array(old_ta.pars)
+        t0 = time.perf_counter()
+        self._compile(pairs)
+        self.stats.compile_s += time.perf_counter() - t0
+        ta = self.ta
+        ta.state[:] = state
+        ta.time = tau
+        n_keep = min(old_S.par["pair_flags"], len(ta.pars), len(pars_old))  # scalars and gaps: same layout
+        ta.pars[:n_keep] = pars_old[:n_keep]
+        self._sync_flags(count=False)
+        self.stats.neighbour_rebuilds += 1
+
+
+def _flag_name(S, w):
+    P = len(S.pairs)
+    if w < 2 * P:
+        return f"pair {w // 2} {PAIR_FLAGS[w % 2]}"
+    w -= 2 * P
+    return f"contact {w // 4} {CONTACT_FLAGS[w % 4]}"
+
+
+def _live_mask(S, flags):
+    """Which flags (from the pair flags on) enter the right-hand side with these flag values."""
+    P = len(S.pairs)
+    live = np.ones(len(flags), bool)
+    live[1: 2 * P: 2] = flags[0: 2 * P: 2] > 0.5  # envelope: only inside the cutoff
+    nc = (len(flags) - 2 * P) // 4
+    pen = flags[2 * P: 2 * P + 4 * nc: 4] > 0.5
+    for m in (1, 2, 3):  # push, full, slip: only while penetrating
+        live[2 * P + m: 2 * P + 4 * nc: 4] = pen
+    return live
+
+
+def _switch_array(S, sv):
+    """The switch functions in flag order (pairs: inside, envelope; contacts: pen, push, full, slip)."""
+    P = len(S.pairs)
+    out = np.empty(2 * P + 4 * len(sv["pen"]))
+    out[0: 2 * P: 2] = sv["inside"]
+    out[1: 2 * P: 2] = sv["envelope"]
+    nc = len(sv["pen"])
+    for m, name in enumerate(CONTACT_FLAGS):
+        out[2 * P + m: 2 * P + 4 * nc: 4] = sv[name]
+    return out
+
+
+def _diskcache_size() -> int:
+    try:
+        return int(hy.llvm_state.get_diskcache_size()) if hy.llvm_state.get_diskcache_enabled() else -1
+    except AttributeError:  # heyoka < 7.10: no on-disk cache
+        return -1
