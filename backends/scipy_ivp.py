@@ -108,6 +108,7 @@ import scipy.sparse as sp
 from numba import njit, types
 from numba.experimental import structref
 from scipy.integrate._ivp import bdf as _bdf_module
+from scipy.integrate._ivp import radau as _radau_module
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
 from .kernels import AUX_DRIVE_TORQUE, AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
@@ -421,6 +422,7 @@ class _ScipyBackend(Backend):
         h = s.step_size
         self._last_h = h
         if self._deadline is not None and self.stats.steps % 64 == 0 and time.perf_counter() > self._deadline:
+            self._sync_stats()
             raise Divergence(Status.WALL_LIMIT, self.t, "wall time", f"{self._max_wall:g} s, inside a stretch at solver t = {s.t:.6g} s")
         if self.opts["min_step"] is not None and h < self.opts["min_step"] and s.t < self._bound:
             raise Divergence(Status.STEP_TOO_SMALL, s.t, f"{self.method} step",
@@ -453,7 +455,7 @@ class _ScipyBackend(Backend):
         scene on 16); Radau, L-stable and stiffly accurate, steps over it. Its counters are
         added to the statistics.
         """
-        r = si.Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
+        r = _Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
         r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
         try:
             while r.status == "running":
@@ -571,6 +573,82 @@ class _ScipyBackend(Backend):
         self._sync_stats()
 
 
+#: a Newton increment below this fraction of the solver's Newton tolerance counts as converged
+NEWTON_NOISE = 1e-2
+_COLLOCATION = _radau_module.solve_collocation_system
+_BDF_SYSTEM = _bdf_module.solve_bdf_system
+
+
+def _rms(x):
+    return float(np.linalg.norm(x) / math.sqrt(x.size))
+
+
+def _noise_tolerant_collocation(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve_lu):
+    """scipy's Radau Newton iteration, plus: stagnation at the noise floor is convergence.
+
+    scipy declares divergence whenever two successive increments do not shrink (rate ≥ 1),
+    however small they are. Here the RHS is not smooth at the rest lattice — the pair damping
+    switches off at the cutoff 2l, where pairs sit (module docstring) — so near rest the
+    iteration stalls at increments of ~1e-7 of the error scale and scipy cuts the step to
+    1e-12 s forever (the 63 lattice at t ≈ 2 µs). An iterate whose last increment is below
+    ``NEWTON_NOISE × tol`` is accepted: it is that close to the Newton tolerance already.
+    """
+    last = {}
+
+    def solve(LU, b):
+        x = solve_lu(LU, b)
+        last["complex" if np.iscomplexobj(x) else "real"] = x
+        return x
+
+    converged, k, Z, rate = _COLLOCATION(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve)
+    if not converged and rate is not None and rate >= 1 and len(last) == 2:
+        dW = np.stack([last["real"], last["complex"].real, last["complex"].imag])
+        if np.all(np.isfinite(dW)) and _rms(dW / scale) < NEWTON_NOISE * tol:
+            return True, k, Z, rate
+    return converged, k, Z, rate
+
+
+def _noise_tolerant_bdf(fun, t_new, y_predict, c, psi, LU, solve_lu, scale, tol):
+    """scipy's BDF Newton iteration with the noise-floor acceptance of :func:`_noise_tolerant_collocation`."""
+    last = []
+
+    def solve(LU_, b):
+        x = solve_lu(LU_, b)
+        last.append(x)
+        return x
+
+    converged, k, y, d = _BDF_SYSTEM(fun, t_new, y_predict, c, psi, LU, solve, scale, tol)
+    if not converged and len(last) >= 2 and np.all(np.isfinite(last[-1])) and _rms(last[-1] / scale) < NEWTON_NOISE * tol:
+        return True, k, y, d
+    return converged, k, y, d
+
+
+class _Swap:
+    """Replace a module attribute for the duration of a ``with`` block (restored on exit)."""
+
+    def __init__(self, module, name, value):
+        self.module, self.name, self.value = module, name, value
+
+    def __enter__(self):
+        self.saved = getattr(self.module, self.name)
+        setattr(self.module, self.name, self.value)
+
+    def __exit__(self, *exc):
+        setattr(self.module, self.name, self.saved)
+
+
+class _Radau(si.Radau):
+    """scipy's Radau with the noise-tolerant Newton test (:func:`_noise_tolerant_collocation`).
+
+    scipy reads its Newton routine from the module ``scipy.integrate._ivp.radau`` on every
+    step; it is swapped for this solver's own steps only (single-threaded use).
+    """
+
+    def _step_impl(self):
+        with _Swap(_radau_module, "solve_collocation_system", _noise_tolerant_collocation):
+            return super()._step_impl()
+
+
 def _radau_bdf_options():
     return {**_ScipyBackend.common_options,
             "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
@@ -654,7 +732,7 @@ class ScipyRadau(_ImplicitWithSparseJacobian):
 
     name = "scipy-radau"
     method = "Radau"
-    solver_class = si.Radau
+    solver_class = _Radau
     capabilities = Capabilities(kind="implicit", order=5, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
 
 
@@ -663,20 +741,17 @@ class _CappedBDF(si.BDF):
 
     scipy's BDF has no order option: its order selection reads the module constant
     ``scipy.integrate._ivp.bdf.MAX_ORDER`` (5) on every step. The cap lowers that constant
-    for the duration of this solver's own steps only (restored in ``finally``; single
-    threaded use). ``tests/test_scipy.py`` checks that the cap holds, so a scipy release
+    for the duration of this solver's own steps only (restored on exit; single-threaded
+    use), together with the noise-tolerant Newton test (:func:`_noise_tolerant_bdf`). ``tests/test_scipy.py`` checks that the cap holds, so a scipy release
     that changes this internal fails a test instead of silently ignoring the option.
     """
 
     max_order = 5
 
     def _step_impl(self):
-        saved = _bdf_module.MAX_ORDER
-        _bdf_module.MAX_ORDER = min(self.max_order, saved)
-        try:
+        with _Swap(_bdf_module, "MAX_ORDER", min(self.max_order, _bdf_module.MAX_ORDER)), \
+                _Swap(_bdf_module, "solve_bdf_system", _noise_tolerant_bdf):
             return super()._step_impl()
-        finally:
-            _bdf_module.MAX_ORDER = saved
 
 
 @register
