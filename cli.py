@@ -207,15 +207,31 @@ def _print_summary(s) -> None:
 
 
 def _cmd_verify(args) -> int:
+    from .core.scene import bundled_scenes
     from .verification.checks import CHECKS, VerifyOptions
 
-    names = list(CHECKS) if not args.checks or args.checks == ["all"] else args.checks
-    for n in names:
-        if n not in CHECKS:
-            raise ValueError(f"check {n!r} is not available; allowed: {', '.join(CHECKS)} or all "
-                             f"(energy, convergence, agreement, extremes are not implemented yet)")
+    # positional words are check names, "all", or one scene (a bundled name or a .toml path)
+    names, scene = [], args.scene
+    for word in args.checks:
+        if word == "all" or word in CHECKS:
+            names.append(word)
+        elif word in bundled_scenes() or word.endswith(".toml"):
+            scene = word
+        else:
+            raise ValueError(f"verify: {word!r} is neither a check nor a scene; allowed checks: "
+                             f"{', '.join(CHECKS)} or all; scenes: {', '.join(bundled_scenes())} or a .toml file")
+    if not names or "all" in names:
+        names = list(CHECKS)
+    args.scene = scene
+    backends = tuple(args.backend.split(",")) if args.backend else ()
+    if backends:
+        from .backends import get_backend
+
+        for b in backends:
+            if b != "all":
+                get_backend(b)  # unknown name: an error that lists the registered ones
     lattices = tuple(args.lattice.split(",")) if args.lattice else ("16", "63")
-    opts = VerifyOptions(scene=args.scene, lattices=lattices, full=args.full, overrides=tuple(args.overrides))
+    opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides))
     records = [r for n in names for r in CHECKS[n](opts)]
     failed = [r for r in records if r.verdict == "fail"]
     if args.json:
@@ -253,8 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_run)
-    s = sub.add_parser("verify", help="run verification checks (equilibrium, stability, continuum so far)")
-    s.add_argument("checks", nargs="*", help="check names or 'all' (default: all)")
+    s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes")
+    s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
+    s.add_argument("--backend", help="comma-separated back ends for the run checks, or 'all' (default: numba-hht,numba-explicit)")
     s.add_argument("--scene", default="reversed-torsion")
     s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")

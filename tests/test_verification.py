@@ -49,4 +49,4 @@ def test_verify_cli_json_and_exit_status(capsys):
     code = main(["verify", "equilibrium", "--lattice", "16", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and {"check", "case", "figures", "verdict"} <= set(out[0])
-    assert main(["verify", "energy"]) == 2  # not implemented yet: a clear error, not a silent pass
+    assert main(["verify", "no-such-check"]) == 2  # a clear error, not a silent pass

@@ -9,47 +9,13 @@ construction: every verdict compares a measured number with a stated criterion.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from ..core import build_model, load_scene
+from .records import Record, VerifyOptions, _model
 
 __all__ = ["Record", "VerifyOptions", "CHECKS", "equilibrium", "stability", "continuum", "static_torsional_stiffness"]
-
-
-@dataclass
-class Record:
-    check: str
-    case: dict
-    figures: dict
-    verdict: str
-    note: str = ""
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-
-@dataclass
-class VerifyOptions:
-    """What to verify: scene, lattices, back ends, and ``full`` for the larger cases."""
-
-    scene: str = "reversed-torsion"
-    lattices: tuple = ("16", "63")
-    backends: tuple = ()
-    full: bool = False
-    overrides: tuple = ()
-
-    def lattice_list(self, extra_full=("160",)):
-        lats = list(self.lattices)
-        if self.full:
-            lats += [l for l in extra_full if l not in lats]
-        return lats
-
-
-def _model(scene, lattice, overrides=()):
-    return build_model(load_scene(scene, overrides=list(overrides)), lattice)
 
 
 # ---- 1. equilibrium ------------------------------------------------------------------------------
@@ -189,3 +155,16 @@ def continuum(opts: VerifyOptions) -> list[Record]:
 
 
 CHECKS = {"equilibrium": equilibrium, "stability": stability, "continuum": continuum}
+
+
+def _register_dynamic():
+    """energy, convergence, agreement, extremes: the checks that need runs (:mod:`.dynamics`)."""
+    from .dynamics import DYNAMIC_CHECKS
+
+    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes")
+    merged = {**CHECKS, **DYNAMIC_CHECKS}
+    CHECKS.clear()
+    CHECKS.update({k: merged[k] for k in order})
+
+
+_register_dynamic()

@@ -1,0 +1,41 @@
+"""What every check returns (:class:`Record`) and takes (:class:`VerifyOptions`)."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from ..core import build_model, load_scene
+
+__all__ = ["Record", "VerifyOptions"]
+
+
+@dataclass
+class Record:
+    check: str
+    case: dict
+    figures: dict
+    verdict: str
+    note: str = ""
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class VerifyOptions:
+    """What to verify: scene, lattices, back ends, and ``full`` for the larger cases."""
+
+    scene: str = "reversed-torsion"
+    lattices: tuple = ("16", "63")
+    backends: tuple = ()
+    full: bool = False
+    overrides: tuple = ()
+
+    def lattice_list(self, extra_full=("160",)):
+        lats = list(self.lattices)
+        if self.full:
+            lats += [l for l in extra_full if l not in lats]
+        return lats
+
+
+def _model(scene, lattice, overrides=()):
+    return build_model(load_scene(scene, overrides=list(overrides)), lattice)
