@@ -42,17 +42,22 @@ The drive angle is linear within a schedule segment, ``θ_R(t) = θ_a + ω (t �
 The accuracy knob is ``rtol`` (``--tol`` on the command line). The absolute tolerance is
 ``atol_i = rtol · atol_factor · s_i`` with the physical scale ``s_i`` of each component::
 
-    particle positions      s = l                      (lattice spacing)
-    particle velocities     s = ω_drive · a/2          (rim speed of the drive; a = bar width)
+    particle positions      s = l                       (lattice spacing)
+    particle velocities     s = l / t_c                 (one spacing per control interval t_c)
     left-grip angle         s = (K_sv / k_g) · l/(a/2)  (the rotor deflection at the torque that
-                                                         turns the bar's rim by l; K_sv the
-                                                         Saint-Venant stiffness, k_g the grip spring)
-    left-grip rate          s = (K_sv / k_g) · ω_drive
+                                                          turns the bar's rim by l; a = bar width,
+                                                          K_sv the Saint-Venant stiffness, k_g the
+                                                          grip spring)
+    left-grip rate          s = (K_sv / k_g) · l/(a/2) / t_c
     work integrals          s = ½ K_sv (1°)²            (elastic energy of a 1° twist of the part)
 
-``ω_drive`` is the time-scaled drive rate. The rotor scales are the particle scales carried
-through the grip spring, so a unit of error means the same torque on either side of it
-(the curve torque is the rotor element's, ``k_g θ_L + c_g θ̇_L``).
+``t_c`` is the (time-scaled) control interval. The rotor scales are the particle scales
+carried through the grip spring, so a unit of error means the same torque on either side of
+it (the curve torque is the rotor element's, ``k_g θ_L + c_g θ̇_L``). The velocity scale is
+the position scale over the control interval, not the drive's rim speed ω·a/2 (~5·10⁻⁴ of
+it): with the rim speed, atol_v at rtol 1e-8 is 4e-12 m/s, below the velocity noise of the
+rest lattice itself (~1e-11 m/s from its residual forces and the damping switch at the
+cutoff), and Radau resolved that noise with 1e-9 s steps for ever (measured on 16).
 
 Stepping and the schedule
 -------------------------
@@ -79,9 +84,13 @@ start their own solver.
 
 Known limit of the model at tight tolerances: the pair damping ``f ẋ`` switches off
 discontinuously at the cutoff ``2l``, where pairs of the rest lattice sit exactly (8 on the
-16 lattice). Below rtol ≈ 1e-7 Radau resolves each crossing (steps of ~2e-7 s, a Jacobian
-every other step). The wall limit (``max_wall_s``) is therefore also checked between solver
-steps, not only at control instants.
+16 lattice). Near rest the crossings are at round-off level, yet scipy's Newton test
+(successive increments must shrink) fails at any size of increment, so Radau/BDF can cut the
+step to ~1e-12 s and never recover (seen on the 63 lattice at t ≈ 2 µs with a tighter
+velocity scale than the one above): an increment below ``NEWTON_NOISE`` (1 %) of the Newton
+tolerance counts as converged (:func:`_noise_tolerant_collocation`). The wall limit
+(``max_wall_s``) is also checked between solver steps, not only at control instants, so a
+stretch that grinds still stops on time.
 
 Right-hand side: one compiled call per evaluation (:func:`_first_order_rhs`: Verlet check,
 generalised force, first-order assembly). The model arrays travel in a numba *structref*
@@ -204,14 +213,14 @@ def absolute_tolerance(model, rtol: float, factor: float = 1.0) -> np.ndarray:
     n = model.ndof
     l = model.lattice.spacing
     half = 0.5 * model.lattice.width
-    rate = abs(model.controller.rate)
+    t_c = model.controller.control_interval
     s = np.empty(2 * n + N_WORK)
     s[:n] = l
-    s[n:2 * n] = rate * half
+    s[n:2 * n] = l / t_c
     if model.rotor is not None:
         ratio = model.saint_venant / model.rotor.stiffness
         s[model.rotor_dof] = ratio * l / half
-        s[n + model.rotor_dof] = ratio * rate
+        s[n + model.rotor_dof] = ratio * l / half / t_c
     s[2 * n:] = 0.5 * model.saint_venant * math.radians(1.0) ** 2
     return rtol * factor * s
 

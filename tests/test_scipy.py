@@ -36,10 +36,8 @@ def clamped():
     return clamped16()
 
 
-#: the tight reference on the clamped case. Not 1e-8: the pair damping switches off at the
-#: cutoff 2l, where 8 pairs of the rest lattice sit, and at 1e-8 Radau resolves every crossing
-#: (steps of 2e-7 s, a Jacobian every other step: minutes instead of a second)
-TIGHT = 1e-7
+#: the tight reference on the clamped case
+TIGHT = 1e-8
 
 
 @pytest.fixture(scope="module")
@@ -202,12 +200,12 @@ def test_radau_agrees_with_hht_within_a_percent(radau8, clamped):
 def test_energy_residual_falls_as_rtol_falls(clamped):
     """The work integrals are solver components: the ledger closes to the solver's accuracy."""
     res = []
-    for rtol in (1e-3, 1e-5, 1e-7):
+    for rtol in (1e-4, 1e-6, 1e-8):
         r = get_backend(RADAU)(clamped, rtol=rtol).run()
         assert r.ok, r.message
         res.append(abs(r.energy_residual_rel()))
     assert res[0] > 10 * res[2] and res[1] > res[2], res
-    assert res[2] < 1e-7, res
+    assert res[2] < 1e-8, res
 
 
 def test_zero_torque_is_located_between_control_instants(clamped, radau8):
@@ -312,11 +310,30 @@ def test_nine_modes_on_16(name):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("lattice,dt", [("16", 1e-4), ("63", 1e-4)])
+@pytest.mark.parametrize("lattice,dt", [("16", 2e-5), ("63", 2e-5)])
 def test_radau_1e8_agrees_with_hht_on_the_nine_modes(lattice, dt):
-    """Issue 4: torque–twist curves of scipy-radau at rtol 1e-8 and numba-hht at a small fixed step, within 1 %."""
+    """Issue 4: torque–twist curves of scipy-radau at rtol 1e-8 and numba-hht at a small fixed step, within 1 %.
+
+    dt = 2e-5 s, not 1e-4: at 1e-4 numba-hht takes a drive-torque spike while the right grip
+    pushes the free bar through the backlash for contact, enters mode 2 0.1 s early and its
+    curve is 1.7 % off (measured on 16; at 2e-5 it agrees to 2.5e-4)."""
     m = build_model(load_scene("reversed-torsion"), lattice)
     radau = get_backend(RADAU)(m, rtol=1e-8).run()
     hht = get_backend("numba-hht")(m, dt=dt).run()
     assert radau.ok and hht.ok, (radau.message, hht.message)
     assert curve_distance(radau.samples, hht.samples) < 1e-2
+
+
+def test_the_63_lattice_leaves_rest_in_a_few_steps():
+    """The 63 lattice at rest, where the damping switch at the cutoff makes the RHS non-smooth at
+    round-off level: scipy's own Newton test stalled there (steps of 1e-12 s at t ≈ 2 µs, with the
+    earlier rim-speed velocity scale); the noise-floor acceptance and the velocity scale l/t_c
+    each remove the stall."""
+    m = build_model(load_scene("reversed-torsion"), "63")
+    ctrl = m.controller
+    b = get_backend(RADAU)(m, min_step=1e-10)
+    b.prepare()
+    q, v = m.initial_state()
+    b._start(q, v, 0.0, ctrl.theta_start)
+    b._advance(2e-5, ctrl.theta_start, ctrl.rate)
+    assert b.t == 2e-5 and b.stats.steps < 100, b.stats
