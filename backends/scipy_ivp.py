@@ -316,7 +316,7 @@ class _ScipyBackend(Backend):
         self._dense_out = None
         self._done = {"nfev": 0, "njev": 0, "nlu": 0}
         self._own_evals = self._own_jac = self._own_lu = 0
-        self._cached = None  # (t, y, theta, omega, Q, aux) of the last full evaluation
+        self._cached = None  # (t, -, theta, omega, Q, aux) of the last full evaluation (run-loop measure)
         self._last_h = self.opts["first_step"]
         self._deadline = getattr(self, "_deadline", None)
         self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
