@@ -260,6 +260,7 @@ class _ScipyBackend(Backend):
 
     method: ClassVar[str] = ""
     solver_class: ClassVar[type] = None
+    finite_horizon: ClassVar[bool] = False  # the solver needs a finite t_bound (LSODA)
     common_options: ClassVar[dict] = {
         "rtol": Option(1e-6, lambda x: 1e-13 <= x < 1, "a number in [1e-13, 1)", "relative tolerance (the accuracy knob)"),
         "atol_factor": Option(1.0, _positive, "a number > 0", "multiplies every physical atol scale (module docstring)"),
@@ -376,6 +377,11 @@ class _ScipyBackend(Backend):
         if self.solver is not None:
             self._retire()
         self._set_line(theta, t, omega)
+        if self.finite_horizon and not math.isfinite(bound):
+            # a state-condition segment ends within max_segment_angle of drive (else the
+            # controller raises), so this is a true bound on where the solver is needed
+            ctrl = self.model.controller
+            bound = t + 1.01 * ctrl.max_segment_angle / ctrl.rate
         kw = dict(rtol=self.opts["rtol"], atol=self.atol)
         if self.opts["max_step"] is not None:
             kw["max_step"] = self.opts["max_step"]
@@ -788,6 +794,8 @@ class ScipyLSODA(_ScipyBackend):
     name = "scipy-lsoda"
     method = "LSODA"
     solver_class = si.LSODA
+    # t_bound = inf makes LSODA's first step huge: "repeated convergence failures" at t = 0
+    finite_horizon = True
     capabilities = Capabilities(kind="implicit", order=12, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
     options = {**_ScipyBackend.common_options,
                "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
