@@ -261,6 +261,7 @@ class _ScipyBackend(Backend):
     method: ClassVar[str] = ""
     solver_class: ClassVar[type] = None
     finite_horizon: ClassVar[bool] = False  # the solver needs a finite t_bound (LSODA)
+    carry_first_step: ClassVar[bool] = True  # a restarted solver starts with the last step size
     common_options: ClassVar[dict] = {
         "rtol": Option(1e-6, lambda x: 1e-13 <= x < 1, "a number in [1e-13, 1)", "relative tolerance (the accuracy knob)"),
         "atol_factor": Option(1.0, _positive, "a number > 0", "multiplies every physical atol scale (module docstring)"),
@@ -385,7 +386,7 @@ class _ScipyBackend(Backend):
         kw = dict(rtol=self.opts["rtol"], atol=self.atol)
         if self.opts["max_step"] is not None:
             kw["max_step"] = self.opts["max_step"]
-        if self._last_h is not None:
+        if self._last_h is not None and self.carry_first_step:
             kw["first_step"] = min(self._last_h, bound - t) if bound > t else None
             if kw["first_step"] is None:
                 del kw["first_step"]
@@ -794,8 +795,10 @@ class ScipyLSODA(_ScipyBackend):
     name = "scipy-lsoda"
     method = "LSODA"
     solver_class = si.LSODA
-    # t_bound = inf makes LSODA's first step huge: "repeated convergence failures" at t = 0
+    # t_bound = inf makes LSODA's first step huge: "repeated convergence failures" at t = 0;
+    # its own first-step estimate also fares better after a reversal than the carried step
     finite_horizon = True
+    carry_first_step = False
     capabilities = Capabilities(kind="implicit", order=12, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
     options = {**_ScipyBackend.common_options,
                "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
