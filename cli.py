@@ -231,7 +231,10 @@ def _cmd_verify(args) -> int:
             if b != "all":
                 get_backend(b)  # unknown name: an error that lists the registered ones
     lattices = tuple(args.lattice.split(",")) if args.lattice else ("16", "63")
-    opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides))
+    if args.max_wall is not None and not args.max_wall > 0:
+        raise ValueError(f"verify: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s per run")
+    opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides),
+                         **({"run_wall_s": args.max_wall} if args.max_wall is not None else {}))
     records = [r for n in names for r in CHECKS[n](opts)]
     failed = [r for r in records if r.verdict == "fail"]
     if args.json:
@@ -276,6 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
+    s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 240); a run that reaches it is 'unfinished'")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_verify)
     return p

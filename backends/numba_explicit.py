@@ -7,6 +7,15 @@ second order, spectral radius ρ_b at the bifurcation; ρ_b = 1 is the central-d
 method. Stable for ``h ω_max ≤ Ω_s(ρ_b)``. The whole stretch between two control instants
 runs in one compiled loop (forces, Verlet-list refresh, work integrals); the knob is ``dt``.
 
+Damping forces need a velocity the explicit update has not produced yet. They take the
+midpoint velocity v₋½ = (qₙ − qₙ₋₁)/h extrapolated to tₙ, 1.5 v₋½ − 0.5 v₋₃⁄₂ (default,
+``damping_velocity="extrapolated"``, second order: observed 2.01–2.02 on the damped free
+vibration of ``macromol verify convergence``) or v₋½ itself (``"lagged"``, central
+difference's rule, first order: observed 1.04–1.07). The damped critical step is each
+rule's own, the smallest Ω_s(ζ)/ω over the modes with Ω_s(ζ) from the amplification matrix
+of the scheme as coded (:func:`damped_stability_limit`): 3.07e-7 s (extrapolated) vs
+3.29e-7 s (lagged) on 16; runs blow up between 1.0× and 1.05× of it in both.
+
 Friction: the regularised Coulomb law acts, in stick, as a damper of up to 1.5 μ Fn / v_s —
 at the contact forces of this problem some 10⁷ N·s/m, which no explicit step carries (the
 stable step would be ~1e-11 s). So friction alone is integrated implicitly, particle by
@@ -18,6 +27,7 @@ for any stiction velocity, and tends to the explicit one as h → 0.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -39,14 +49,35 @@ def explicit_parameters(rho_b: float):
     return am, beta, gamma
 
 
-def _spectral_radius(rho_b: float, Omega: float) -> float:
+def _spectral_radius(rho_b: float, Omega: float, zeta: float = 0.0, extrapolate: bool = True) -> float:
+    """Spectral radius of one step of the scheme as coded in :func:`_advance`, h = 1, on
+    ``q'' = −Ω² q − 2ζΩ v_d``: state (q, v, a, f, v_{n−1/2}), with f the force of the step's
+    start and v_d the damping velocity (lagged midpoint, or its extrapolation to t_{n+1})."""
     am, beta, gamma = explicit_parameters(rho_b)
-    A = np.zeros((3, 3))
-    for j in range(3):  # amplification matrix of (q, v, a) for q'' = -Ω² q, h = 1
-        q, v, a = np.eye(3)[j]
-        an = (-Omega * Omega * q - am * a) / (1 - am)
-        A[:, j] = (q + v + (0.5 - beta) * a + beta * an, v + (1 - gamma) * a + gamma * an, an)
+    c = 2.0 * zeta * Omega
+    A = np.zeros((5, 5))
+    for j in range(5):
+        q, v, a, f, vm_prev = np.eye(5)[j]
+        an = (f - am * a) / (1 - am)
+        q1 = q + v + (0.5 - beta) * a + beta * an
+        v1 = v + (1 - gamma) * a + gamma * an
+        vm = q1 - q
+        vd = 1.5 * vm - 0.5 * vm_prev if extrapolate else vm
+        A[:, j] = (q1, v1, an, -Omega * Omega * q1 - c * vd, vm)
     return float(np.max(np.abs(np.linalg.eigvals(A))))
+
+
+def damped_stability_limit(rho_b: float, zeta: float, extrapolate: bool = True) -> float:
+    """Ω_s(ζ) = h ω at the stability limit of a mode with damping ratio ζ, by bisection on
+    the amplification matrix of the scheme (:func:`_spectral_radius`)."""
+    lo, hi = 0.0, stability_limit(rho_b) * 1.001
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        if _spectral_radius(rho_b, mid, zeta, extrapolate) <= 1.0 + 1e-8:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def stability_limit(rho_b: float) -> float:
@@ -102,10 +133,11 @@ def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_ener
     """Generalised force of one explicit step at (q, v): every force of the kernel (its
     friction switched off: ``m.c_mu`` must be 0), then friction per contact, implicit on the
     slip (module docstring), added to Q, the grip torques, the driven power and D_friction."""
-    # velocity-dependent forces (pair and contact damping, the grip damper) at the lagged
-    # velocity (q_n − q_{n−1})/h: with v_n the scheme is the leapfrog rule for a decay, which
-    # is unstable at any step (measured: the 160 lattice blows up from rest at 0.4× the
-    # critical step); lagged, it is central difference's v_{n−1/2}, stable for h < 2/λ_C
+    # velocity-dependent forces (pair and contact damping, the grip damper) at v_lag, built
+    # from midpoint velocities (q_n − q_{n−1})/h by _advance: with v_n the scheme is the
+    # leapfrog rule for a decay, which is unstable at any step (measured: the 160 lattice
+    # blows up from rest at 0.4× the critical step); the midpoint velocity itself is central
+    # difference's v_{n−1/2} (first order); extrapolated to t_n it is second order
     generalized_force(q, v_lag, theta_R, omega_R, m, pairs, Q, aux, with_energy)
     if mu == 0.0:
         return
@@ -183,12 +215,13 @@ def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_ener
 
 
 @njit(cache=True, fastmath=False)
-def _advance(q, v, v_lag, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega, t_a,
-             am, beta, gamma, m, mu, pairs, pos_build, counters):
+def _advance(q, v, v_lag, v_mid, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a, omega, t_a,
+             am, beta, gamma, m, mu, pairs, pos_build, counters, extrapolate):
     """Explicit generalized-α steps from t to t_end (uniform h ≤ dt landing on t_end).
 
     ``counters`` = [steps, rebuilds, failed]; failed = 1 when a position or force went
-    non-finite (the loop stops at that step).
+    non-finite (the loop stops at that step). ``v_lag`` receives the damping velocity of the
+    next force evaluation, ``v_mid`` keeps the last midpoint velocity (q₊ − qₙ)/h.
     """
     n = int(math.ceil((t_end - t) / dt - 1e-9))
     if n < 1:
@@ -217,7 +250,14 @@ def _advance(q, v, v_lag, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a
         for r in range(nr):
             old[r] = aux[rate_idx[r]]
         for i in range(ndof):
-            v_lag[i] = (q[i] - q_old[i]) / h
+            vm = (q[i] - q_old[i]) / h
+            if extrapolate:
+                # v_{n+1} ≈ v_{n+1/2} + (v_{n+1/2} − v_{n−1/2})/2: second order (the midpoint
+                # velocity alone lags by h/2·a and makes the damping forces first order)
+                v_lag[i] = 1.5 * vm - 0.5 * v_mid[i]
+            else:
+                v_lag[i] = vm
+            v_mid[i] = vm
         step_force(q, v, v_lag, a, th, omega, m, mu, pairs, Q, aux, False, h, am, gamma)
         for r in range(nr):
             work[r] += 0.5 * h * (old[r] + aux[rate_idx[r]])
@@ -226,6 +266,20 @@ def _advance(q, v, v_lag, a, Q, aux, minv, work, rate_idx, t, t_end, dt, theta_a
             counters[2] = 1
             return pairs, t
     return pairs, t
+
+
+@functools.lru_cache(maxsize=8)
+def _damped_limit_table(rho_b: float, extrapolate: bool):
+    """Ω_s(ζ) for arrays of ζ, interpolated from a table (ζ from 0 to 10, log-spaced above
+    1e-4); above 10 the limit falls as 1/ζ (a decay rate 2ζω that the step must resolve)."""
+    zetas = np.concatenate([[0.0], np.geomspace(1e-4, 10.0, 49)])
+    limits = np.array([damped_stability_limit(rho_b, z, extrapolate) for z in zetas])
+
+    def limit(z):
+        z = np.maximum(np.asarray(z, dtype=float), 0.0)
+        return np.where(z <= 10.0, np.interp(np.minimum(z, 10.0), zetas, limits), limits[-1] * 10.0 / np.maximum(z, 10.0))
+
+    return limit
 
 
 @register
@@ -239,6 +293,9 @@ class NumbaExplicit(Backend):
         "rho_b": Option(0.8, lambda r: 0.3 <= r <= 1.0, "a number in [0.3, 1]", "spectral radius at the bifurcation (1 = central difference)"),
         "safety": Option(0.8, lambda s: 0 < s <= 1, "a number in (0, 1]", "fraction of the critical step used by default"),
         "unsafe_dt": Option(False, lambda b: isinstance(b, bool), "true or false", "allow a dt above the critical step", convert=bool),
+        "damping_velocity": Option("extrapolated", lambda x: x in ("extrapolated", "lagged"), "'extrapolated' or 'lagged'",
+                                   "velocity of the damping forces: the midpoint velocity extrapolated to the step's end "
+                                   "(second order) or the midpoint velocity itself (first order, central difference's rule)", convert=str),
     }
 
     def _prepare(self):
@@ -246,9 +303,13 @@ class NumbaExplicit(Backend):
         crit = m.critical_time_step()
         rho = self.opts["rho_b"]
         omega_s = stability_limit(rho)
-        # critical step of this method: Ω_s/ω_max, lowered by damping as for central difference
+        self.extrapolate = self.opts["damping_velocity"] == "extrapolated"
+        # critical step of this method: Ω_s/ω_max undamped; damped, the smallest Ω_s(ζ)/ω over
+        # the modes, Ω_s(ζ) from this scheme's own amplification matrix (the extrapolated
+        # damping velocity is less stable in damping than central difference's lagged one)
         self.dt_critical = omega_s / crit["omega_max"]
-        self.dt_critical_damped = self.dt_critical * crit["critical_dt_damped"] / crit["critical_dt"]
+        w, z = crit["modes_omega"], crit["modes_zeta"]
+        self.dt_critical_damped = float(np.min(_damped_limit_table(rho, self.extrapolate)(z) / w))
         dt = self.opts["dt"]
         if dt is None:
             dt = self.opts["safety"] * self.dt_critical_damped
@@ -271,9 +332,9 @@ class NumbaExplicit(Backend):
         Q, aux = self.cm.forces(q, v, m.controller.theta_start, 0.0)
         pairs = self.cm.neighbours
         scratch = self.cm.private_args()._replace(c_mu=0.0)
-        _advance(q.copy(), v.copy(), v.copy(), np.zeros_like(q), Q.copy(), aux.copy(), self.minv, np.zeros(len(RATE_INDEX)),
+        _advance(q.copy(), v.copy(), v.copy(), v.copy(), np.zeros_like(q), Q.copy(), aux.copy(), self.minv, np.zeros(len(RATE_INDEX)),
                  self.rate_idx, 0.0, dt, dt, m.controller.theta_start, 0.0, 0.0, self.am, self.beta, self.gamma,
-                 scratch, self.mu, pairs, self.cm._pos_build.copy(), np.zeros(3, dtype=np.int64))
+                 scratch, self.mu, pairs, self.cm._pos_build.copy(), np.zeros(3, dtype=np.int64), self.extrapolate)
 
     def _force(self, theta, omega, with_energy):
         Q = np.empty(self.model.ndof)
@@ -291,6 +352,7 @@ class NumbaExplicit(Backend):
         self.pos_build = self.cm._pos_build.copy()
         self.a = np.zeros_like(self.q)
         self.v_lag = self.v.copy()
+        self.v_mid = self.v.copy()
         self.aux = np.zeros(N_AUX)
         self.Q, self.aux = self._force(theta, 0.0, False)
         self.a = self.Q * self.minv
@@ -308,9 +370,9 @@ class NumbaExplicit(Backend):
             self.Q, self.aux = self._force(theta_a, omega, False)
             self._omega = omega
         steps0 = int(self.counters[0])
-        self.pairs, t = _advance(self.q, self.v, self.v_lag, self.a, self.Q, self.aux, self.minv, self.work, self.rate_idx,
+        self.pairs, t = _advance(self.q, self.v, self.v_lag, self.v_mid, self.a, self.Q, self.aux, self.minv, self.work, self.rate_idx,
                                  self.t, t_end, self.dt, theta_a, omega, self.t, self.am, self.beta, self.gamma,
-                                 self.args, self.mu, self.pairs, self.pos_build, self.counters)
+                                 self.args, self.mu, self.pairs, self.pos_build, self.counters, self.extrapolate)
         self.stats.steps = int(self.counters[0])
         self.stats.force_evaluations += int(self.counters[0]) - steps0
         self.stats.neighbour_rebuilds = int(self.counters[1])

@@ -318,7 +318,8 @@ class Model:
         Returns ``critical_dt`` = 2/ω_max (central difference, undamped), ``omega_max``,
         ``zeta_max`` (modal damping ratio of that mode) and ``critical_dt_damped`` = the
         smallest ``(2/ω)(√(1+ζ²) − ζ)`` over the modes (dense) or over the top mode and the
-        left-grip rotor (large models).
+        left-grip rotor (large models); ``modes_omega`` and ``modes_zeta``, the modes that
+        entered it (ω > 0), so a back end can apply its own scheme's damped limit.
         """
         K, C = self.rest_matrices()
         m = self.mass_vector
@@ -333,8 +334,9 @@ class Model:
             i = int(np.argmax(omega))
             with np.errstate(divide="ignore"):
                 dts = np.where(omega > 0, 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta), np.inf)
+            pos = omega > 0
             return {"critical_dt": 2.0 / omega[i], "omega_max": float(omega[i]), "zeta_max": float(zeta[i]),
-                    "critical_dt_damped": float(dts.min())}
+                    "critical_dt_damped": float(dts.min()), "modes_omega": omega[pos], "modes_zeta": zeta[pos]}
         from scipy.sparse.linalg import eigsh
 
         lam, vec = eigsh(Kt, k=1, which="LA")
@@ -342,12 +344,15 @@ class Model:
         x = vec[:, 0]
         zeta = float(x @ (Ct @ x)) / (2 * omega)
         dt = 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta)
+        modes = [(omega, zeta)]
         if self.rotor is not None:
             r = self.rotor
             wr = np.sqrt(r.stiffness / r.inertia)
             zr = r.damping / (2 * np.sqrt(r.stiffness * r.inertia))
             dt = min(dt, 2.0 / wr * (np.sqrt(1 + zr**2) - zr))
-        return {"critical_dt": 2.0 / omega, "omega_max": omega, "zeta_max": zeta, "critical_dt_damped": float(dt)}
+            modes.append((wr, zr))
+        return {"critical_dt": 2.0 / omega, "omega_max": omega, "zeta_max": zeta, "critical_dt_damped": float(dt),
+                "modes_omega": np.array([w for w, _ in modes]), "modes_zeta": np.array([z for _, z in modes])}
 
     def interacting_pairs_at_rest(self) -> int:
         """Pairs closer than the cutoff in the undeformed lattice."""

@@ -134,17 +134,23 @@ def test_hht_energy_residual_falls_as_dt_falls():
 
 
 def test_explicit_energy_residual_falls_as_dt_falls():
-    """The explicit ledger residual comes from the lagged damping velocity (first order):
-    measured 1.2e-5, 5.9e-6, 2.5e-6 of the driven work at dt = 1e-7, 5e-8, 2.5e-8 s."""
+    """With damping at the lagged midpoint velocity the ledger residual is first order:
+    measured 1.2e-5, 5.9e-6, 2.5e-6 of the driven work at dt = 1e-7, 5e-8, 2.5e-8 s. With
+    the default extrapolated damping velocity it is 3.2e-8, 4.2e-9, 4.0e-7: at that floor
+    it no longer falls steadily (contact onset and stick/slip set it), so the criterion is
+    the floor."""
     m = contact_model()
-    res = []
-    for dt in (1e-7, 5e-8, 2.5e-8):
-        r = get_backend("numba-explicit")(m, dt=dt).run()
-        assert r.ok, r.message
-        assert r.samples["D_friction"].iloc[-1] > 0.01 * r.samples["W_driven"].max()
-        res.append(r.energy_residual_rel())
-    assert res[0] > 1.5 * res[1] > 2.25 * res[2], res
-    assert res[0] < 1e-4
+    res = {"lagged": [], "extrapolated": []}
+    for rule in res:
+        for dt in (1e-7, 5e-8, 2.5e-8):
+            r = get_backend("numba-explicit")(m, dt=dt, damping_velocity=rule).run()
+            assert r.ok, r.message
+            assert r.samples["D_friction"].iloc[-1] > 0.01 * r.samples["W_driven"].max()
+            res[rule].append(r.energy_residual_rel())
+    lag = res["lagged"]
+    assert lag[0] > 1.5 * lag[1] > 2.25 * lag[2], lag
+    assert lag[0] < 1e-4
+    assert max(res["extrapolated"]) < 1e-6 < min(lag), res
 
 
 def test_compiled_and_reference_evaluators_give_the_same_run():

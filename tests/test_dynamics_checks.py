@@ -22,13 +22,56 @@ def test_vibration_case_observes_hht_second_order():
     assert all(abs(p - 2.0) < 0.1 for p in orders), orders
 
 
-def test_vibration_case_exposes_the_explicit_lagged_damping_as_first_order():
-    """The explicit back end evaluates damping at v_{n-1/2} = (q_n - q_{n-1})/h (for stability):
-    with damping in the model that is first order, and the check must say so (fail vs nominal 2)."""
+def test_vibration_case_observes_the_explicit_second_order():
+    """Damping at the midpoint velocity extrapolated to the step's end: order 2 with damping."""
+    (rec,) = dynamics._convergence_in_vibration(VerifyOptions(backends=("numba-explicit",)))
+    orders = [v for k, v in rec.figures.items() if k.startswith("observed_order")]
+    assert all(abs(p - 2.0) < 0.2 for p in orders), orders
+    assert rec.verdict == "pass", rec
+
+
+def test_vibration_case_exposes_lagged_damping_as_first_order(monkeypatch):
+    """With damping at v_{n-1/2} = (q_n - q_{n-1})/h (central difference's rule, the option
+    ``damping_velocity="lagged"``) the method is first order, and the check must say so."""
+    import dataclasses
+
+    from macromol.backends.numba_explicit import NumbaExplicit
+
+    lagged = dataclasses.replace(NumbaExplicit.options["damping_velocity"], default="lagged")
+    monkeypatch.setitem(NumbaExplicit.options, "damping_velocity", lagged)
     (rec,) = dynamics._convergence_in_vibration(VerifyOptions(backends=("numba-explicit",)))
     orders = [v for k, v in rec.figures.items() if k.startswith("observed_order")]
     assert all(0.8 < p < 1.3 for p in orders), orders
     assert rec.verdict == "fail"
+
+
+def test_explicit_blows_up_just_above_its_own_damped_critical_step():
+    """The damped limit comes from the scheme's own amplification matrix: runs at 0.95× the
+    predicted step complete, at 1.1× they diverge (both damping-velocity rules)."""
+    from macromol.backends import get_backend
+    from macromol.verification.records import _model
+
+    m = _model("clamped-torsion", "16", ["load.angles_deg=[0.2]", "load.time_scale=100"])
+    E = get_backend("numba-explicit")
+    for rule in ("extrapolated", "lagged"):
+        probe = E(m, damping_velocity=rule)
+        probe.prepare()
+        crit = probe.dt_critical_damped
+        assert E(m, dt=0.95 * crit, unsafe_dt=True, damping_velocity=rule).run().ok, rule
+        assert E(m, dt=1.1 * crit, unsafe_dt=True, damping_velocity=rule).run().status == "diverged", rule
+
+
+def test_a_run_cut_by_the_wall_cap_is_unfinished_not_failed():
+    opts = VerifyOptions(lattices=("16",), backends=("numba-hht", "numba-explicit"), overrides=TINY, run_wall_s=0.3)
+    records = dynamics.agreement(opts)
+    explicit = next(r for r in records if r.case.get("backend") == "numba-explicit")
+    assert explicit.verdict == "unfinished" and "wall" in explicit.note.lower(), explicit
+    (pair,) = [r for r in records if "pair" in r.case]
+    assert pair.verdict == "unfinished", pair
+    # with a larger cap the cut run is made again, not reused
+    records = dynamics.agreement(VerifyOptions(lattices=("16",), backends=("numba-hht", "numba-explicit"), overrides=TINY))
+    (pair,) = [r for r in records if "pair" in r.case]
+    assert pair.verdict == "pass", pair
 
 
 def test_energy_and_agreement_on_a_tiny_schedule():

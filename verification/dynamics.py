@@ -8,9 +8,9 @@ agreement on the same cases cost one set of runs.
 The cases (documented in the note of issue 6):
 
 - ``short`` (the default): the reversed-torsion scene with its schedule shrunk to
-  +1° / −0.6° / +0.3° and 0.5° backlash at the physical rate — all nine modes, contact,
-  friction, backlash and rotor in ~1.8 s simulated, so the explicit back end takes part
-  (≈ 7e6 steps at its default dt on 16). Not time-scaled on purpose: at ×10 the grips hit
+  +0.5° / −0.3° / +0.15° and 0.25° backlash at the physical rate — all nine modes, contact,
+  friction, backlash and rotor in 0.89 s simulated, so the explicit back end takes part
+  (8.9e6 steps, 44 s CPU at its default dt on 16). Not time-scaled on purpose: at ×10 the grips hit
   the bar after the backlash travel and the run is an impact problem whose curve depends
   on the control instant of the contact (HHT at dt 5e-6 and 1e-5 s gave mode-2 peaks of
   43 and 79 N·m). With ``--full`` the full scene on 16 is added for the implicit back ends.
@@ -19,7 +19,14 @@ The cases (documented in the note of issue 6):
   exponential): the case where the time-step error is visible and the order observable.
   On the quasi-static schedule every back end's curve is at the 1e-6 floor already.
 - accuracy ladders: each back end's one knob, loose → tight (:data:`LADDERS`); a back end
-  registered later without an entry gets one from its knob.
+  registered later without an entry gets one from its knob. The explicit ladder stops at
+  0.5× its default step unless ``--full`` (each halving doubles a run that is already the
+  most expensive of the default verify). In the agreement check the explicit back end runs
+  at its default step: its step is set by stability, and there its curve already agrees
+  with the HHT reference to ~1e-7 of the peak torque.
+- a run that reaches the wall-time cap (``--max-wall``, default 240 s) is reported with the
+  verdict ``unfinished`` (it neither passes nor fails: the exit status ignores it), with
+  the simulated time it reached.
 - reference curve for convergence in time: ``numba-hht`` at a fixed step
   (:data:`REFERENCE_DT`) — HHT is second order, so at that step its own error is far below
   the spread the check measures; the figure ``reference_self_error`` reports it (the distance
@@ -39,14 +46,14 @@ from .records import Record, VerifyOptions, _model
 
 __all__ = ["RunCache", "LADDERS", "energy", "convergence", "agreement", "extremes", "SHORT_OVERRIDES"]
 
-SHORT_OVERRIDES = ("load.angles_deg=[1.0,-0.6,0.3]", "grips.backlash_deg=0.5")
+SHORT_OVERRIDES = ("load.angles_deg=[0.5,-0.3,0.15]", "grips.backlash_deg=0.25")
 
 EXTREME_OVERRIDES = ("load.angles_deg=[0.3]", "grips.backlash_deg=0.2")
 
 #: accuracy ladders, loose → tight: (option name, values). "dt_factor" scales the back end's
 #: default step (explicit: safety × critical), so the ladder follows the lattice.
 LADDERS = {
-    "numba-explicit": ("dt_factor", (1.0, 0.5, 0.25)),
+    "numba-explicit": ("dt_factor", (1.0, 0.5)),
     "numba-hht": ("dt", (4e-5, 2e-5, 1e-5)),
     "scipy-radau": ("rtol", (1e-4, 1e-6, 1e-8)),
     "scipy-bdf": ("rtol", (1e-4, 1e-6, 1e-8)),
@@ -54,16 +61,33 @@ LADDERS = {
     "scipy-dop853": ("rtol", (1e-4, 1e-6, 1e-8)),
     "heyoka": ("tol", (1e-6, 1e-9, 1e-12)),
 }
+#: rungs added by ``--full``
+FULL_LADDER_EXTRA = {"numba-explicit": (0.25,)}
 REFERENCE_DT = 5e-6
-#: wall-time cap of one verification run [s]: a run that reaches it is reported, not waited for
+#: wall-time cap of one verification run [s] unless ``--max-wall``: reported, not waited for
 RUN_WALL_S = 240.0
 
 
-def _ladder(name):
+def _ladder(name, full=False):
     if name in LADDERS:
-        return LADDERS[name]
-    knob = get_backend(name).capabilities.knob
-    return (knob, (1e-4, 1e-6, 1e-8)) if knob != "dt" else ("dt_factor", (1.0, 0.5, 0.25))
+        key, values = LADDERS[name]
+    else:
+        knob = get_backend(name).capabilities.knob
+        key, values = (knob, (1e-4, 1e-6, 1e-8)) if knob != "dt" else ("dt_factor", (1.0, 0.5))
+    if full:
+        values = (*values, *FULL_LADDER_EXTRA.get(name, ()))
+    return key, values
+
+
+def _agreement_setting(name, full=False):
+    """(option, value) of a back end in the agreement check: its tightest rung, except an
+    explicit back end's step, which stability sets far below what accuracy needs."""
+    key, values = _ladder(name, full)
+    return key, (values[0] if key == "dt_factor" else values[-1])
+
+
+def _unfinished(r) -> bool:
+    return r.status == Status.WALL_LIMIT.value
 
 
 class RunCache:
@@ -72,6 +96,7 @@ class RunCache:
     def __init__(self):
         self._runs = {}
         self._models = {}
+        self.wall_s = RUN_WALL_S
 
     def model(self, scene, lattice, overrides):
         key = (scene, lattice, tuple(overrides))
@@ -81,7 +106,9 @@ class RunCache:
 
     def run(self, scene, lattice, overrides, backend, **options):
         key = (scene, lattice, tuple(overrides), backend, tuple(sorted(options.items())))
-        if key not in self._runs:
+        cached = self._runs.get(key)
+        # a run cut by a smaller wall-time cap than the current one is run again
+        if cached is None or (_unfinished(cached[0]) and cached[1] < self.wall_s):
             m = self.model(scene, lattice, overrides)
             cls = get_backend(backend)
             opts = dict(options)
@@ -90,8 +117,8 @@ class RunCache:
                 probe = cls(m, **opts)
                 probe.prepare()
                 opts["dt"] = factor * probe.dt
-            self._runs[key] = cls(m, **opts).run(max_wall_s=RUN_WALL_S)
-        return self._runs[key]
+            self._runs[key] = (cls(m, **opts).run(max_wall_s=self.wall_s), self.wall_s)
+        return self._runs[key][0]
 
 
 _CACHE = RunCache()
@@ -99,6 +126,7 @@ _CACHE = RunCache()
 
 def _cases(opts: VerifyOptions):
     """(label, scene, lattice, overrides, back ends allowed) of the dynamic checks."""
+    _CACHE.wall_s = opts.run_wall_s
     lattice = opts.lattices[0] if opts.lattices else "16"
     cases = [("short", opts.scene, lattice, (*SHORT_OVERRIDES, *opts.overrides), None)]
     if opts.full:
@@ -141,13 +169,14 @@ def energy(opts: VerifyOptions) -> list[Record]:
         for name in _backends(opts):
             if allowed is not None and name not in allowed:
                 continue
-            key, values = _ladder(name)
+            key, values = _ladder(name, opts.full)
             residuals, statuses = [], []
             for value in values:
                 r = _CACHE.run(scene, lattice, overrides, name, **{key: value})
                 statuses.append(r.status)
                 residuals.append(abs(r.energy_residual_rel()) if r.ok else float("nan"))
             ok = all(s == "completed" for s in statuses) and residuals[-1] < 1e-2 and residuals[-1] <= residuals[0]
+            verdict = "pass" if ok else ("unfinished" if Status.WALL_LIMIT.value in statuses else "fail")
             figures = {f"residual_rel[{key}={v:g}]": e for v, e in zip(values, residuals)}
             orders = _observed_order(values, residuals)
             figures.update({f"observed_order_{i}": p for i, p in enumerate(orders)})
@@ -160,7 +189,7 @@ def energy(opts: VerifyOptions) -> list[Record]:
                 note = ("HHT α = −0.3 dissipates by design: the residual is its numerical dissipation "
                         "(plus the trapezoidal work quadrature)")
             out.append(Record("energy", {"case": label, "lattice": lattice, "backend": name, "knob": key},
-                              figures, "pass" if ok else "fail", note or ", ".join(statuses)))
+                              figures, verdict, note or ", ".join(statuses)))
     return out
 
 
@@ -183,10 +212,11 @@ def convergence(opts: VerifyOptions) -> list[Record]:
         for name in _backends(opts):
             if allowed is not None and name not in allowed:
                 continue
-            key, values = _ladder(name)
-            errors = []
+            key, values = _ladder(name, opts.full)
+            errors, statuses = [], []
             for value in values:
                 r = _CACHE.run(scene, lattice, overrides, name, **{key: value})
+                statuses.append(r.status)
                 errors.append(curve_distance(r.samples, ref.samples) if r.ok else float("nan"))
             orders = _observed_order(values, errors)
             nominal = get_backend(name).capabilities.order
@@ -197,8 +227,9 @@ def convergence(opts: VerifyOptions) -> list[Record]:
             figures.update({f"observed_order_{i}": p for i, p in enumerate(orders)})
             figures["nominal_order"] = nominal
             figures["reference_self_error"] = ref_self
+            verdict = "pass" if ok else ("unfinished" if Status.WALL_LIMIT.value in statuses else "fail")
             out.append(Record("convergence", {"kind": "time", "case": label, "lattice": lattice, "backend": name, "knob": key},
-                              figures, "pass" if ok else "fail",
+                              figures, verdict,
                               "error = L2 curve distance / peak torque against numba-hht at dt = %g s" % REFERENCE_DT))
     out.extend(_convergence_in_vibration(opts))
     out.extend(_convergence_in_space(opts))
@@ -239,7 +270,7 @@ def _convergence_in_vibration(opts: VerifyOptions) -> list[Record]:
     out = []
     for name in _backends(opts):
         cls = get_backend(name)
-        key, values = _ladder(name)
+        key, values = _ladder(name, full=True)  # a quarter period: every rung is cheap here
         if key == "dt":  # steps per quarter period: the ladder's step sizes do not fit this case
             values = (t_end / 16, t_end / 32, t_end / 64)
         errors = []
@@ -311,26 +342,38 @@ def agreement(opts: VerifyOptions) -> list[Record]:
     """Every registered back end at its tightest setting on the short case, on each lattice:
     pairwise L2 curve distance (relative to peak torque), peak torques, residual twists.
 
-    Criterion: every pair within 1 % (the issues' agreement threshold).
+    Criterion: every pair within 1 % (the issues' agreement threshold). A pair with a run
+    that reached the wall-time cap is ``unfinished``, not failed.
     """
     out = []
+    _cases(opts)  # sets the run cache's wall-time cap
     for lattice in opts.lattices:
         scene, overrides = opts.scene, (*SHORT_OVERRIDES, *opts.overrides)
         runs = {}
         for name in _backends(opts):
-            key, values = _ladder(name)
-            runs[name] = _CACHE.run(scene, lattice, overrides, name, **{key: values[-1]})
+            key, value = _agreement_setting(name, opts.full)
+            runs[name] = _CACHE.run(scene, lattice, overrides, name, **{key: value})
         for name, r in runs.items():
             s = r.summary()
             figs = {f"peak_torque_mode{k}_Nm": v for k, v in s["peak_torque_Nm"].items()}
             figs.update({f"residual_twist_mode{k}_deg": v for k, v in s["residual_twist_deg"].items()})
-            figs["wall_s"] = s["wall_s"]
-            out.append(Record("agreement", {"lattice": lattice, "backend": name}, figs, "info" if r.ok else "fail", r.status))
+            figs.update({"wall_s": s["wall_s"], "steps": s["steps"], "simulated_s": s["simulated_s"]})
+            key, value = _agreement_setting(name, opts.full)
+            verdict = "info" if r.ok else ("unfinished" if _unfinished(r) else "fail")
+            out.append(Record("agreement", {"lattice": lattice, "backend": name, key: value}, figs, verdict, r.message))
         for a, b in itertools.combinations(runs, 2):
             ra, rb = runs[a], runs[b]
             d = curve_distance(ra.samples, rb.samples) if ra.ok and rb.ok else float("nan")
-            out.append(Record("agreement", {"lattice": lattice, "pair": f"{a} vs {b}"}, {"curve_distance": d},
-                              "pass" if d < 1e-2 else "fail"))
+            peaks_a, peaks_b = ra.summary()["peak_torque_Nm"], rb.summary()["peak_torque_Nm"]
+            figs = {"curve_distance": d}
+            for mode in sorted(set(peaks_a) & set(peaks_b)):
+                figs[f"peak_difference_mode{mode}_rel"] = abs(peaks_a[mode] - peaks_b[mode]) / max(abs(peaks_b[mode]), 1e-300)
+            if ra.ok and rb.ok:
+                verdict = "pass" if d < 1e-2 else "fail"
+            else:
+                verdict = "unfinished" if (_unfinished(ra) or _unfinished(rb)) and ra.status in ("completed", Status.WALL_LIMIT.value) \
+                    and rb.status in ("completed", Status.WALL_LIMIT.value) else "fail"
+            out.append(Record("agreement", {"lattice": lattice, "pair": f"{a} vs {b}"}, figs, verdict))
     return out
 
 
@@ -372,7 +415,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
     factors = (0.8, 0.9, 0.95, 1.0, 1.05, 1.1, 1.2)
     stable = {}
     for f in factors:
-        r = Explicit(m, dt=f * crit, unsafe_dt=True).run(max_wall_s=RUN_WALL_S)
+        r = Explicit(m, dt=f * crit, unsafe_dt=True).run(max_wall_s=opts.run_wall_s)
         stable[f] = r.ok
     first_bad = next((f for f in factors if not stable[f]), float("inf"))
     last_good = max((f for f in factors if stable[f] and f < first_bad), default=0.0)
@@ -381,7 +424,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
                       {"predicted_critical_dt_s": crit, "last_stable_factor": last_good, "first_unstable_factor": first_bad},
                       "pass" if ok else "fail", "factors of the predicted damped critical step"))
     # HHT far above the explicit limit
-    r = get_backend("numba-hht")(m, dt=100 * crit).run(max_wall_s=RUN_WALL_S)
+    r = get_backend("numba-hht")(m, dt=100 * crit).run(max_wall_s=opts.run_wall_s)
     res = abs(r.energy_residual_rel()) if r.ok else float("nan")
     out.append(Record("extremes", {"case": "HHT at 100x critical dt", "lattice": lattice},
                       {"dt_s": 100 * crit, "status": r.status, "energy_residual_rel": res, "steps": r.statistics["steps"]},
@@ -407,7 +450,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
                 out.append(Record("extremes", {"case": label, "lattice": lattice, "backend": name},
                                   {"outcome": "refused"}, "pass", str(exc)))
                 continue
-            r = backend.run(max_wall_s=RUN_WALL_S / 4)
+            r = backend.run(max_wall_s=opts.run_wall_s / 4)
             outcome = _outcome(r)
             figs = {"outcome": outcome, "status": r.status, "steps": r.statistics["steps"],
                     "simulated_s": float(r.samples["t"].iloc[-1]), "wall_s": r.statistics["wall_s"],

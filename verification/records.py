@@ -29,6 +29,8 @@ class VerifyOptions:
     backends: tuple = ()
     full: bool = False
     overrides: tuple = ()
+    #: wall-time cap of one verification run [s]; a run that reaches it is "unfinished"
+    run_wall_s: float = 240.0
 
     def lattice_list(self, extra_full=("160",)):
         lats = list(self.lattices)
