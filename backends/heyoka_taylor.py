@@ -359,7 +359,7 @@ class HeyokaTaylor(Backend):
     def _watch_step(self, nsteps, dt):
         """Warn once when steps stay far below the lattice's: stiff friction (explicit method)."""
         S = self.system
-        short = nsteps > 0 and dt / nsteps < 0.05 * S.T0  # lattice-limited steps are ~1-4 T0
+        short = nsteps > 0 and dt / nsteps < 0.2 * S.T0  # lattice-limited steps are ~2-4 T0
         self._short_intervals = self._short_intervals + 1 if short else 0
         if self._short_intervals != 5 or self._warned:
             return

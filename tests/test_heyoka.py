@@ -227,11 +227,12 @@ def test_select_misses_a_switch_inside_a_step_and_events_do_not():
 
 @pytest.mark.slow
 def test_socket_curve_agrees_with_hht_16_default_friction():
-    """The default (stiff) friction on 16, 1° in sockets with 0.25° backlash: tol 1e-12
-    against numba-hht at a small fixed step. Minutes: heyoka's step is ~1e-8 s in contact."""
-    m = socket(angle=1.0, backlash=0.25)
+    """The default (stiff) friction on 16, 0.5° in sockets with 0.25° backlash: tol 1e-12
+    against numba-hht at a small fixed step (measured 2e-4). ~2 min CPU: heyoka's step is
+    ~1e-8 s in contact."""
+    m = socket(angle=0.5, backlash=0.25)
     h = get_backend("heyoka")(m, tol=1e-12).run()
-    n = get_backend("numba-hht")(m, dt=2e-6).run()
+    n = get_backend("numba-hht")(m, dt=1e-6).run()
     assert h.ok and n.ok, (h.message, n.message)
     assert h.statistics["missed_switches"] == 0
     assert curve_distance(h.samples, n.samples) < 1e-2
@@ -240,23 +241,37 @@ def test_socket_curve_agrees_with_hht_16_default_friction():
 @pytest.mark.slow
 def test_reversed_curve_agrees_with_hht_16():
     """The nine modes on 16, time-scaled ×20, stiction velocity 100 mm/s (the default
-    friction makes the run take days, docs/heyoka.md): tol 1e-12 against numba-hht."""
+    friction makes the run take days, docs/heyoka.md): tol 1e-12 against numba-hht
+    (measured 5.7e-4)."""
     m = build_model(load_scene("reversed-torsion", overrides=["load.time_scale=20", "contact.stiction_velocity_mm_s=100"]), "16")
-    h = get_backend("heyoka")(m, tol=1e-12).run()
-    n = get_backend("numba-hht")(m, dt=2e-6).run()
+    h = get_backend("heyoka")(m, tol=1e-12).run()  # ~25 min CPU
+    n = get_backend("numba-hht")(m, dt=1e-6).run()  # dt = 2e-6 is still 2.6 % away from dt = 1e-6 here
     assert h.ok and n.ok, (h.message, n.message)
     assert h.modes_seen() == list(range(1, 10))
     assert curve_distance(h.samples, n.samples) < 1e-2
 
 
 @pytest.mark.slow
+def test_socket_curve_agrees_with_hht_63():
+    """Socket grips on 63, 1° with 0.25° backlash, ×50, stiction velocity 100 mm/s: tol 1e-12
+    against numba-hht (measured 8e-5 at dt = 1e-6; ~45 s CPU)."""
+    m = socket(angle=1.0, backlash=0.25, lattice="63", stiction_mm_s=100.0)
+    h = get_backend("heyoka")(m, tol=1e-12).run()
+    n = get_backend("numba-hht")(m, dt=1e-6).run()
+    assert h.ok and n.ok, (h.message, n.message)
+    assert h.statistics["missed_switches"] == 0
+    assert curve_distance(h.samples, n.samples) < 1e-2
+
+
+@pytest.mark.slow
 def test_reversed_curve_agrees_with_hht_63():
     """The reversed schedule on 63, clamped (glued grips: modes 2, 3, 5, 6, 8, 9), ±3/2/1°,
-    time-scaled ×50: tol 1e-12 against numba-hht at a small fixed step."""
+    time-scaled ×50: tol 1e-12 against numba-hht at a small fixed step (measured 7e-7;
+    ~2 min CPU)."""
     m = build_model(load_scene("clamped-torsion", overrides=[
         "load.schedule=reversed", "load.angles_deg=[3.0, -2.0, 1.0]", "load.time_scale=50"]), "63")
     h = get_backend("heyoka")(m, tol=1e-12).run()
-    n = get_backend("numba-hht")(m, dt=2e-6).run()
+    n = get_backend("numba-hht")(m, dt=1e-6).run()
     assert h.ok and n.ok, (h.message, n.message)
     assert h.modes_seen() == [2, 3, 5, 6, 8, 9]
     assert curve_distance(h.samples, n.samples) < 1e-2
