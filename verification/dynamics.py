@@ -19,12 +19,14 @@ The cases (documented in the note of issue 6):
   exponential): the case where the time-step error is visible and the order observable.
   On the quasi-static schedule every back end's curve is at the 1e-6 floor already.
 - accuracy ladders: each back end's one knob, loose → tight (:data:`LADDERS`); a back end
-  registered later without an entry gets one from its knob. The explicit ladder stops at
-  0.5× its default step unless ``--full`` (each halving doubles a run that is already the
-  most expensive of the default verify). In the agreement check the explicit back end runs
+  registered later without an entry gets one from its knob. On the quasi-static cases the
+  explicit back end runs at its default step only, unless ``--full`` adds 0.5× and 0.25×:
+  each halving doubles the most expensive run of the default verify, and on these cases
+  its curve error and ledger residual already sit at their floors (~1e-9); its order is
+  observed on the free-vibration case, where every rung is cheap. In the agreement check the explicit back end runs
   at its default step: its step is set by stability, and there its curve already agrees
   with the HHT reference to ~1e-7 of the peak torque.
-- a run that reaches the wall-time cap (``--max-wall``, default 240 s) is reported with the
+- a run that reaches the wall-time cap (``--max-wall``, default 600 s) is reported with the
   verdict ``unfinished`` (it neither passes nor fails: the exit status ignores it), with
   the simulated time it reached.
 - reference curve for convergence in time: ``numba-hht`` at a fixed step
@@ -53,7 +55,7 @@ EXTREME_OVERRIDES = ("load.angles_deg=[0.3]", "grips.backlash_deg=0.2")
 #: accuracy ladders, loose → tight: (option name, values). "dt_factor" scales the back end's
 #: default step (explicit: safety × critical), so the ladder follows the lattice.
 LADDERS = {
-    "numba-explicit": ("dt_factor", (1.0, 0.5)),
+    "numba-explicit": ("dt_factor", (1.0,)),
     "numba-hht": ("dt", (4e-5, 2e-5, 1e-5)),
     "scipy-radau": ("rtol", (1e-4, 1e-6, 1e-8)),
     "scipy-bdf": ("rtol", (1e-4, 1e-6, 1e-8)),
@@ -61,11 +63,13 @@ LADDERS = {
     "scipy-dop853": ("rtol", (1e-4, 1e-6, 1e-8)),
     "heyoka": ("tol", (1e-6, 1e-9, 1e-12)),
 }
+#: ledger residual (relative to the driven work) below which its fall is not measurable
+LEDGER_FLOOR = 1e-8
 #: rungs added by ``--full``
-FULL_LADDER_EXTRA = {"numba-explicit": (0.25,)}
+FULL_LADDER_EXTRA = {"numba-explicit": (0.5, 0.25)}
 REFERENCE_DT = 5e-6
 #: wall-time cap of one verification run [s] unless ``--max-wall``: reported, not waited for
-RUN_WALL_S = 240.0
+RUN_WALL_S = 600.0
 
 
 def _ladder(name, full=False):
@@ -160,8 +164,9 @@ def _observed_order(knobs, errors):
 def energy(opts: VerifyOptions) -> list[Record]:
     """Energy-ledger residual (relative to the driven work) per back end and setting.
 
-    Criterion: every run completes, and the residual at the tightest setting is below the
-    loosest one's and below 1e-2. For HHT the residual is reported as its numerical
+    Criterion: every run completes, and the residual at the tightest setting is below 1e-2
+    and below the loosest one's — or every residual is below the floor :data:`LEDGER_FLOOR`
+    (quadrature and round-off), where a fall is no longer measurable. For HHT the residual is reported as its numerical
     dissipation (α < 0 damps by design); its observed order in dt is given too.
     """
     out = []
@@ -175,7 +180,8 @@ def energy(opts: VerifyOptions) -> list[Record]:
                 r = _CACHE.run(scene, lattice, overrides, name, **{key: value})
                 statuses.append(r.status)
                 residuals.append(abs(r.energy_residual_rel()) if r.ok else float("nan"))
-            ok = all(s == "completed" for s in statuses) and residuals[-1] < 1e-2 and residuals[-1] <= residuals[0]
+            falls = residuals[-1] <= residuals[0] or max(residuals) < LEDGER_FLOOR
+            ok = all(s == "completed" for s in statuses) and residuals[-1] < 1e-2 and falls
             verdict = "pass" if ok else ("unfinished" if Status.WALL_LIMIT.value in statuses else "fail")
             figures = {f"residual_rel[{key}={v:g}]": e for v, e in zip(values, residuals)}
             orders = _observed_order(values, residuals)

@@ -30,7 +30,7 @@ class VerifyOptions:
     full: bool = False
     overrides: tuple = ()
     #: wall-time cap of one verification run [s]; a run that reaches it is "unfinished"
-    run_wall_s: float = 240.0
+    run_wall_s: float = 600.0
 
     def lattice_list(self, extra_full=("160",)):
         lats = list(self.lattices)
