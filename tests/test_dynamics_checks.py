@@ -61,6 +61,20 @@ def test_explicit_blows_up_just_above_its_own_damped_critical_step():
         assert E(m, dt=1.1 * crit, unsafe_dt=True, damping_velocity=rule).run().status == "diverged", rule
 
 
+def test_agreement_compares_integrators_on_one_controller():
+    """scipy locates contact / zero torque natively; in the agreement check it switches at
+    control instants like the others (else the pair differs by the controller's angle
+    resolution: 1.4 % on the short case), and that difference is reported on its own."""
+    opts = VerifyOptions(lattices=("16",), backends=("numba-hht", "scipy-radau"), overrides=TINY)
+    records = dynamics.agreement(opts)
+    radau = next(r for r in records if r.case.get("backend") == "scipy-radau")
+    assert radau.case["events"] is False
+    pair = next(r for r in records if r.case.get("pair") == "numba-hht vs scipy-radau")
+    assert pair.verdict == "pass" and pair.figures["curve_distance"] < 1e-4, pair
+    located = next(r for r in records if "event location" in r.case.get("pair", ""))
+    assert located.figures["curve_distance"] > 10 * pair.figures["curve_distance"], (located, pair)
+
+
 def test_a_run_cut_by_the_wall_cap_is_unfinished_not_failed():
     opts = VerifyOptions(lattices=("16",), backends=("numba-hht", "numba-explicit"), overrides=TINY, run_wall_s=0.3)
     records = dynamics.agreement(opts)

@@ -83,11 +83,16 @@ def _ladder(name, full=False):
     return key, values
 
 
-def _agreement_setting(name, full=False):
-    """(option, value) of a back end in the agreement check: its tightest rung, except an
-    explicit back end's step, which stability sets far below what accuracy needs."""
+def _agreement_setting(name, full=False) -> dict:
+    """Options of a back end in the agreement check: its tightest rung, except an explicit
+    back end's step, which stability sets far below what accuracy needs; and the schedule's
+    state conditions switched at control instants by every back end (``events=False`` where
+    a back end could locate them), so the check compares integrators on one model."""
     key, values = _ladder(name, full)
-    return key, (values[0] if key == "dt_factor" else values[-1])
+    options = {key: values[0] if key == "dt_factor" else values[-1]}
+    if "events" in get_backend(name).options:
+        options["events"] = False
+    return options
 
 
 def _unfinished(r) -> bool:
@@ -350,6 +355,12 @@ def agreement(opts: VerifyOptions) -> list[Record]:
 
     Criterion: every pair within 1 % (the issues' agreement threshold). A pair with a run
     that reached the wall-time cap is ``unfinished``, not failed.
+
+    Every back end switches the schedule's state conditions (contact, zero torque) at the
+    controller's instants here. Where a back end can also locate them (scipy's events), the
+    distance between its two runs is reported as ``event location vs control instants``: a
+    property of the controller model (its angle resolution against the schedule's angles),
+    not of an integrator — on the short case it is ~1.4 % of the peak torque.
     """
     out = []
     _cases(opts)  # sets the run cache's wall-time cap
@@ -357,16 +368,15 @@ def agreement(opts: VerifyOptions) -> list[Record]:
         scene, overrides = opts.scene, (*SHORT_OVERRIDES, *opts.overrides)
         runs = {}
         for name in _backends(opts):
-            key, value = _agreement_setting(name, opts.full)
-            runs[name] = _CACHE.run(scene, lattice, overrides, name, **{key: value})
+            runs[name] = _CACHE.run(scene, lattice, overrides, name, **_agreement_setting(name, opts.full))
         for name, r in runs.items():
             s = r.summary()
             figs = {f"peak_torque_mode{k}_Nm": v for k, v in s["peak_torque_Nm"].items()}
             figs.update({f"residual_twist_mode{k}_deg": v for k, v in s["residual_twist_deg"].items()})
             figs.update({"wall_s": s["wall_s"], "steps": s["steps"], "simulated_s": s["simulated_s"]})
-            key, value = _agreement_setting(name, opts.full)
             verdict = "info" if r.ok else ("unfinished" if _unfinished(r) else "fail")
-            out.append(Record("agreement", {"lattice": lattice, "backend": name, key: value}, figs, verdict, r.message))
+            out.append(Record("agreement", {"lattice": lattice, "backend": name, **_agreement_setting(name, opts.full)},
+                              figs, verdict, r.message))
         for a, b in itertools.combinations(runs, 2):
             ra, rb = runs[a], runs[b]
             d = curve_distance(ra.samples, rb.samples) if ra.ok and rb.ok else float("nan")
@@ -380,6 +390,15 @@ def agreement(opts: VerifyOptions) -> list[Record]:
                 verdict = "unfinished" if (_unfinished(ra) or _unfinished(rb)) and ra.status in ("completed", Status.WALL_LIMIT.value) \
                     and rb.status in ("completed", Status.WALL_LIMIT.value) else "fail"
             out.append(Record("agreement", {"lattice": lattice, "pair": f"{a} vs {b}"}, figs, verdict))
+        # the controller's own resolution: the first back end that can locate the conditions
+        located = next((n for n in runs if runs[n].ok and "events" in get_backend(n).options), None)
+        if located is not None:
+            setting = {**_agreement_setting(located, opts.full), "events": True}
+            r = _CACHE.run(scene, lattice, overrides, located, **setting)
+            d = curve_distance(r.samples, runs[located].samples) if r.ok else float("nan")
+            out.append(Record("agreement", {"lattice": lattice, "pair": f"{located}: event location vs control instants"},
+                              {"curve_distance": d}, "info" if r.ok else "fail",
+                              "the controller's resolution, not an integrator's error"))
     return out
 
 
