@@ -377,7 +377,9 @@ class _Progress:
         if now - self._last_ui < 0.2:  # redraw at most five times a second
             return
         self._last_ui = now
-        self.bar.n = min(t, self.total * 10)
+        if t > self.bar.total:  # the estimate was short: grow it (tqdm drops a total below n)
+            self.bar.total = 1.1 * t
+        self.bar.n = t
         rate = steps / max(now - self._t0, 1e-9)
         self.bar.set_postfix_str(f"mode {mode} ({MODE_NAMES[mode]}), {rate:,.0f} steps/s", refresh=False)
         self.bar.refresh()
@@ -395,14 +397,17 @@ class _Progress:
 
 
 def _estimated_duration(model) -> float:
-    """Rough simulated duration of the schedule: torsion angles + backlash travel + elastic spring-back."""
+    """Rough simulated duration of the schedule: torsion angles + backlash travel + spring-back
+    (an unloading returns at most the angle of the torsion before it: the elastic bound)."""
     ctrl = model.controller
     total = 0.0
+    last_angle = 0.0
     for seg in ctrl.segments:
         if seg.end == "angle":
             total += seg.angle
+            last_angle = seg.angle
         elif seg.end == "contact":
             total += (1.0 if seg.mode == 1 else 2.0) * model.backlash
         else:
-            total += 0.3 * max((s.angle for s in ctrl.segments if s.end == "angle"), default=0.0)
+            total += last_angle
     return total / ctrl.rate if ctrl.rate > 0 else 1.0

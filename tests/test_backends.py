@@ -197,3 +197,24 @@ def test_explicit_friction_matches_hht_in_socket_contact():
     assert curve_distance(h.samples, e.samples) < 2e-3
     assert e.summary()["residual_twist_deg"]["3"] == pytest.approx(h.summary()["residual_twist_deg"]["3"], abs=2e-3)
     assert e.samples["D_friction"].iloc[-1] == pytest.approx(h.samples["D_friction"].iloc[-1], rel=0.05)
+
+
+def test_progress_bar_survives_a_run_longer_than_its_estimate(monkeypatch, capsys):
+    """The bar's total is an estimate; a run that outlasts it grows the total (tqdm drops a
+    total below n, and the bar format then failed with a TypeError)."""
+    from macromol.backends import base
+
+    # tqdm drops the total once n ≥ total + 0.5 (in the bar's unit, s): 0.6 s simulated
+    monkeypatch.setattr(base, "_estimated_duration", lambda model: 0.06)
+    monkeypatch.setattr(base._Progress, "update", _update_every_call(base._Progress.update))
+    r = get_backend("numba-hht")(small_model(angle=3.0, time_scale=1.0)).run(progress=True)
+    assert r.ok, r.message
+    assert "sim" in capsys.readouterr().err
+
+
+def _update_every_call(update):
+    def every_call(self, t, mode, steps):
+        self._last_ui = -1e9  # no redraw throttling: every update draws
+        return update(self, t, mode, steps)
+
+    return every_call

@@ -89,10 +89,13 @@ def _agreement_setting(name, full=False) -> dict:
     state conditions switched at control instants by every back end (``events=False`` where
     a back end could locate them), so the check compares integrators on one model."""
     key, values = _ladder(name, full)
-    options = {key: values[0] if key == "dt_factor" else values[-1]}
-    if "events" in get_backend(name).options:
-        options["events"] = False
-    return options
+    return {key: values[0] if key == "dt_factor" else values[-1], **_on_control_instants(name)}
+
+
+def _on_control_instants(name) -> dict:
+    """The option that makes a back end switch the schedule's conditions at control instants
+    like the reference (none for those that always do)."""
+    return {"events": False} if "events" in get_backend(name).options else {}
 
 
 def _unfinished(r) -> bool:
@@ -182,7 +185,7 @@ def energy(opts: VerifyOptions) -> list[Record]:
             key, values = _ladder(name, opts.full)
             residuals, statuses = [], []
             for value in values:
-                r = _CACHE.run(scene, lattice, overrides, name, **{key: value})
+                r = _CACHE.run(scene, lattice, overrides, name, **{key: value}, **_on_control_instants(name))
                 statuses.append(r.status)
                 residuals.append(abs(r.energy_residual_rel()) if r.ok else float("nan"))
             falls = residuals[-1] <= residuals[0] or max(residuals) < LEDGER_FLOOR
@@ -193,7 +196,7 @@ def energy(opts: VerifyOptions) -> list[Record]:
             figures.update({f"observed_order_{i}": p for i, p in enumerate(orders)})
             note = ""
             if name == "numba-hht":
-                r = _CACHE.run(scene, lattice, overrides, name, **{key: values[-1]})
+                r = _CACHE.run(scene, lattice, overrides, name, **{key: values[-1]}, **_on_control_instants(name))
                 w = float(r.samples["W_driven"].abs().max())
                 figures["ledger_residual_J"] = float(r.samples["residual"].iloc[-1])
                 figures["driven_work_J"] = w
@@ -226,7 +229,7 @@ def convergence(opts: VerifyOptions) -> list[Record]:
             key, values = _ladder(name, opts.full)
             errors, statuses = [], []
             for value in values:
-                r = _CACHE.run(scene, lattice, overrides, name, **{key: value})
+                r = _CACHE.run(scene, lattice, overrides, name, **{key: value}, **_on_control_instants(name))
                 statuses.append(r.status)
                 errors.append(curve_distance(r.samples, ref.samples) if r.ok else float("nan"))
             orders = _observed_order(values, errors)
