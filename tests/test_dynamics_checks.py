@@ -75,6 +75,17 @@ def test_agreement_compares_integrators_on_one_controller():
     assert located.figures["curve_distance"] > 10 * pair.figures["curve_distance"], (located, pair)
 
 
+def test_own_cases_keep_only_the_material_overrides():
+    """A user's schedule/grip overrides are for their scene; the checks' own cases on the
+    clamped scene take the material ones (a grip override used to fail there)."""
+    from macromol.verification.records import material_overrides
+
+    given = ("load.angles_deg=[0.4,-0.2,0.1]", "grips.backlash_deg=0.1", "material.s=0.8", "contact.friction=0.3")
+    assert material_overrides(given) == ["material.s=0.8", "contact.friction=0.3"]
+    (rec,) = dynamics._convergence_in_vibration(VerifyOptions(backends=("numba-hht",), overrides=given))
+    assert rec.verdict == "pass", rec
+
+
 def test_a_run_cut_by_the_wall_cap_is_unfinished_not_failed():
     opts = VerifyOptions(lattices=("16",), backends=("numba-hht", "numba-explicit"), overrides=TINY, run_wall_s=0.3)
     records = dynamics.agreement(opts)

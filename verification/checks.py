@@ -13,7 +13,7 @@ import math
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from .records import Record, VerifyOptions, _model
+from .records import Record, VerifyOptions, _model, material_overrides
 
 __all__ = ["Record", "VerifyOptions", "CHECKS", "equilibrium", "stability", "continuum", "static_torsional_stiffness"]
 
@@ -126,7 +126,7 @@ def continuum(opts: VerifyOptions) -> list[Record]:
     lattices = ["16", "63", "160", "13x5x5"] + (["19x7x7", "25x9x9"] if opts.full else [])
     rows = []
     for lat in lattices:
-        m = _model("clamped-torsion", lat, opts.overrides)
+        m = _model("clamped-torsion", lat, material_overrides(opts.overrides))
         k = static_torsional_stiffness(m)
         rows.append((lat, m.lattice.spacing, k, m.saint_venant))
     out = []

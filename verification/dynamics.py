@@ -44,7 +44,7 @@ import numpy as np
 from ..backends import BACKENDS, get_backend
 from ..backends.base import Status
 from ..core.curves import curve_distance
-from .records import Record, VerifyOptions, _model
+from .records import Record, VerifyOptions, _model, material_overrides
 
 __all__ = ["RunCache", "LADDERS", "energy", "convergence", "agreement", "extremes", "SHORT_OVERRIDES"]
 
@@ -278,7 +278,7 @@ def _vibration_reference(m, amplitude=1e-6):
 def _convergence_in_vibration(opts: VerifyOptions) -> list[Record]:
     from ..backends.layout import AUX
 
-    m = _model("clamped-torsion", "16", opts.overrides)
+    m = _model("clamped-torsion", "16", material_overrides(opts.overrides))
     qa, va, qe, ve, t_end = _vibration_reference(m)
     exact = m.evaluate(qe, ve, 0.0, 0.0).torque
     out = []
@@ -325,7 +325,7 @@ def _convergence_in_space(opts: VerifyOptions) -> list[Record]:
     lattices = ["16", "63", "160"] + (["13x5x5"] if opts.full else [])
     rows = []
     for lat in lattices:
-        m = _model("clamped-torsion", lat, opts.overrides)
+        m = _model("clamped-torsion", lat, material_overrides(opts.overrides))
         k = static_torsional_stiffness(m)
         # the whole curve: a short reversed schedule at the physical rate with numba-hht
         r = _CACHE.run(opts.scene, lat, (*SHORT_OVERRIDES[:1], *opts.overrides), "numba-hht")
@@ -435,7 +435,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
     out = []
     lattice = opts.lattices[0] if opts.lattices else "16"
     # explicit blow-up factor, on the clamped scene (no contact: the lattice's own limit)
-    m = _model("clamped-torsion", lattice, ["load.angles_deg=[0.2]", "load.time_scale=100", *opts.overrides])
+    m = _model("clamped-torsion", lattice, ["load.angles_deg=[0.2]", "load.time_scale=100", *material_overrides(opts.overrides)])
     Explicit = get_backend("numba-explicit")
     probe = Explicit(m)
     probe.prepare()
@@ -469,7 +469,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
         "backlash 10 deg": ["grips.backlash_deg=10"],
     }
     for label, extra in cases.items():
-        overrides = [*EXTREME_OVERRIDES, *opts.overrides, *extra]
+        overrides = [*EXTREME_OVERRIDES, *material_overrides(opts.overrides), *extra]
         for name in ("numba-hht", "numba-explicit"):
             try:
                 model = _model("one-way-torsion", lattice, overrides)

@@ -5,7 +5,7 @@ from dataclasses import asdict, dataclass
 
 from ..core import build_model, load_scene
 
-__all__ = ["Record", "VerifyOptions"]
+__all__ = ["Record", "VerifyOptions", "material_overrides"]
 
 
 @dataclass
@@ -37,6 +37,17 @@ class VerifyOptions:
         if self.full:
             lats += [l for l in extra_full if l not in lats]
         return lats
+
+
+#: scene sections that say what is loaded and how, not what the material is: a check that
+#: builds its own case on another scene (clamped static stiffness, free vibration, the
+#: extremes' one-way case) keeps the user's material/contact/numerics overrides only
+CASE_SECTIONS = ("load.", "grips.", "output.", "scene.", "lattice.")
+
+
+def material_overrides(overrides) -> list:
+    """The overrides that carry over to a check's own case (not load/grips/output)."""
+    return [o for o in overrides if not o.strip().startswith(CASE_SECTIONS)]
 
 
 def _model(scene, lattice, overrides=()):
