@@ -48,7 +48,12 @@ from .records import Record, VerifyOptions, _model, material_overrides
 
 __all__ = ["RunCache", "LADDERS", "energy", "convergence", "agreement", "extremes", "SHORT_OVERRIDES"]
 
-SHORT_OVERRIDES = ("load.angles_deg=[0.5,-0.3,0.15]", "grips.backlash_deg=0.25")
+#: the control and sample angles are 10× finer than the scene's: at the default 0.01° a
+#: contact detected one control instant earlier (a discrete decision two back ends may take
+#: differently at the first impact) shifts this case's curve by 0.01° of 0.5°, 2 % — the
+#: controller's resolution, which the agreement check is not there to measure
+SHORT_OVERRIDES = ("load.angles_deg=[0.5,-0.3,0.15]", "grips.backlash_deg=0.25",
+                   "load.control_angle_deg=0.001", "output.sample_angle_deg=0.005")
 
 EXTREME_OVERRIDES = ("load.angles_deg=[0.3]", "grips.backlash_deg=0.2")
 
