@@ -1,4 +1,4 @@
-"""``macromol`` command line: scenes, show, run (verify, bench, report, calibrate join as they land).
+"""``macromol`` command line: scenes, show, run, verify, report, calibrate, bench.
 
 Every verb that prints figures takes ``--json``; every verb that builds a model takes
 ``--lattice`` and ``--set key=value`` (scene overrides, validated like the file). Bad input
@@ -10,10 +10,17 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
-import numpy as np
+# One BLAS thread unless the user says otherwise, set before numpy loads OpenBLAS: the
+# solvers' matrices are small (≤ ~3 000 DOF), and multithreaded OpenBLAS ran the scipy back
+# ends 3–10× slower on a shared 2-core machine (issue 4 measurement)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 __all__ = ["main", "describe_model"]
 
@@ -172,6 +179,12 @@ def _cmd_run(args) -> int:
     if args.unsafe_dt:
         options["unsafe_dt"] = True
     backend = cls(model, **options)
+    rtol = backend.opts.get("rtol")
+    if rtol is not None and rtol >= 1e-4 and model.controller.segments and any(
+            seg.end == "contact" for seg in model.controller.segments):
+        print(f"macromol: warning: {cls.name} at rtol = {rtol:g} with contact: on the reversed-torsion scene rtol 1e-4 "
+              f"stalled (Radau) or switched modes on noise (BDF, LSODA: curves 10–14 % off); use 1e-6 or tighter",
+              file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{'x'.join(map(str, model.lattice.shape))}-{cls.name}"
     writer = RunWriter(out, backend)
     result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
@@ -248,6 +261,24 @@ def _cmd_verify(args) -> int:
     return 1 if failed else 0
 
 
+def _cmd_calibrate(args) -> int:
+    from .calibrate import run_command
+
+    return run_command(args, _print_json)
+
+
+def _cmd_report(args) -> int:
+    from .report import run_command
+
+    return run_command(args, _print_json)
+
+
+def _cmd_bench(args) -> int:
+    from .benchmarks.command import run_command
+
+    return run_command(args, _print_json)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="macromol", description="Macro-molecule model of the reversed torsion of an AlMg6 bar: "
                                 "run it, check it, measure what each integrator's answer costs.")
@@ -279,9 +310,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
-    s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 240); a run that reaches it is 'unfinished'")
+    s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_verify)
+    s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")
+    _scene_args(s)
+    from .calibrate import add_arguments as _calibrate_arguments
+
+    _calibrate_arguments(s)
+    s.set_defaults(func=_cmd_calibrate)
+    s = sub.add_parser("report", help="one self-contained HTML report: hysteresis, acceleration and its spectrum, energy, "
+                       "convergence, work–precision, tables")
+    from .report import add_arguments as _report_arguments
+
+    _report_arguments(s)
+    s.set_defaults(func=_cmd_report)
+    s = sub.add_parser("bench", help="benchmarks: work-precision sweeps, scaling with the lattice, kernel speed")
+    from .benchmarks.command import add_arguments as _bench_arguments
+
+    _bench_arguments(s)
+    s.set_defaults(func=_cmd_bench)
     return p
 
 

@@ -110,3 +110,12 @@ def test_hht_completes_the_nine_modes_on_the_finer_lattices(capsys, tmp_path, la
                              "--json", "--no-progress")
     assert code == 0, err
     _completes_the_reversed_torsion(json.loads(out))
+
+
+def test_run_warns_at_a_loose_scipy_rtol_with_contact(capsys, tmp_path):
+    """rtol 1e-4 stalled Radau and switched BDF/LSODA modes on noise on the reversed scene."""
+    code = main(["run", "reversed-torsion", "--backend", "scipy-radau", "--tol", "1e-4", "--max-wall", "0.5",
+                 "--json", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert code in (0, 1)
+    assert "warning" in err and "rtol = 0.0001" in err and "1e-6" in err, err

@@ -1,0 +1,66 @@
+"""Shared pieces of the asv suite (scipy ``benchmarks/common.py`` style).
+
+``safe_import`` lets a module import an optional back end without breaking collection when
+it is missing; :func:`require_backend` skips (``NotImplementedError``) a parameter whose
+back end is not registered here; :func:`is_xslow` gates the long cases behind
+``MACROMOL_BENCH_XSLOW=1`` so ``asv run --quick`` in CI stays short.
+"""
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # asv runs each benchmark in a fresh process
+
+#: every back end the project ships; the optional ones skip where their package is missing.
+#: Fixed here (not read from the registry) so the parameter grid, and with it the result
+#: history, is the same on every machine.
+ALL_BACKENDS = ("numba-explicit", "numba-hht", "scipy-radau", "scipy-bdf", "scipy-lsoda", "scipy-dop853", "heyoka")
+LATTICES = ("16", "63")
+#: back ends whose step is stability-limited (explicit adaptive, Taylor): their runs take
+#: minutes even on small cases and join only with MACROMOL_BENCH_XSLOW=1
+STABILITY_LIMITED = ("scipy-dop853", "heyoka")
+
+
+class Benchmark:
+    """Base class with the suite's defaults (scipy's ``Benchmark``)."""
+
+    timeout = 300.0
+
+
+@contextmanager
+def safe_import():
+    """``with safe_import(): import heyoka`` — a missing optional package is not an error."""
+    try:
+        yield
+    except ImportError:
+        pass
+
+
+def is_xslow() -> bool:
+    """True when the long cases are wanted (``MACROMOL_BENCH_XSLOW=1``)."""
+    return os.environ.get("MACROMOL_BENCH_XSLOW", "0") not in ("", "0")
+
+
+def require_backend(name: str):
+    """The registered back-end class, or ``NotImplementedError`` (asv: skipped) when it is absent."""
+    from macromol.backends import BACKENDS
+
+    if name not in BACKENDS:
+        raise NotImplementedError(f"back end {name!r} is not available here")
+    return BACKENDS[name]
+
+
+def require_xslow(reason: str = "") -> None:
+    if not is_xslow():
+        raise NotImplementedError(f"long case{': ' + reason if reason else ''}; set MACROMOL_BENCH_XSLOW=1")
+
+
+def build_model(lattice: str, scene: str = "reversed-torsion", overrides=()):
+    from macromol.core import build_model as _build, load_scene
+
+    return _build(load_scene(scene, overrides=list(overrides), lattice=lattice))
+
+
+with safe_import():
+    import macromol.backends  # noqa: F401  (registers every back end whose package is present)

@@ -1,0 +1,567 @@
+"""Work–precision sweeps: each back end's one accuracy knob against the error and the wall time it buys.
+
+Contract: :func:`work_precision` sweeps every requested back end's knob (:data:`KNOB_RANGES`)
+on one case, as Dask tasks (:func:`macromol.sweeps.run_tasks`), against a reference run that
+is itself checked by a second, independent tight run; each finished point is written at once
+(``points/…json`` + samples), the CSV and JSON tables are rewritten atomically after every
+point, and :func:`plot_work_precision` draws error against wall time, log–log, one line per
+back end. Point files are reused on a re-run with the same case and settings, so an
+interrupted sweep continues where it stopped.
+
+The case (:data:`SWEEP_OVERRIDES`, documented in ``docs/benchmarks.md``): the scene's
+schedule shrunk to +0.3°/−0.2°/+0.1° after 0.2017° backlash at the physical rate (all nine
+modes, contact, friction, the rotor; 0.65 s simulated). The backlash is not a round 0.2°:
+first contact comes after 2× the backlash, the reversals' after 4×, and with 0.2° both
+fell exactly on a control instant (every 0.01°), where the sign of a 1e-9 penetration
+decided whether the controller saw contact one interval earlier (a 3 % jump of the curve
+between two references that agree everywhere else); 0.2017° puts them a third of an
+interval away. With a stiction-transition velocity of 100 mm/s — the
+default 1 mm/s makes the friction a 5e8 1/s stiffness that drives the Taylor back end to
+1e-8 s steps —, a sample at every control instant (0.01°: the default 0.05° leaves two
+samples on the last torsion mode) and the scipy back ends with ``events=False``, so that every back end solves
+the same controller-sampled problem (event location moves a mode switch by up to one
+control interval: several per cent of the curve on this case).
+
+Names here avoid asv's prefixes (time_, track_, peakmem_, mem_): asv imports every module of
+``benchmarks/`` while it discovers the suite.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = [
+    "SWEEP_OVERRIDES", "KNOB_RANGES", "REFERENCE", "CHECK_REFERENCE", "CSV_COLUMNS", "PointSpec",
+    "measure_point", "work_precision", "plot_work_precision", "cost_to_reach_error", "parse_range", "parse_backend_spec",
+]
+
+#: the sweep case: the short nine-mode schedule at the physical rate (see the module docstring)
+SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017", "contact.stiction_velocity_mm_s=100",
+                   "output.sample_angle_deg=0.01")
+
+#: per back end: (option swept, values loose → tight, fixed options). "dt_factor" multiplies the
+#: back end's own default step (explicit: safety × damped critical step), so it follows the lattice;
+#: a larger step is unstable, so the explicit sweep can only go tighter.
+KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
+    "numba-hht": ("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {}),
+    "numba-explicit": ("dt_factor", (1.0, 0.5), {}),
+    "scipy-radau": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
+    "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
+    "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
+    # explicit methods whose step is stability-limited: the cost hardly depends on the knob
+    "scipy-dop853": ("rtol", (1e-3, 1e-7), {"events": False}),
+    "heyoka": ("tol", (1e-4, 1e-8, 1e-13), {}),
+}
+#: the reference: the tightest setting of the most accurate back end — Taylor at tol 1e-13
+#: (order ~15, its ledger closes to 1e-10); checked by CHECK_REFERENCE, another method family
+#: (explicit generalized-α at half its default step, itself a sweep point)
+REFERENCE = ("heyoka", {"tol": 1e-13})
+CHECK_REFERENCE = ("numba-explicit", {"dt_factor": 0.5})
+#: fallback reference pair where heyoka is not installed
+REFERENCE_WITHOUT_HEYOKA = (("numba-explicit", {"dt_factor": 0.5}), ("numba-hht", {"dt": 2.5e-6}))
+
+CSV_COLUMNS = ("lattice", "backend", "knob", "value", "setting", "status", "error", "residual_twist_error_deg",
+               "energy_residual_rel", "wall_s", "cpu_s", "wall_s_all", "timed_runs", "compile_s", "steps",
+               "force_evaluations", "simulated_s", "reproducible", "message")
+
+#: a run whose warm-up takes longer than this is timed on the warm-up itself (no repeats):
+#: at that length the warm-up effects (caches, JIT) are far below the machine's noise
+LONG_RUN_S = 60.0
+
+
+@dataclass(frozen=True)
+class PointSpec:
+    """One sweep point: everything a worker needs, picklable.
+
+    Parameters
+    ----------
+    scene, lattice : str
+    overrides : tuple of str
+        Scene overrides (``key=value``).
+    backend : str
+    knob : str
+        The option swept (``dt_factor`` for the explicit back end's ``dt``).
+    value : float
+    fixed : dict
+        Other back-end options held fixed.
+    repeats : int
+        Timed runs after the warm-up (fewer when the budget ``timing_budget_s`` is spent).
+    timing_budget_s : float
+        Wall time after which no further timed repeat starts.
+    max_wall_s : float
+        Cap of one run; a run that reaches it is recorded with status ``wall-limit``.
+    folder : str
+        Where the point's record and samples are written.
+    reference : str or None
+        Samples file of the reference; the worker computes the errors itself.
+    """
+
+    scene: str
+    lattice: str
+    overrides: tuple
+    backend: str
+    knob: str
+    value: float
+    fixed: dict = field(default_factory=dict)
+    repeats: int = 3
+    timing_budget_s: float = 60.0
+    max_wall_s: float = 900.0
+    folder: str = "."
+    reference: str | None = None
+
+    @property
+    def setting(self) -> str:
+        return f"{self.knob}={self.value:g}"
+
+    def options(self) -> dict:
+        return {**self.fixed, self.knob: self.value}
+
+    def key(self) -> str:
+        """Hash of what determines a completed result (not the timing budget, the wall cap or the folder)."""
+        payload = json.dumps([self.scene, self.lattice, list(self.overrides), self.backend, self.knob, self.value,
+                              sorted(self.fixed.items())], default=str)
+        return hashlib.sha1(payload.encode()).hexdigest()[:12]
+
+    def path(self, suffix: str) -> Path:
+        """The point's file with ``suffix`` (``.json``, ``.parquet``); the setting's dots stay in the name."""
+        fixed = "".join(f",{k}={v}" for k, v in sorted(self.fixed.items()))
+        return Path(self.folder) / "points" / self.lattice / f"{self.backend}-{self.setting}{fixed}{suffix}"
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    from macromol.backends.results import _atomic_write_bytes
+
+    _atomic_write_bytes(Path(path), lambda p: Path(p).write_text(text))
+
+
+def _build(spec: PointSpec):
+    from macromol.core import build_model, load_scene
+
+    return build_model(load_scene(spec.scene, overrides=list(spec.overrides), lattice=spec.lattice))
+
+
+def _resolve_options(cls, model, spec: PointSpec) -> tuple[dict, float | None]:
+    """The options the back end gets (``dt_factor`` becomes a ``dt`` from the back end's own
+    default) and, when that took a probe instance, the probe's ``prepare()`` time — then the
+    first, compiling one of this process."""
+    opts = spec.options()
+    factor = opts.pop("dt_factor", None)
+    if factor is None:
+        return opts, None
+    probe = cls(model, **opts)
+    first = probe.prepare()
+    opts["dt"] = factor * probe.dt
+    return opts, first
+
+
+def measure_point(spec: PointSpec) -> dict:
+    """Run one sweep point: warm-up, timed repeats, errors against the reference; write it.
+
+    The warm-up is the first run of this back end in this process (its ``prepare`` time is
+    the compile time reported). Timed runs are fresh back-end instances on the same model;
+    the time is the median of their ``wall_s`` (run only, compile excluded) and of their CPU
+    time. The runs are deterministic: ``reproducible`` says whether every timed run ended
+    on the same torque as the warm-up (bit for bit).
+
+    Returns
+    -------
+    dict
+        The point's record (keys :data:`CSV_COLUMNS`, plus ``options``, ``key``, ``samples``).
+    """
+    from macromol.backends import get_backend
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    cached = _load_cached(spec)
+    if cached is not None:
+        return cached
+    model = _build(spec)
+    cls = get_backend(spec.backend)
+    opts, probe_compile_s = _resolve_options(cls, model, spec)
+    runs, cpu = [], []
+    warm = cls(model, **opts)
+    compile_s = warm.prepare() if probe_compile_s is None else probe_compile_s + warm.prepare()
+    c0 = time.process_time()
+    result = warm.run(max_wall_s=spec.max_wall_s)
+    warm_cpu = time.process_time() - c0
+    reproducible = True
+    if result.ok and result.statistics["wall_s"] >= LONG_RUN_S:
+        runs, cpu = [result.statistics["wall_s"]], [warm_cpu]
+    elif result.ok:
+        spent = 0.0
+        for _ in range(max(1, spec.repeats)):
+            b = cls(model, **opts)
+            b.prepare()
+            c0 = time.process_time()
+            r = b.run(max_wall_s=spec.max_wall_s)
+            cpu.append(time.process_time() - c0)
+            runs.append(r.statistics["wall_s"])
+            spent += r.statistics["wall_s"]
+            reproducible &= bool(r.ok and r.samples["torque"].iloc[-1] == result.samples["torque"].iloc[-1]
+                                 and len(r.samples) == len(result.samples))
+            if spent >= spec.timing_budget_s:
+                break
+    st = result.statistics
+    record = {
+        "lattice": spec.lattice, "backend": spec.backend,
+        "knob": "dt" if spec.knob == "dt_factor" else spec.knob,
+        "value": float(opts.get("dt", spec.value)) if spec.knob == "dt_factor" else float(spec.value),
+        "setting": spec.setting, "status": result.status,
+        "error": math.nan, "residual_twist_error_deg": math.nan,
+        "energy_residual_rel": float(result.energy_residual_rel()) if len(result.samples) > 1 else math.nan,
+        "wall_s": statistics.median(runs) if runs else float(st["wall_s"]),
+        "cpu_s": statistics.median(cpu) if cpu else warm_cpu,
+        "wall_s_all": ";".join(f"{w:.4g}" for w in runs),
+        "timed_runs": len(runs), "compile_s": float(compile_s), "steps": int(st["steps"]),
+        "force_evaluations": int(st["force_evaluations"]),
+        "simulated_s": float(result.samples["t"].iloc[-1]), "reproducible": reproducible,
+        "message": result.message, "options": {k: v for k, v in opts.items()}, "key": spec.key(),
+        "max_wall_s": spec.max_wall_s,
+    }
+    samples_path = spec.path(".parquet")
+    from macromol.backends.results import _atomic_write_bytes
+
+    _atomic_write_bytes(samples_path, lambda p: result.samples.to_parquet(p, index=False))
+    record["samples"] = str(samples_path)
+    if spec.reference is not None and result.ok:
+        record.update(errors_against(result.samples, spec.reference))
+    _atomic_write_text(spec.path(".json"), json.dumps(record, indent=2, default=str))
+    return record
+
+
+def _load_cached(spec: PointSpec) -> dict | None:
+    """A point written by an earlier sweep with the same key (and errors against the same reference)."""
+    path = spec.path(".json")
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    if record.get("key") != spec.key() or not Path(record.get("samples", "")).exists():
+        return None
+    # a run stopped by its wall cap is retried under a longer cap
+    if record["status"] == "wall-limit" and spec.max_wall_s > record.get("max_wall_s", math.inf):
+        return None
+    if spec.reference is not None and record["status"] == "completed":
+        import pandas as pd
+
+        record.update(errors_against(pd.read_parquet(record["samples"]), spec.reference))
+    return record
+
+
+def errors_against(samples, reference_path: str) -> dict:
+    """The three error figures of a run against the reference samples.
+
+    ``error``: torque–twist L2 distance relative to the reference's peak torque
+    (:func:`macromol.core.curves.curve_distance`); ``residual_twist_error_deg``: difference
+    of the residual twist after the last unloading [°].
+    """
+    import pandas as pd
+
+    from macromol.core.curves import curve_distance, curve_figures
+
+    ref = pd.read_parquet(reference_path)
+    out = {"error": float(curve_distance(samples, ref))}
+    fr, fs = curve_figures(ref)["residual_twist_deg"], curve_figures(samples)["residual_twist_deg"]
+    last = max(set(fr) & set(fs), default=None)
+    out["residual_twist_error_deg"] = abs(fs[last] - fr[last]) if last is not None else math.nan
+    return out
+
+
+def parse_range(text: str) -> tuple[str, tuple]:
+    """``BACKEND=V1,V2,…`` → (backend, values); the one-line error names what is wrong."""
+    from macromol.backends import get_backend
+
+    if "=" not in text:
+        raise ValueError(f"--range {text!r} is not BACKEND=V1,V2,... (e.g. numba-hht=1e-2,1e-4)")
+    name, values = text.split("=", 1)
+    get_backend(name)
+    try:
+        vals = tuple(float(v) for v in values.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--range {text!r}: values must be numbers separated by commas") from None
+    if not vals or not all(v > 0 and math.isfinite(v) for v in vals):
+        raise ValueError(f"--range {text!r}: values must be finite numbers > 0")
+    return name, vals
+
+
+def knob_range(name: str, override: tuple | None = None) -> tuple[str, tuple, dict]:
+    """(option, values loose → tight, fixed options) of a back end; a back end without an entry gets one from its knob."""
+    from macromol.backends import get_backend
+
+    if name in KNOB_RANGES:
+        knob, values, fixed = KNOB_RANGES[name]
+    else:
+        knob = get_backend(name).capabilities.knob
+        knob, values, fixed = ("dt_factor", (1.0, 0.5, 0.25), {}) if knob == "dt" else (knob, (1e-3, 1e-5, 1e-7), {})
+    if override is not None:
+        values = tuple(sorted(override, reverse=True))
+    return knob, values, dict(fixed)
+
+
+def _knob_of(name: str, opts: dict) -> str:
+    """The accuracy option among a reference's options (its back end's knob, or dt / dt_factor)."""
+    from macromol.backends import get_backend
+
+    candidates = [k for k in ("dt_factor", "dt", get_backend(name).capabilities.knob) if k in opts]
+    if not candidates:
+        raise ValueError(f"reference {name}:{','.join(f'{k}={v}' for k, v in opts.items())} sets no accuracy knob; "
+                         f"allowed: {get_backend(name).capabilities.knob}, dt or dt_factor")
+    return candidates[0]
+
+
+def parse_backend_spec(text: str) -> tuple[str, dict]:
+    """``BACKEND:KEY=VALUE[,KEY=VALUE…]`` → (back end, options), validated against the back end."""
+    from macromol.backends import get_backend
+
+    name, _, rest = text.partition(":")
+    cls = get_backend(name.strip())
+    opts = {}
+    for item in filter(None, (i.strip() for i in rest.split(","))):
+        if "=" not in item:
+            raise ValueError(f"--reference {text!r}: {item!r} is not KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            opts[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            opts[k.strip()] = v.strip()
+    checked = {k: v for k, v in opts.items() if k != "dt_factor"}
+    cls._validate(checked)  # unknown option or bad value: the back end's own one-line error
+    _knob_of(cls.name, opts)
+    return cls.name, opts
+
+
+def _reference_pair(backends_available) -> tuple:
+    if "heyoka" in backends_available:
+        return REFERENCE, CHECK_REFERENCE
+    return REFERENCE_WITHOUT_HEYOKA
+
+
+def _write_tables(folder: Path, records: list[dict]) -> dict:
+    """CSV + JSON of this sweep's points and the points of other lattices already in the folder's table."""
+    path = folder / "work_precision.json"
+    mine = {r["lattice"] for r in records}
+    kept = []
+    if path.exists():
+        try:
+            kept = [r for r in json.loads(path.read_text()) if r.get("lattice") not in mine]
+        except (json.JSONDecodeError, TypeError):
+            kept = []
+    records = kept + list(records)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
+    w.writeheader()
+    for r in sorted(records, key=lambda r: (r["lattice"], r["backend"], -r["value"])):
+        w.writerow(r)
+    _atomic_write_text(folder / "work_precision.csv", buf.getvalue())
+    _atomic_write_text(folder / "work_precision.json", json.dumps(records, indent=2, default=str))
+    return {"csv": str(folder / "work_precision.csv"), "json": str(folder / "work_precision.json")}
+
+
+def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backends=None, folder="runs/bench/work-precision",
+                   overrides=(), ranges: dict | None = None, scheduler=None, n_workers: int = 2, repeats: int = 3,
+                   timing_budget_s: float = 60.0, max_wall_s: float = 900.0, progress: bool = True,
+                   use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None) -> dict:
+    """Sweep each back end's knob on each lattice against a checked reference; write tables and figures.
+
+    Parameters
+    ----------
+    scene : str
+        Bundled scene name or TOML path.
+    lattices : sequence of str
+    backends : sequence of str, optional
+        Default: every registered back end.
+    folder : path
+        Output folder (``work_precision.csv``, ``.json``, ``work_precision_<lattice>.png``,
+        ``reference_<lattice>.json``, ``points/``).
+    overrides : sequence of str
+        Scene overrides added after :data:`SWEEP_OVERRIDES`.
+    ranges : dict, optional
+        {back end: values} replacing :data:`KNOB_RANGES` values.
+    scheduler, n_workers
+        See :func:`macromol.sweeps.run_tasks`.
+    repeats, timing_budget_s, max_wall_s
+        See :class:`PointSpec`.
+    use_sweep_case : bool
+        Apply :data:`SWEEP_OVERRIDES` (the documented case); False sweeps the scene as it is.
+    reference, check_reference : (str, dict), optional
+        (back end, options) of the reference and of its independent check; default
+        :data:`REFERENCE` and :data:`CHECK_REFERENCE`.
+
+    Returns
+    -------
+    dict
+        ``records`` (one per point), ``references`` (per lattice: the two reference runs and
+        their distance), ``cost_to_reach_error``, ``outputs``.
+    """
+    from macromol.backends import BACKENDS, get_backend
+    from macromol.sweeps import run_tasks
+
+    names = list(backends) if backends else sorted(BACKENDS)
+    for n in names:
+        get_backend(n)
+    ranges = ranges or {}
+    for n in ranges:
+        if n not in names:
+            raise ValueError(f"--range {n}=...: back end {n!r} is not in the sweep; swept: {', '.join(names)}")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    case = (*(SWEEP_OVERRIDES if use_sweep_case else ()), *overrides)
+    from macromol.core import load_scene
+
+    for lat in lattices:  # bad scene, lattice or override: one line here, not a traceback from a worker
+        load_scene(scene, overrides=list(case), lattice=str(lat))
+    default_ref, default_chk = _reference_pair(BACKENDS)
+    (ref_name, ref_opts), (chk_name, chk_opts) = reference or default_ref, check_reference or default_chk
+
+    def spec(lattice, backend, knob, value, fixed, reference=None, reps=repeats):
+        return PointSpec(scene, str(lattice), tuple(case), backend, knob, float(value), dict(fixed), reps,
+                         timing_budget_s, max_wall_s, str(folder), reference)
+
+    # phase 1: the two references of every lattice (timed once: they are not on the diagram)
+    ref_specs = []
+    for lat in lattices:
+        for name, opts in ((ref_name, ref_opts), (chk_name, chk_opts)):
+            knob = _knob_of(name, opts)
+            fixed = {k: v for k, v in opts.items() if k != knob}
+            ref_specs.append(spec(lat, name, knob, opts[knob], fixed, reps=1))
+    ref_records = run_tasks(measure_point, ref_specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
+                            description="references")
+    references = {}
+    for i, lat in enumerate(lattices):
+        primary, check = ref_records[2 * i], ref_records[2 * i + 1]
+        if primary["status"] != "completed":
+            raise ValueError(f"reference {ref_name} {primary['setting']} on lattice {lat} did not complete: {primary['message']}")
+        agree = errors_against(__import__("pandas").read_parquet(check["samples"]), primary["samples"]) \
+            if check["status"] == "completed" else {"error": math.nan, "residual_twist_error_deg": math.nan}
+        references[str(lat)] = {
+            "reference": {k: primary[k] for k in ("backend", "setting", "wall_s", "steps", "energy_residual_rel", "samples")},
+            "check": {k: check[k] for k in ("backend", "setting", "status", "wall_s", "steps", "energy_residual_rel", "samples")},
+            "distance": agree["error"], "residual_twist_difference_deg": agree["residual_twist_error_deg"],
+        }
+        _atomic_write_text(folder / f"reference_{lat}.json", json.dumps(references[str(lat)], indent=2, default=str))
+
+    # phase 2: the sweep points, each measuring its own error against its lattice's reference
+    specs = []
+    for lat in lattices:
+        ref_path = references[str(lat)]["reference"]["samples"]
+        for name in names:
+            knob, values, fixed = knob_range(name, ranges.get(name))
+            specs.extend(spec(lat, name, knob, v, fixed, reference=ref_path) for v in values)
+    records: list[dict] = []
+    outputs = {}
+
+    def keep(_i, record):  # written as they finish: an interrupted sweep keeps its points
+        records.append(record)
+        outputs.update(_write_tables(folder, records))
+
+    run_tasks(measure_point, specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
+              on_result=keep, description="work-precision")
+    # the table in the sweep's own order, whatever order the workers finished in
+    order = {s.path(".parquet").as_posix(): i for i, s in enumerate(specs)}
+    records.sort(key=lambda r: order.get(Path(r["samples"]).as_posix(), 0))
+    outputs.update(_write_tables(folder, records))
+    for lat in lattices:
+        mine = [r for r in records if r["lattice"] == str(lat)]
+        title = f"{scene}, lattice {lat} (sweep case: docs/benchmarks.md)"
+        outputs[f"figure_{lat}"] = plot_work_precision(mine, folder / f"work_precision_{lat}.png", references[str(lat)], title)
+        outputs[f"figure_{lat}_cpu"] = plot_work_precision(mine, folder / f"work_precision_{lat}_cpu.png",
+                                                           references[str(lat)], title, time_key="cpu_s")
+    table = cost_to_reach_error(json.loads((folder / "work_precision.json").read_text()))  # every lattice in the folder
+    _atomic_write_text(folder / "cost_to_reach_error.json", json.dumps(table, indent=2, default=str))
+    outputs["cost_to_reach_error"] = str(folder / "cost_to_reach_error.json")
+    return {"records": records, "references": references, "cost_to_reach_error": table, "outputs": outputs}
+
+
+def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[dict]:
+    """Per lattice and back end: the least measured wall time of a point whose error is ≤ each threshold.
+
+    Measured, not interpolated: the figure is the cheapest swept setting that reached the
+    error, so it is an upper bound of the true time-to-error (``loosest_reached`` says the
+    loosest setting swept already did, i.e. the bound may be loose).
+    """
+    out = []
+    groups: dict = {}
+    for r in records:
+        groups.setdefault((r["lattice"], r["backend"]), []).append(r)
+    for (lat, name), rows in sorted(groups.items()):
+        done = [r for r in rows if r["status"] == "completed" and math.isfinite(r["error"])]
+        row = {"lattice": lat, "backend": name, "compile_s": max((r["compile_s"] for r in rows), default=math.nan),
+               "min_error": min((r["error"] for r in done), default=math.nan)}
+        loosest = max(done, key=lambda r: r["value"], default=None)
+        for thr in thresholds:
+            hits = [r for r in done if r["error"] <= thr]
+            best = min(hits, key=lambda r: r["wall_s"], default=None)
+            tag = f"{thr:g}"
+            row[f"wall_s_to_{tag}"] = best["wall_s"] if best else math.nan
+            row[f"setting_to_{tag}"] = best["setting"] if best else None
+            # CPU time of the cheapest point by CPU (the machine may be shared: wall counts others' load)
+            best_cpu = min(hits, key=lambda r: r.get("cpu_s", math.nan), default=None)
+            row[f"cpu_s_to_{tag}"] = best_cpu.get("cpu_s", math.nan) if best_cpu else math.nan
+            row[f"loosest_reached_{tag}"] = bool(loosest is not None and loosest["error"] <= thr)
+        out.append(row)
+    return out
+
+
+#: fixed colours and markers per back end, so the diagrams of different lattices read alike
+_STYLE = {"numba-hht": ("C0", "o"), "numba-explicit": ("C1", "s"), "scipy-radau": ("C2", "^"), "scipy-bdf": ("C3", "v"),
+          "scipy-lsoda": ("C4", "D"), "scipy-dop853": ("C5", "P"), "heyoka": ("C6", "X")}
+
+
+def plot_work_precision(records: list[dict], path, reference: dict | None = None, title: str = "",
+                        time_key: str = "wall_s") -> str:
+    """Error against time, log–log, one line per back end; the reference check as a floor line.
+
+    ``time_key``: ``"wall_s"`` (the median wall time of the run, compile excluded) or
+    ``"cpu_s"`` (its CPU time: on a shared machine the wall time also counts other load).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    groups: dict = {}
+    for r in records:
+        groups.setdefault(r["backend"], []).append(r)
+    for name, rows in sorted(groups.items()):
+        # traced in knob order, loose → tight (larger tol, rtol or dt is looser): the line shows
+        # what tightening buys, also where a looser setting costs more (HHT far from its default)
+        done = sorted((r for r in rows if r["status"] == "completed" and math.isfinite(r["error"]) and r["error"] > 0),
+                      key=lambda r: -r["value"])
+        pts = [(r[time_key], r["error"], r["setting"]) for r in done]
+        failed = [r for r in rows if r["status"] != "completed"]
+        if not pts:
+            continue
+        colour, marker = _STYLE.get(name, (None, "o"))
+        label = name + (f" ({len(failed)} setting(s) failed)" if failed else "")
+        ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker=marker, color=colour, label=label)
+        for w, e, s in pts:
+            ax.annotate(s.split("=")[1], (w, e), textcoords="offset points", xytext=(4, 3), fontsize=6, color=colour)
+    if reference is not None and math.isfinite(reference.get("distance", math.nan)) and reference["distance"] > 0:
+        ax.axhline(reference["distance"], color="k", ls=":", lw=1,
+                   label=f"reference check: {reference['check']['backend']} {reference['check']['setting']}")
+    for thr in (1e-2, 1e-3):
+        ax.axhline(thr, color="0.7", lw=0.8, ls="--")
+    ax.set_xlabel({"wall_s": "wall time of the run [s] (median; compile excluded)",
+                   "cpu_s": "CPU time of the run [s] (median; compile excluded)"}[time_key])
+    ax.set_ylabel("torque–twist L2 error / peak torque")
+    ref_label = f"{reference['reference']['backend']} {reference['reference']['setting']}" if reference else "reference"
+    ax.set_title(f"{title}\nreference: {ref_label}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    from macromol.backends.results import _atomic_write_bytes
+
+    _atomic_write_bytes(path, lambda p: fig.savefig(p, dpi=120, format="png"))
+    plt.close(fig)
+    return str(path)

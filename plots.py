@@ -1,0 +1,527 @@
+"""The report's figures: one function per figure, one style, SI-derived units on every axis.
+
+Contract: each ``*_figure`` function takes plain data (sample DataFrames, check records as
+dicts, a work–precision table) and returns a :class:`matplotlib.figure.Figure`; nothing
+here runs a model or reads a file. :func:`save_figure` writes a figure as PNG and SVG,
+each atomically. The style (:data:`STYLE`), the lattice colours (the paper's Fig. 11:
+16 red, 63 blue, 160 green) and the mode shading are shared by all figures.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: the report never opens a window
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from .core.curves import BACKLASH_MODES, TORSION_MODES, remove_backlash  # noqa: E402
+from .core.schedule import MODE_NAMES  # noqa: E402
+
+__all__ = [
+    "STYLE", "lattice_colour", "backend_colour", "save_figure", "publish", "knob_series", "hysteresis_figure", "raw_torque_figure",
+    "corner_acceleration_figure", "acceleration_psd_figure", "energy_ledger_figure", "convergence_figure",
+    "work_precision_figure", "envelope",
+]
+
+STYLE = {
+    "figure.dpi": 110,
+    "savefig.dpi": 150,
+    "font.size": 9.5,
+    "axes.titlesize": 10,
+    "axes.labelsize": 9.5,
+    "legend.fontsize": 8,
+    "xtick.labelsize": 8.5,
+    "ytick.labelsize": 8.5,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "grid.linewidth": 0.6,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "lines.linewidth": 1.3,
+    "legend.frameon": False,
+    "svg.fonttype": "none",  # text stays text in the SVG (searchable, editable)
+}
+
+#: the paper's Fig. 11 colours: red 16, blue 63, green 160; finer lattices continue the cycle
+_LATTICE_COLOURS = {16: "#d62728", 63: "#1f77b4", 160: "#2ca02c"}
+_EXTRA_COLOURS = ("#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+_BACKEND_COLOURS = {"numba-hht": "#1f77b4", "numba-explicit": "#ff7f0e", "scipy-radau": "#2ca02c",
+                    "scipy-bdf": "#d62728", "scipy-lsoda": "#9467bd", "scipy-dop853": "#8c564b",
+                    "heyoka": "#e377c2"}
+#: mode shading by kind: backlash grey, torsion warm, unloading cool
+_MODE_FILL = {"backlash": "#bdbdbd", "torsion": "#fdd0a2", "unloading": "#c6dbef"}
+_MODE_LINE = {1: "#636363", 2: "#e6550d", 3: "#3182bd", 4: "#969696", 5: "#a63603",
+              6: "#08519c", 7: "#bdbdbd", 8: "#fd8d3c", 9: "#6baed6"}
+
+
+def _mode_kind(mode: int) -> str:
+    return "backlash" if mode in BACKLASH_MODES else ("torsion" if mode in TORSION_MODES else "unloading")
+
+
+def lattice_colour(particles: int) -> str:
+    """Colour of a lattice by its particle count (paper Fig. 11 colours for 16, 63, 160)."""
+    if particles in _LATTICE_COLOURS:
+        return _LATTICE_COLOURS[particles]
+    return _EXTRA_COLOURS[hash(particles) % len(_EXTRA_COLOURS)]
+
+
+def backend_colour(name: str) -> str:
+    """Colour of a back end, the same in every figure."""
+    if name in _BACKEND_COLOURS:
+        return _BACKEND_COLOURS[name]
+    return _EXTRA_COLOURS[sum(map(ord, name)) % len(_EXTRA_COLOURS)]
+
+
+def save_figure(fig, folder, stem: str) -> dict:
+    """Write ``fig`` as ``folder/stem.png`` and ``folder/stem.svg`` (each atomically) and close it.
+
+    Returns
+    -------
+    dict
+        ``{"png": Path, "svg": Path}``.
+    """
+    from .backends.results import _atomic_write_bytes
+
+    folder = Path(folder)
+    out = {}
+    for ext in ("png", "svg"):
+        path = folder / f"{stem}.{ext}"
+        _atomic_write_bytes(path, lambda p, ext=ext: fig.savefig(p, format=ext, bbox_inches="tight"))
+        publish(path)
+        out[ext] = path
+    plt.close(fig)
+    return out
+
+
+def publish(path) -> None:
+    """Give a written file the permissions of an ordinary one (the atomic writer's temporary file is 0600)."""
+    import os
+
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
+def envelope(x: np.ndarray, y: np.ndarray, bins: int = 2000):
+    """Min–max decimation of a long series to about ``2·bins`` points.
+
+    A plain stride would drop the short acceleration bursts at contact; keeping each bin's
+    minimum and maximum draws the same envelope a full-resolution plot shows, at a size an
+    SVG can hold.
+    """
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if len(x) <= 2 * bins:
+        return x, y
+    edges = np.linspace(0, len(x), bins + 1).astype(int)
+    xs, ys = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        seg = y[a:b]
+        i, j = int(np.argmin(seg)), int(np.argmax(seg))
+        for k in sorted((i, j)):
+            xs.append(x[a + k])
+            ys.append(seg[k])
+    return np.asarray(xs), np.asarray(ys)
+
+
+def _mode_runs(t: np.ndarray, mode: np.ndarray):
+    """(mode, t_start, t_end) of each contiguous stretch of one mode."""
+    out = []
+    start = 0
+    for i in range(1, len(mode) + 1):
+        if i == len(mode) or mode[i] != mode[start]:
+            # a stretch ends at the next stretch's first sample, so the bands tile the axis
+            end = t[i] if i < len(mode) else t[-1]
+            out.append((int(mode[start]), float(t[start]), float(end)))
+            start = i
+    return out
+
+
+def shade_modes(ax, t, mode, label_top: bool = True, time_unit: float = 1.0) -> None:
+    """Shade each mode's time span (backlash grey, torsion orange, unloading blue) and number it."""
+    t = np.asarray(t, dtype=float) / time_unit
+    runs = _mode_runs(t, np.asarray(mode))
+    for m, a, b in runs:
+        ax.axvspan(a, b, color=_MODE_FILL[_mode_kind(m)], alpha=0.45, lw=0, zorder=0)
+        if label_top and b > a:
+            ax.text(0.5 * (a + b), 1.0, str(m), transform=ax.get_xaxis_transform(), ha="center", va="bottom",
+                    fontsize=7.5, color="#444444")
+
+
+def _mode_legend_handles():
+    from matplotlib.patches import Patch
+
+    return [Patch(color=_MODE_FILL[k], alpha=0.6, label=f"{k} modes ({', '.join(str(m) for m in ms)})")
+            for k, ms in (("backlash", BACKLASH_MODES), ("torsion", TORSION_MODES), ("unloading", (3, 6, 9)))]
+
+
+# ---- Fig. 11 form ----------------------------------------------------------------------------------
+def hysteresis_figure(curves: dict) -> plt.Figure:
+    """Torque–twist curves of several lattices overlaid, backlash modes removed (paper Fig. 11).
+
+    Parameters
+    ----------
+    curves : dict
+        label → (particles, samples DataFrame) of a nine-mode run.
+    """
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(7.0, 4.6))
+        for label, (particles, samples) in curves.items():
+            nb = remove_backlash(samples)
+            # one line per mode: the backlash travel removed leaves gaps between the modes
+            first = True
+            for _, seg in nb.groupby((nb["mode"] != nb["mode"].shift()).cumsum()):
+                ax.plot(np.degrees(seg["twist_nb"]), seg["torque"], color=lattice_colour(particles),
+                        label=label if first else None)
+                first = False
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.axvline(0.0, color="k", lw=0.6)
+        ax.set_xlabel("twist, backlash removed  [deg]")
+        ax.set_ylabel("torque at the left grip  [N·m]")
+        ax.set_title("Torque–twist hysteresis (backlash modes 1, 4, 7 removed)")
+        ax.legend(title="lattice", loc="upper left")
+        fig.tight_layout()
+    return fig
+
+
+def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
+    """Raw torque against the driven-grip angle coloured by mode, and both against time with the modes shaded."""
+    with plt.rc_context(STYLE):
+        fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.3), gridspec_kw={"width_ratios": [1.0, 1.25]})
+        th = np.degrees(samples["theta_R"].to_numpy())
+        T = samples["torque"].to_numpy()
+        mode = samples["mode"].to_numpy()
+        # draw each contiguous stretch with its mode's colour; join stretches at their first sample
+        idx = np.arange(len(mode))
+        bounds = np.flatnonzero(np.diff(mode)) + 1
+        starts = np.concatenate([[0], bounds])
+        ends = np.concatenate([bounds, [len(mode)]])
+        seen = set()
+        for a, b in zip(starts, ends):
+            m = int(mode[a])
+            sl = idx[max(a - 1, 0):b]
+            ax0.plot(th[sl], T[sl], color=_MODE_LINE[m], lw=1.6,
+                     label=f"{m} {MODE_NAMES[m]}" if m not in seen else None)
+            seen.add(m)
+        ax0.axhline(0.0, color="k", lw=0.6)
+        ax0.set_xlabel("driven-grip angle θ_R  [deg]")
+        ax0.set_ylabel("torque at the left grip  [N·m]")
+        ax0.set_title(f"Raw torque vs driven-grip angle, {label}")
+        ax0.legend(title="mode", ncol=1, loc="best")
+        t = samples["t"].to_numpy()
+        shade_modes(ax1, t, mode)
+        ax1.plot(t, T, color="k", lw=1.2, label="torque [N·m]")
+        ax1.set_xlabel("time  [s]")
+        ax1.set_ylabel("torque at the left grip  [N·m]")
+        ax2 = ax1.twinx()
+        ax2.plot(t, th, color="#e6550d", lw=1.0, ls="--", label="θ_R [deg]")
+        ax2.set_ylabel("driven-grip angle θ_R  [deg]", color="#e6550d")
+        ax2.grid(False)
+        ax2.spines["right"].set_visible(True)
+        h1, l1 = ax1.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax1.legend(h1 + h2 + _mode_legend_handles(), l1 + l2 + [h.get_label() for h in _mode_legend_handles()],
+                   loc="lower left", fontsize=7)
+        ax1.set_title("Torque and drive angle against time, modes 1–9 shaded", pad=14)
+        fig.tight_layout()
+    return fig
+
+
+# ---- Fig. 10 form ----------------------------------------------------------------------------------
+def _plot_acceleration(ax, samples, time_unit, title):
+    t = samples["t"].to_numpy()
+    shade_modes(ax, t, samples["mode"].to_numpy(), time_unit=time_unit)
+    for comp, colour in (("x", "#1b9e77"), ("y", "#d95f02"), ("z", "#7570b3")):
+        x, y = envelope(t / time_unit, samples[f"corner_a{comp}"].to_numpy())
+        ax.plot(x, y, color=colour, lw=0.6, label=f"a_{comp}")
+    ax.set_ylabel("corner acceleration  [m/s²]")
+    ax.set_title(title, pad=14)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+
+
+def corner_acceleration_figure(full: pd.DataFrame, full_label: str, window: pd.DataFrame | None,
+                               window_label: str = "") -> plt.Figure:
+    """Acceleration of the corner particle against time with the modes shaded (paper Fig. 10, left).
+
+    (a) the nine-mode run at its sample instants; (b) a high-rate window run (short
+    schedule, fixed step, dense samples) that resolves the lattice's vibrations.
+    """
+    with plt.rc_context(STYLE):
+        rows = 2 if window is not None else 1
+        fig, axes = plt.subplots(rows, 1, figsize=(10.0, 3.3 * rows), squeeze=False)
+        dt = float(np.median(np.diff(full["t"].to_numpy())))
+        _plot_acceleration(axes[0, 0], full, 1.0,
+                           f"(a) {full_label}: samples every {dt * 1e3:.3g} ms ({1 / dt:.3g} Hz)")
+        axes[0, 0].set_xlabel("time  [s]")
+        if window is not None:
+            dtw = float(np.median(np.diff(window["t"].to_numpy())))
+            _plot_acceleration(axes[1, 0], window, 1e-3,
+                               f"(b) {window_label}: samples every {dtw * 1e6:.3g} µs ({1e-3 / dtw:.3g} kHz)")
+            axes[1, 0].set_xlabel("time  [ms]")
+        fig.tight_layout()
+    return fig
+
+
+def acceleration_psd_figure(spectra: list, aliased: list | None = None) -> plt.Figure:
+    """Welch power spectral density of the corner acceleration (paper Fig. 10, right).
+
+    Parameters
+    ----------
+    spectra : list of dict
+        Each: ``label``, ``particles``, ``f`` [Hz], ``psd`` [(m/s²)²/Hz] and optionally
+        ``eigen_hz`` (the free bar's natural frequencies, drawn as a rug).
+    aliased : list of dict, optional
+        The same for the nine-mode runs' coarse samples, drawn grey (their band ends at
+        half their sampling rate; everything above it is folded into it).
+    """
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(8.0, 4.6))
+        for k, s in enumerate(spectra):
+            c = lattice_colour(s["particles"])
+            f, P = np.asarray(s["f"]), np.asarray(s["psd"])
+            keep = f > 0
+            ax.loglog(f[keep], P[keep], color=c, lw=1.1, label=f"{s['label']}")
+            eig = s.get("eigen_hz")
+            if eig is not None and len(eig):
+                # rug of the free bar's natural frequencies, one row per lattice
+                y0, y1 = 0.0 + 0.03 * k, 0.025 + 0.03 * k
+                for e in eig:
+                    ax.axvline(e, ymin=y0, ymax=y1, color=c, lw=0.8)
+                ax.axvline(eig[0], color=c, lw=0.8, ls=":", label=f"{s['label']}: lowest free-bar mode {eig[0] / 1e3:.3g} kHz")
+        for s in aliased or []:
+            f, P = np.asarray(s["f"]), np.asarray(s["psd"])
+            keep = f > 0
+            ax.loglog(f[keep], P[keep], color="#888888", lw=0.9, ls="-", alpha=0.8, label=s["label"])
+        ax.set_xlabel("frequency  [Hz]")
+        ax.set_ylabel("PSD of the corner acceleration  [(m/s²)²/Hz]")
+        ax.set_title("Power spectral density (Welch, Hann window, sum of x, y, z)")
+        ax.legend(loc="lower left", fontsize=7)
+        fig.tight_layout()
+    return fig
+
+
+# ---- energy ledger ---------------------------------------------------------------------------------
+_LEDGER_TERMS = (("KE", "ΔKE (kinetic)", "#9e9ac8"), ("U_pair", "ΔU_pair (bonds)", "#3182bd"),
+                 ("U_contact", "ΔU_contact", "#6baed6"), ("U_spring", "ΔU_spring (left grip)", "#9ecae1"),
+                 ("U_gravity", "ΔU_gravity", "#c7e9c0"), ("D_pair", "D_pair (bond damping)", "#e6550d"),
+                 ("D_contact", "D_contact", "#fd8d3c"), ("D_friction", "D_friction", "#fdae6b"),
+                 ("D_grip", "D_grip (left damper)", "#a63603"))
+
+
+def ledger_terms(samples: pd.DataFrame) -> dict:
+    """The ledger's terms over time [J]: stored energies relative to the first sample, dissipations as they are."""
+    out = {}
+    for key, _, _ in _LEDGER_TERMS:
+        v = samples[key].to_numpy(dtype=float)
+        out[key] = v - v[0] if key in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity") else v
+    return out
+
+
+def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> plt.Figure:
+    """The energy ledger of one run stacked over time, with W_driven on top; the residual below.
+
+    Parameters
+    ----------
+    samples : DataFrame
+        The run whose ledger is stacked.
+    label : str
+    residuals : dict
+        label → (particles, samples) of every run whose residual is drawn (relative to max W_driven).
+    """
+    with plt.rc_context(STYLE):
+        fig, (ax0, axd, ax1) = plt.subplots(3, 1, figsize=(10.0, 8.6), sharex=False,
+                                            gridspec_kw={"height_ratios": [2.2, 1.2, 1.0]})
+        t = samples["t"].to_numpy()
+        terms = ledger_terms(samples)
+        shade_modes(ax0, t, samples["mode"].to_numpy())
+        ys, labels, colours = [], [], []
+        for key, name, colour in _LEDGER_TERMS:
+            v = terms[key]
+            if np.max(np.abs(v)) == 0.0:
+                continue  # a term this scene does not have (gravity off) would only crowd the legend
+            ys.append(v)
+            labels.append(f"{name}: max {np.max(v):.3g} J")
+            colours.append(colour)
+        ax0.stackplot(t, *ys, labels=labels, colors=colours, alpha=0.9, lw=0)
+        ax0.plot(t, samples["W_driven"], color="k", lw=1.3, label=f"W_driven: max {samples['W_driven'].max():.3g} J")
+        ax0.set_ylabel("energy  [J]")
+        ax0.set_xlabel("time  [s]")
+        ax0.set_title(f"Energy ledger, {label}: W_driven = ΔKE + ΔU + D + residual (stacked)", pad=14)
+        ax0.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
+        # the dissipations are 3–6 decades below the stored energy: on their own log axis, with
+        # the residual's magnitude beside them (for HHT it is of the same order as friction)
+        for key, name, colour in _LEDGER_TERMS[5:]:
+            v = terms[key]
+            if np.max(v) > 0:
+                axd.semilogy(t, np.where(v > 0, v, np.nan), color=colour, lw=1.4, label=f"{name}: end {v[-1]:.3g} J")
+        r = np.abs(samples["residual"].to_numpy())
+        axd.semilogy(t, np.where(r > 0, r, np.nan), color="k", ls="--", lw=1.0, label=f"|residual|: end {r[-1]:.3g} J")
+        top = max([float(np.max(terms[k])) for k, _, _ in _LEDGER_TERMS[5:]] + [float(np.max(r))])
+        if top > 0:
+            axd.set_ylim(top * 1e-7, top * 3)  # the first contact's 1e-30 J are no part of the story
+        axd.set_xlabel("time  [s]")
+        axd.set_ylabel("energy  [J]")
+        axd.set_title(f"Dissipated energy and |residual|, {label} (log scale)")
+        axd.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
+        for rlabel, (particles, s) in residuals.items():
+            w = float(np.max(np.abs(s["W_driven"].to_numpy())))
+            ax1.plot(s["t"], s["residual"] / w, color=lattice_colour(particles),
+                     label=f"{rlabel}: end {s['residual'].iloc[-1]:.3g} J = {s['residual'].iloc[-1] / w:.2%} of max W_driven")
+        ax1.axhline(0.0, color="k", lw=0.6)
+        ax1.set_xlabel("time  [s]")
+        ax1.set_ylabel("residual / max W_driven  [–]")
+        ax1.set_title("Ledger residual (for HHT: its numerical dissipation, plus the work quadrature)")
+        ax1.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
+        fig.tight_layout()
+    return fig
+
+
+# ---- convergence -----------------------------------------------------------------------------------
+_KNOB_KEY = re.compile(r"^(?P<name>[a-z_]+)\[(?P<knob>[a-z_]+)=(?P<value>[^\]]+)\]$")
+
+
+def knob_series(figures: dict, prefix: str):
+    """``(knob, values, errors)`` from figure keys like ``curve_error[dt=4e-05]``, sorted by value."""
+    pts, knob = [], None
+    for k, v in figures.items():
+        m = _KNOB_KEY.match(k)
+        if m and m.group("name") == prefix:
+            knob = m.group("knob")
+            pts.append((float(m.group("value")), float(v)))
+    pts.sort()
+    return knob, np.array([p[0] for p in pts]), np.array([p[1] for p in pts])
+
+
+def convergence_figure(space: list, time: list, vibration: list) -> plt.Figure:
+    """Convergence in space (lattice spacing) and in time (each back end's knob), with observed orders.
+
+    Parameters
+    ----------
+    space : list of dict
+        ``spacing_mm``, ``label``, and the series to draw: ``stiffness_ratio`` and
+        ``peaks`` {mode: N·m}; plus ``order`` {series name: observed order} on the first row.
+    time, vibration : list of dict
+        Convergence records (``case`` and ``figures``) of kind "time" / "vibration".
+    """
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.3))
+        ax = axes[0]
+        l = np.array([s["spacing_mm"] for s in space])
+        order = space[0].get("order", {}) if space else {}
+        ratio = np.array([s["stiffness_ratio"] for s in space])
+        ax.plot(l, ratio, "o-", color="k", label=f"T/θ ÷ Saint-Venant (order {order.get('stiffness', float('nan')):.2f})")
+        ax.axhline(1.0, color="k", lw=0.6, ls=":")
+        for lab, x, y in zip([s["label"] for s in space], l, ratio):
+            ax.annotate(lab, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7.5)
+        ax.set_xlabel("lattice spacing l  [mm]")
+        ax.set_ylabel("small-angle stiffness / Saint-Venant  [–]")
+        ax.set_xlim(0, max(l) * 1.1 if len(l) else 1)
+        ax.set_ylim(bottom=0)
+        axr = ax.twinx()
+        axr.grid(False)
+        axr.spines["right"].set_visible(True)
+        for mode, colour in zip(TORSION_MODES, ("#e6550d", "#a63603", "#fd8d3c")):
+            pk = np.array([abs(s["peaks"].get(mode, np.nan)) for s in space])
+            if np.all(np.isnan(pk)):
+                continue
+            axr.plot(l, pk, "s--", color=colour, ms=4, lw=1.0,
+                     label=f"|peak torque| mode {mode} (order {order.get(f'peak{mode}', float('nan')):.2f})")
+        axr.set_ylabel("|peak torque|, short schedule  [N·m]")
+        axr.set_ylim(bottom=0)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = axr.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=7)
+        ax.set_title("(a) in space: lattice refinement")
+        for ax, recs, prefix, ylabel, title in (
+                (axes[1], time, "curve_error", "curve error (L2 / peak torque)  [–]", "(b) in time: quasi-static short schedule"),
+                (axes[2], vibration, "torque_error", "torque error, relative  [–]", "(c) in time: free vibration vs exact")):
+            for r in recs:
+                name = r["case"]["backend"]
+                knob, x, e = knob_series(r["figures"], prefix)
+                ok = np.isfinite(e) & (e > 0)
+                if not ok.any():
+                    continue
+                orders = [r["figures"].get(f"observed_order_{i}", np.nan) for i in range(len(x) - 1)]
+                fin = [p for p in orders if np.isfinite(p)]
+                ordtxt = ", ".join(f"{p:.2f}" for p in fin) if fin else "n/a"
+                ax.loglog(x[ok], e[ok], "o-", color=backend_colour(name),
+                          label=f"{name} ({knob}); observed order {ordtxt}; nominal {r['figures'].get('nominal_order', '?')}")
+                ax.set_xlabel(f"accuracy knob ({knob}{' [s]' if knob == 'dt' else ''})" if len({rr['case'].get('knob') for rr in recs}) <= 1
+                              else "accuracy knob (dt [s], rtol or tol)")
+            if prefix == "curve_error" and recs:
+                ref = recs[0]["figures"].get("reference_self_error")
+                if ref is not None and np.isfinite(ref) and ref > 0:
+                    ax.axhline(ref, color="#888888", ls=":", lw=0.9, label=f"reference self-error {ref:.2g}")
+            if prefix == "torque_error":
+                _slope_guide(ax, 2)
+            ax.set_ylabel(ylabel)
+            ax.set_title(title)
+            ax.legend(loc="best", fontsize=6.8)
+        fig.tight_layout()
+    return fig
+
+
+def _slope_guide(ax, p: int) -> None:
+    """A dashed line of slope ``p`` through the data's upper-right corner, for reading orders."""
+    lines = [ln for ln in ax.get_lines() if len(ln.get_xdata()) > 1]
+    if not lines:
+        return
+    x = np.concatenate([np.asarray(ln.get_xdata(), float) for ln in lines])
+    y = np.concatenate([np.asarray(ln.get_ydata(), float) for ln in lines])
+    xs = np.array([x.min(), x.max()])
+    ys = y.max() * 1.5 * (xs / xs.max()) ** p
+    ax.loglog(xs, ys, color="#888888", ls="--", lw=0.8, label=f"slope {p}")
+
+
+# ---- work–precision --------------------------------------------------------------------------------
+def work_precision_figure(table: pd.DataFrame, source: str = "", references: dict | None = None) -> plt.Figure:
+    """Error against wall time, one line per back end (and lattice), each point labelled with its knob.
+
+    Parameters
+    ----------
+    table : DataFrame
+        Columns ``backend, knob, value, error, wall_s`` and optionally ``lattice``.
+    source : str
+        Where the table came from (shown in the title).
+    references : dict, optional
+        lattice → the sweep's reference record (``distance`` between the reference and its
+        independent check): drawn as the error floor the sweep can resolve.
+    """
+    if "status" in table.columns:
+        table = table[table["status"] == "completed"]
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(7.5, 4.8))
+        for lat, ref in (references or {}).items():
+            d = ref.get("distance")
+            if d is not None and np.isfinite(d) and d > 0:
+                ax.axhline(d, color="#888888", ls=":", lw=1.0,
+                           label=f"lattice {lat}: reference vs its check ({ref['check']['backend']} {ref['check']['setting']}): {d:.2g}")
+        groups = ["backend"] + (["lattice"] if "lattice" in table.columns and table["lattice"].nunique() > 1 else [])
+        markers = ("o", "s", "^", "D", "v")
+        lat_marker = {}
+        for key, g in table.groupby(groups, sort=True):
+            key = key if isinstance(key, tuple) else (key,)
+            name = key[0]
+            lat = key[1] if len(key) > 1 else None
+            mk = lat_marker.setdefault(lat, markers[len(lat_marker) % len(markers)])
+            g = g.sort_values("value", ascending=False)
+            ok = np.isfinite(g["error"]) & (g["error"] > 0) & np.isfinite(g["wall_s"])
+            g = g[ok]
+            if g.empty:
+                continue
+            ax.loglog(g["wall_s"], g["error"], marker=mk, ls="-", color=backend_colour(str(name)),
+                      label=f"{name}" + (f", lattice {lat}" if lat is not None else ""))
+            for _, row in g.iterrows():
+                ax.annotate(f"{row['knob']}={row['value']:.0e}", (row["wall_s"], row["error"]), textcoords="offset points",
+                            xytext=(4, 3), fontsize=6.5, color=backend_colour(str(name)))
+        ax.set_xlabel("wall time of the run (compile excluded)  [s]")
+        ax.set_ylabel("curve error (L2 / peak torque) vs reference  [–]")
+        ax.set_title("Work–precision" + (f" ({source})" if source else ""))
+        ax.legend(loc="best")
+        fig.tight_layout()
+    return fig
+

@@ -1,0 +1,158 @@
+"""Sweeps as tasks on Dask: one small runner every sweep (work–precision, convergence, calibration) uses.
+
+Contract: :func:`run_tasks` applies a picklable top-level function to each task and returns
+the results in input order. By default it starts a small ``dask.distributed`` LocalCluster
+on this machine (two single-threaded worker processes) and closes it afterwards;
+``scheduler=ADDRESS`` submits to an existing cluster instead; ``scheduler="serial"`` runs
+the tasks in this process, one after the other (the reference a distributed sweep must
+reproduce). No process pool of our own: Dask owns workers, retries and the dashboard.
+"""
+from __future__ import annotations
+
+import os
+from typing import Any, Callable, Iterable, Sequence
+
+__all__ = ["run_tasks", "SERIAL", "DEFAULT_WORKERS", "worker_environment"]
+
+#: ``scheduler`` value that runs the tasks in the calling process, without Dask
+SERIAL = "serial"
+#: workers of the default LocalCluster: the machine has two cores shared with other work
+DEFAULT_WORKERS = 2
+
+#: environment the workers start with: one BLAS thread per process (the kernels are
+#: single-threaded and multi-threaded OpenBLAS was 3–10× slower on the small dense systems)
+_WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def worker_environment() -> dict:
+    """The environment variables :func:`run_tasks` gives LocalCluster workers (callers may extend it)."""
+    return dict(_WORKER_ENV)
+
+
+def run_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], scheduler: str | None = None, progress: bool = True,
+              on_result: Callable[[int, Any], None] | None = None, n_workers: int = DEFAULT_WORKERS,
+              description: str = "tasks") -> list:
+    """Apply ``fn`` to every task, on Dask, and return the results in the tasks' order.
+
+    Parameters
+    ----------
+    fn : callable
+        A module-level function (it is pickled to the workers) of one argument.
+    tasks : iterable
+        Picklable arguments, one per task.
+    scheduler : str, optional
+        ``None``: a LocalCluster of ``n_workers`` single-threaded processes, started here and
+        closed on return. An address (``tcp://host:8786``, or a scheduler-file path ending in
+        ``.json``): an existing cluster, left running. ``"serial"``: no Dask, this process.
+    progress : bool
+        A tqdm bar over finished tasks.
+    on_result : callable, optional
+        ``on_result(index, result)``, called in this process as each task finishes (in
+        completion order): the place to write finished points to disk so an interrupted
+        sweep keeps them.
+    n_workers : int
+        Worker processes of the default LocalCluster.
+    description : str
+        Label of the progress bar.
+
+    Returns
+    -------
+    list
+        ``[fn(task) for task in tasks]``, whatever order the workers finished in.
+
+    Raises
+    ------
+    ValueError
+        ``n_workers`` below 1, or ``scheduler`` given as something other than a string.
+    Exception
+        The first exception a task raised, re-raised here after the remaining tasks are
+        cancelled (the results already passed to ``on_result`` are kept by the caller).
+    """
+    tasks = list(tasks)
+    if scheduler is not None and not isinstance(scheduler, str):
+        raise ValueError(f"scheduler = {scheduler!r} is not allowed: None (a LocalCluster), 'serial', or a scheduler address")
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or n_workers < 1:
+        raise ValueError(f"n_workers = {n_workers!r} is not allowed: an integer ≥ 1")
+    if scheduler == SERIAL:
+        return _run_serial(fn, tasks, progress, on_result, description)
+    return _run_dask(fn, tasks, scheduler, progress, on_result, n_workers, description)
+
+
+def _bar(total: int, enabled: bool, description: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=description, unit="task")
+
+
+def _run_serial(fn, tasks: Sequence, progress: bool, on_result, description: str) -> list:
+    bar = _bar(len(tasks), progress, description)
+    out = []
+    try:
+        for i, task in enumerate(tasks):
+            result = fn(task)
+            out.append(result)
+            if on_result is not None:
+                on_result(i, result)
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def _run_dask(fn, tasks: Sequence, scheduler: str | None, progress: bool, on_result, n_workers: int, description: str) -> list:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ModuleNotFoundError as exc:  # pragma: no cover - dask is in the bench and test extras
+        raise ValueError("scheduler: dask.distributed is not installed; pip install 'macromol[bench]' "
+                         "or pass scheduler='serial' (--scheduler serial)") from exc
+    if not tasks:
+        return []
+    cluster = None
+    if scheduler is None:
+        saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+        os.environ.update(_WORKER_ENV)  # workers inherit the parent's environment at spawn
+        try:
+            # dashboard on a free port (":0"): 8787 may be taken by another sweep on the machine
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0", silence_logs=40)
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        client = Client(cluster)
+    elif scheduler.endswith(".json"):
+        client = Client(scheduler_file=scheduler)
+    else:
+        client = Client(scheduler)
+    bar = _bar(len(tasks), progress, description)
+    try:
+        # pure=False: a task is a measurement (timings differ between calls), never deduplicated
+        futures = [client.submit(fn, task, pure=False) for task in tasks]
+        index = {f.key: i for i, f in enumerate(futures)}
+        out: list = [None] * len(tasks)
+        for future in as_completed(futures):
+            i = index[future.key]
+            try:
+                out[i] = future.result()
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+            future.release()
+            if on_result is not None:
+                on_result(i, out[i])
+            if bar is not None:
+                bar.update(1)
+        return out
+    finally:
+        if bar is not None:
+            bar.close()
+        client.close()
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,130 @@
+"""macromol bench: work–precision sweep end to end on a tiny case, its tables, the scaling fit, the asv suite."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from macromol.cli import main
+
+#: a tiny reversed schedule on 16: all nine modes in a few hundred HHT steps
+TINY = ["--set", "load.angles_deg=[0.02,-0.012,0.006]", "--set", "grips.backlash_deg=0.01", "--set", "output.sample_angle_deg=0.001"]
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["work-precision", "--lattice", "17"], "lattice.size = '17'"),
+    (["work-precision", "--backends", "numba-hhtt"], "did you mean 'numba-hht'"),
+    (["work-precision", "--range", "numba-hht=abc"], "values must be numbers"),
+    (["work-precision", "--range", "numba-hht"], "is not BACKEND=V1,V2"),
+    (["work-precision", "--reference", "numba-hht:tl=1e-9"], "unknown option 'tl'"),
+    (["work-precision", "--reference", "numba-hht:alpha=-0.1"], "sets no accuracy knob"),
+    (["work-precision", "--repeats", "0"], "--repeats = 0"),
+    (["scaling", "--sizes", "5x2x2"], "not cubic"),
+    (["scaling", "--sizes", "big"], "lattice 'big'"),
+])
+def test_bad_input_is_one_line_naming_the_value(capsys, argv, needle):
+    code, _, err = run_cli(capsys, "bench", *argv)
+    assert code == 2
+    assert err.startswith("macromol: error:") and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_tiny_work_precision_sweep_writes_tables_figure_and_checked_reference(capsys, tmp_path):
+    argv = ["bench", "work-precision", "--lattice", "16", "--backends", "numba-hht", "--range", "numba-hht=1e-2,1e-5",
+            "--reference", "numba-hht:dt=1e-5", "--check-reference", "numba-hht:dt=2e-5", *TINY,
+            "--scheduler", "serial", "--repeats", "1", "--out", str(tmp_path), "--json"]
+    code, out, _ = run_cli(capsys, *argv)
+    assert code == 0
+    payload = json.loads(out)
+    recs = payload["records"]
+    assert [r["setting"] for r in recs] == ["tol=0.01", "tol=1e-05"]
+    for r in recs:
+        assert {"backend", "knob", "value", "error", "wall_s", "steps"} <= set(r)
+        assert r["status"] == "completed" and r["knob"] == "tol" and r["wall_s"] > 0 and r["timed_runs"] == 1
+        assert r["reproducible"]
+    # tightening the knob buys accuracy (HHT at tol 1e-2 is both wrong and slow: no step-count claim)
+    assert recs[1]["error"] < 1e-2 * recs[0]["error"]
+    ref = payload["references"]["16"]
+    assert ref["reference"]["setting"] == "dt=1e-05" and ref["check"]["setting"] == "dt=2e-05"
+    assert 0 < ref["distance"] < recs[0]["error"]
+    rows = list(csv.DictReader((tmp_path / "work_precision.csv").open()))
+    assert [row["setting"] for row in rows] == ["tol=0.01", "tol=1e-05"]
+    assert (tmp_path / "work_precision_16.png").stat().st_size > 10_000
+    table = {(t["lattice"], t["backend"]): t for t in payload["cost_to_reach_error"]}
+    assert table[("16", "numba-hht")]["min_error"] == pytest.approx(recs[1]["error"])
+    # a second call reuses the finished points (an interrupted sweep continues): same figures
+    code, out2, _ = run_cli(capsys, *argv)
+    again = json.loads(out2)["records"]
+    assert [(r["error"], r["wall_s"]) for r in again] == [(r["error"], r["wall_s"]) for r in recs]
+
+
+def _record(backend, value, error, wall, status="completed", lattice="16"):
+    return {"lattice": lattice, "backend": backend, "knob": "tol", "value": value, "setting": f"tol={value:g}",
+            "status": status, "error": error, "wall_s": wall, "compile_s": 0.1}
+
+
+def test_cost_to_reach_error_takes_the_cheapest_measured_point_below_each_threshold():
+    from macromol.benchmarks.work_precision import cost_to_reach_error
+
+    recs = [_record("a", 1e-2, 3e-2, 1.0), _record("a", 1e-3, 5e-3, 2.0), _record("a", 1e-4, 4e-4, 5.0),
+            _record("a", 1e-5, 1e-4, 4.0),  # cheaper than the 1e-4 point (noise): the cheaper one counts
+            _record("b", 1e-2, 2e-3, 3.0), _record("b", 1e-3, 1e-3, 9.0, status="wall-limit")]
+    rows = {r["backend"]: r for r in cost_to_reach_error(recs)}
+    assert rows["a"]["wall_s_to_0.01"] == 2.0 and rows["a"]["setting_to_0.01"] == "tol=0.001"
+    assert rows["a"]["wall_s_to_0.001"] == 4.0 and not rows["a"]["loosest_reached_0.01"]
+    assert rows["b"]["wall_s_to_0.01"] == 3.0 and rows["b"]["loosest_reached_0.01"]
+    assert math.isnan(rows["b"]["wall_s_to_0.001"])  # the failed run does not count
+
+
+def test_scaling_fit_recovers_a_linear_cost_and_the_memory_line():
+    from macromol.benchmarks.scaling import fit_scaling
+
+    rows = [{"status": "completed", "lattice": f"n{n}", "particles": n, "step_us": 0.02 * n,
+             "peak_rss_bytes": 200e6 + 1500 * n} for n in (1000, 10_000, 100_000)]
+    fit = fit_scaling(rows)
+    assert fit["cost_exponent_large"] == pytest.approx(1.0, abs=1e-9)
+    assert fit["memory_bytes_per_particle"] == pytest.approx(1500, rel=1e-9)
+    n = fit["largest_fitting_particles"]
+    k = int(fit["largest_fitting_lattice"].split("x")[1])
+    assert 200e6 + 1500 * n < fit["memory_available_bytes"] <= 200e6 + 1500 * (3 * k + 1) * (k + 1) ** 2
+
+
+def test_scaling_measures_a_lattice_in_a_child_process(tmp_path):
+    from macromol.benchmarks.scaling import scaling
+
+    out = scaling(["16"], steps=50, repeats=1, folder=tmp_path, progress=False)
+    (row,) = out["rows"]
+    assert row["status"] == "completed" and row["particles"] == 16 and row["lattice"] == "4x2x2"
+    assert row["step_us"] > 0 and row["pair_candidates"] > 0 and row["peak_rss_bytes"] > 10 * 2**20
+    assert json.loads((tmp_path / "scaling.json").read_text())["rows"] == out["rows"]
+
+
+def test_asv_suite_parametrizes_every_registered_backend():
+    """A back end registered later but missing from the suite's grid would never be benchmarked."""
+    from macromol.backends import BACKENDS
+    from macromol.benchmarks import bench_backends, common
+
+    assert set(BACKENDS) <= set(common.ALL_BACKENDS)
+    for cls in (bench_backends.Compile, bench_backends.Step, bench_backends.Accuracy):
+        assert cls.params[0] == list(common.ALL_BACKENDS)
+
+
+def test_asv_discovery_finds_no_benchmark_names_outside_the_suite():
+    """asv imports every module of benchmarks/: the tool modules must define no time_/track_/peakmem_ names."""
+    import inspect
+
+    from macromol.benchmarks import command, scaling, speed, work_precision
+
+    prefixes = ("time_", "timeraw_", "track_", "peakmem_", "mem_")
+    for mod in (command, scaling, speed, work_precision):
+        for name, obj in vars(mod).items():
+            assert not name.startswith(prefixes), f"{mod.__name__}.{name}"
+            if inspect.isclass(obj) and obj.__module__ == mod.__name__:
+                assert not [m for m in vars(obj) if m.startswith(prefixes)], f"{mod.__name__}.{name}"

@@ -1,0 +1,269 @@
+"""Calibration of (A0, eta0) against measured curves (issue 9): CSV validation, objective,
+pre-calibration, and twin experiments where the model plays the testing machine."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from macromol import calibrate as C
+from macromol.cli import main
+from macromol.core import build_model, load_scene
+from macromol.verification.checks import static_torsional_stiffness
+
+DATA = Path(__file__).parent / "data"
+
+#: the twin experiment's schedule: the short reversed case (+1/−0.6/+0.3°) without backlash,
+#: ten times the paper's rate, where the pair damping shows in the curve (see
+#: docs/calibration.md: at the physical rate d(curve)/d(ln eta0) is ~1e-5 of d(curve)/d(ln A0);
+#: with backlash the contact impact makes the curve jump with eta0 at any faster rate)
+TWIN = ("load.angles_deg=[1.0,-0.6,0.3]", "grips.backlash_deg=0", "load.initial_backlash=false",
+        "load.time_scale=10", "output.sample_angle_deg=0.01")
+#: the same schedule at the physical rate (quasi-static)
+PHYSICAL = ("load.angles_deg=[1.0,-0.6,0.3]", "grips.backlash_deg=0", "load.initial_backlash=false",
+            "output.sample_angle_deg=0.01")
+A_TRUE, ETA_TRUE = 2.0e13, 1.0e7
+
+
+def write(tmp_path, text, name="exp.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def elastic_loop_csv(k=100.0, peak=1.0, n=21, specimen=None, backlash=0.0, mode_column=True, scale=1.0):
+    """A linear-elastic reversed loop +peak / −0.6 peak, torque k·(elastic twist), as a machine
+    records it: the raw angle includes the free travel b of the initial backlash (0 → b) and
+    of the crossing (b → −b) at zero torque."""
+    b = backlash
+    rows = []  # (mode, raw angle, torque)
+    if b:
+        rows += [(1, t, 0.0) for t in np.linspace(0.0, b, 5)]
+    rows += [(2, b + e, k * e) for e in np.linspace(0, peak, n)]
+    rows += [(3, b + e, k * e) for e in np.linspace(peak, 0, n)[1:]]
+    if b:
+        rows += [(4, t, 0.0) for t in np.linspace(b, -b, 6)[1:]]
+    rows += [(5, -b + e, k * e) for e in np.linspace(0, -0.6 * peak, n)[1:]]
+    rows += [(6, -b + e, k * e) for e in np.linspace(-0.6 * peak, 0, n)[1:]]
+    head = (["specimen"] if specimen else []) + (["mode"] if mode_column else []) + ["twist_deg", "torque_Nm"]
+    lines = [",".join(head)]
+    for m, t, T in rows:
+        cells = ([specimen] if specimen else []) + ([str(m)] if mode_column else []) + [f"{t:.9g}", f"{scale * T:.9g}"]
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- CSV: bad input
+@pytest.mark.parametrize("text,needle", [
+    ("", "is empty"),
+    ("# only a comment\n\n", "is empty"),
+    ("twist_deg,torque_Nm\n", "no data rows"),
+    ("twist_deg,mode\n0.1,2\n", "no column 'torque_Nm'"),
+    ("twist_deg,torque_Nm,temperature\n0.1,2,20\n", "column 'temperature'"),
+    ("twist_deg,torque_Nmm\n0.1,2000\n", "N·mm"),
+    ("twist_rad,torque_Nm\n0.1,2\n", "radians"),
+    ("twist_deg,torque_Nm\n0,0\n0.1,abc\n", "row 3, column torque_Nm: 'abc' is not a number"),
+    ("twist_deg,torque_Nm\n0,0\nnan,1\n", "row 3, column twist_deg: 'nan' is not finite"),
+    ("twist_deg,torque_Nm\n0,0\n0.1\n", "row 3: 1 fields"),
+    ("twist_deg,torque_Nm,mode\n0,0,2\n0.1,1,10\n", "row 3, column mode: '10'"),
+    ("twist_deg,torque_Nm,mode\n0,0,2\n0.1,1,3\n0.05,0.5,2\n", "row 4 (specimen '1'): mode 2 after mode 3"),
+    ("twist_deg,torque_Nm,mode\n0,0,2\n0.1,10,2\n0.2,20,2\n0.15,15,2\n0.3,30,2\n",
+     "row 5 (specimen '1', mode 2): twist 0.15° after 0.2°; twist must be monotonic within a mode"),
+    ("twist_deg,torque_Nm,specimen\n0,0,\n", "column specimen: empty"),
+])
+def test_bad_csv_is_one_clear_error(tmp_path, text, needle):
+    with pytest.raises(ValueError) as e:
+        C.read_experiment(write(tmp_path, text))
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg
+
+
+def test_unreadable_file_names_the_path(tmp_path):
+    with pytest.raises(ValueError, match="cannot read experiment file"):
+        C.read_experiment(tmp_path / "missing.csv")
+
+
+def test_unit_check_catches_torque_in_Nmm_and_twist_in_rad(tmp_path):
+    scene = load_scene("reversed-torsion", lattice="16")
+    k_sv = build_model(scene).saint_venant * math.pi / 180  # N·m/deg of the part
+    ok = C.read_experiment(write(tmp_path, elastic_loop_csv(k=2 * k_sv), "ok.csv"))
+    assert C.check_units(ok, scene)["1"] == pytest.approx(2.0, rel=1e-6)
+    nmm = C.read_experiment(write(tmp_path, elastic_loop_csv(k=2 * k_sv, scale=1000.0), "nmm.csv"))
+    with pytest.raises(ValueError, match=r"2e\+03× the Saint-Venant.*N·mm"):
+        C.check_units(nmm, scene)
+    rad = C.read_experiment(write(tmp_path, elastic_loop_csv(k=2 * k_sv * 180 / math.pi), "rad.csv"))
+    with pytest.raises(ValueError, match="radians"):
+        C.check_units(rad, scene)
+
+
+def test_cli_bad_csv_is_exit_2_with_one_line(tmp_path, capsys):
+    p = write(tmp_path, "twist_deg,torque_Nm\n0,0\n0.1,oops\n")
+    code = main(["calibrate", "reversed-torsion", "--experiment", str(p), "--scheduler", "serial", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("macromol: error: ") and "row 3, column torque_Nm" in err and err.count("\n") == 1
+
+
+# ---------------------------------------------------------------------------- CSV: reading
+def test_mode_column_backlash_removed_as_the_paper_does(tmp_path):
+    exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=50.0, backlash=0.25)))
+    assert [b.index for b in exp.branches] == [0, 1, 2]  # 2 | 3 (+4 removed) + 5 | 6
+    # the initial backlash (0.25° to contact) and the 0.5° crossing are taken out of the twist:
+    # what is left is the elastic twist, T = k·twist on every branch
+    assert exp.backlash_removed_deg["1"] == pytest.approx(0.25 + 0.5, rel=1e-9)
+    for b in exp.branches:
+        np.testing.assert_allclose(b.torque, 50.0 * b.twist, atol=1e-9)
+    assert exp.branches[0].twist[0] == pytest.approx(0.0, abs=1e-12)
+    assert exp.branches[1].twist.min() == pytest.approx(-0.6, abs=1e-9)
+
+
+def test_reversals_and_backlash_flag_without_mode_column(tmp_path):
+    text = elastic_loop_csv(k=50.0, backlash=0.25, mode_column=False)
+    exp = C.read_experiment(write(tmp_path, text), backlash=True)
+    assert [b.index for b in exp.branches] == [0, 1, 2]
+    for b in exp.branches:  # once the zero-torque stretches are out, the loop is T = k·twist again
+        np.testing.assert_allclose(b.torque, 50.0 * b.twist, atol=1e-7)
+    kept = C.read_experiment(write(tmp_path, text, "b.csv"), backlash=False)
+    assert kept.backlash_removed_deg["1"] == 0.0
+    assert sum(len(b.twist) for b in kept.branches) > sum(len(b.twist) for b in exp.branches)
+
+
+def test_specimens_twist_factor_and_the_sample_file():
+    exp = C.read_experiment(DATA / "sample_experiment.csv")
+    assert exp.specimens == ["A", "B"] and exp.modes_given
+    assert [b.index for b in exp.of("A")] == [0, 1, 2, 3]
+    third = C.read_experiment(DATA / "sample_experiment.csv", twist_factor=1 / 3)
+    assert third.branches[0].twist.max() == pytest.approx(exp.branches[0].twist.max() / 3, rel=1e-12)
+    with pytest.raises(ValueError, match="twist_factor"):
+        C.read_experiment(DATA / "sample_experiment.csv", twist_factor=0.0)
+
+
+# ---------------------------------------------------------------------------- objective
+def test_objective_is_the_relative_L2_distance_over_twist(tmp_path):
+    exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=80.0)))
+    obj = C.Objective(exp, points=300)
+    own = {b.index: (b.twist, b.torque) for b in exp.branches}
+    assert np.linalg.norm(obj.residual(own)) == pytest.approx(0.0, abs=1e-14)
+    # a curve 3 % stiffer: the distance is 0.03 × RMS(T) / peak over the grid, analytically
+    stiffer = {i: (tw, 1.03 * T) for i, (tw, T) in own.items()}
+    T_grid = np.concatenate([g[3] for g in obj.grids])
+    expect = 0.03 * math.sqrt(np.mean(T_grid**2)) / exp.peak_torque
+    assert np.linalg.norm(obj.residual(stiffer)) == pytest.approx(expect, rel=1e-9)
+    # one grid spacing: points in proportion to each branch's twist span (≈ 1 : 1.55 : 0.57)
+    counts = [len(g[2]) for g in obj.grids]
+    spans = np.array([b.span for b in exp.branches])
+    assert sum(counts) == obj.n == 300
+    np.testing.assert_allclose(counts, 300 * spans / spans.sum(), atol=0.5)
+    # a branch the model never reached counts as zero torque
+    missing = {0: own[0], 1: own[1]}
+    e = obj.errors(missing)
+    np.testing.assert_allclose(e[-counts[2]:], -obj.grids[2][3] / exp.peak_torque)
+
+
+def test_scatter_of_two_specimens(tmp_path):
+    a = elastic_loop_csv(k=80.0, specimen="a")
+    b = elastic_loop_csv(k=80.0 * 1.02, specimen="b").split("\n", 1)[1]
+    exp = C.read_experiment(write(tmp_path, a + b))
+    sc = C.Objective(exp).scatter()
+    # curves T and 1.02 T: each deviates 1 % from the mean 1.01 T
+    T = np.concatenate([np.interp(np.linspace(br.twist.min(), br.twist.max(), 100), np.sort(br.twist),
+                                  br.torque[np.argsort(br.twist)]) for br in exp.of("a")])
+    assert sc["rms_rel"] == pytest.approx(0.01 * math.sqrt(np.mean(T**2)) / exp.peak_torque, rel=1e-6)
+
+
+# ---------------------------------------------------------------------------- pre-calibration
+def test_precalibration_inverts_saint_venant_and_the_lattice_stiffness(tmp_path):
+    scene = load_scene("reversed-torsion", lattice="16")
+    glued = scene.replace(grips=dataclasses.replace(scene.grips, kind="glued", backlash=0.0),
+                          load=dataclasses.replace(scene.load, initial_backlash=False))
+    A_true = 1.7e13
+    k = static_torsional_stiffness(build_model(C._with_material(glued, A_true, 5e3)))  # N·m/rad
+    exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=k * math.pi / 180)))
+    pre = C.precalibrate(exp, scene, damping_ratio=0.3)
+    assert pre["A0"] == pytest.approx(A_true, rel=1e-6)
+    # the eta0 start gives the highest lattice mode the damping ratio asked for
+    m = build_model(C._with_material(scene, pre["A0"], pre["eta0"]))
+    assert C._top_mode_damping_ratio(m) == pytest.approx(0.3, rel=1e-9)
+    with pytest.raises(ValueError, match="damping_ratio"):
+        C.precalibrate(exp, scene, damping_ratio=-1)
+
+
+# ---------------------------------------------------------------------------- fits
+def test_one_parameter_recovery_at_the_physical_rate(tmp_path):
+    """eta0 held; A0 from a start 2× too low, on the quasi-static curve where A0 alone matters."""
+    scene = load_scene("reversed-torsion", overrides=list(PHYSICAL), lattice="16")
+    C.synthesize_experiment(scene, A_TRUE, 5e3, tmp_path / "phys.csv", noise_rel=0.005, seed=3)
+    exp = C.read_experiment(tmp_path / "phys.csv")
+    rep = C.calibrate(scene, exp, start={"A0": A_TRUE / 2, "eta0": 5e3}, fix=["eta0"], scheduler="serial",
+                      out=tmp_path / "out", progress=False, plot=False, max_evals=15)
+    assert rep["status"] == "completed" and rep["fitted_parameters"] == ["A0"]
+    assert rep["fitted"]["A0_Pa"] == pytest.approx(A_TRUE, rel=0.01)
+    assert rep["fitted"]["eta0_Pa_s"] == 5e3
+    log = (tmp_path / "out" / "evaluations.jsonl").read_text().splitlines()
+    assert len(log) == rep["evaluations"]["total"]
+    assert json.loads((tmp_path / "out" / "calibration.json").read_text())["fitted"]["A0_Pa"] == rep["fitted"]["A0_Pa"]
+
+
+def test_damping_is_not_identifiable_at_the_physical_rate(tmp_path):
+    """The physics caution, measured: quasi-static curve, both free → eta0 flagged, A0 still found."""
+    scene = load_scene("reversed-torsion", overrides=list(PHYSICAL), lattice="16")
+    C.synthesize_experiment(scene, A_TRUE, 5e3, tmp_path / "phys.csv", noise_rel=0.005, seed=4)
+    rep = C.calibrate(scene, C.read_experiment(tmp_path / "phys.csv"), start={"A0": A_TRUE / 2, "eta0": 5e3 * 3},
+                      scheduler="serial", progress=False, max_evals=12)
+    u = rep["uncertainty"]
+    assert u["identifiable"] == {"A0": True, "eta0": False}
+    assert u["sensitivity_rms_rel_per_ln"]["eta0"] < 1e-2 * u["sensitivity_rms_rel_per_ln"]["A0"]
+    assert abs(u["profile"]["eta0"]["high"]["delta_chi2"]) < 4 or u["std_ln"]["eta0"] > 0.5
+    assert any("eta0 is not identifiable" in w for w in rep["warnings"])
+    assert rep["fitted"]["A0_Pa"] == pytest.approx(A_TRUE, rel=0.01)
+
+
+@pytest.mark.parametrize("lattice", ["16", pytest.param("63", marks=pytest.mark.slow)])
+def test_twin_experiment_recovers_A_and_f(tmp_path, capsys, lattice):
+    """Issue 9's criterion: known (A0, eta0), 0.5 % torque noise, start 2× / 3× away, both within 5 %.
+
+    Through the command line, as a researcher would run it.
+    """
+    scene = load_scene("reversed-torsion", overrides=list(TWIN), lattice=lattice)
+    C.synthesize_experiment(scene, A_TRUE, ETA_TRUE, tmp_path / "twin.csv", noise_rel=0.005, seed=1)
+    argv = ["calibrate", "reversed-torsion", "--lattice", lattice, "--experiment", str(tmp_path / "twin.csv"),
+            "--start-A0", str(A_TRUE / 2 / 1e9), "--start-eta0", str(ETA_TRUE * 3), "--scheduler", "serial",
+            "--out", str(tmp_path / "out"), "--json"]
+    for o in TWIN:
+        argv += ["--set", o]
+    code = main(argv)
+    out, _ = capsys.readouterr()
+    rep = json.loads(out)
+    assert code == 0, rep["warnings"]
+    assert rep["fitted"]["A0_Pa"] == pytest.approx(A_TRUE, rel=0.05)
+    assert rep["fitted"]["eta0_Pa_s"] == pytest.approx(ETA_TRUE, rel=0.05)
+    assert rep["uncertainty"]["identifiable"] == {"A0": True, "eta0": True}
+    # the fit reaches the noise floor: 0.5 % noise, linearly interpolated on the grid
+    assert rep["residual"]["rms_rel"] < 0.006 < rep["residual"]["start_rms_rel"]
+    # the raw per-lattice values of eq. (3): A = A0 l^-(p+5), f = eta0 l
+    l = rep["spacing_mm"] * 1e-3
+    assert rep["fitted"]["raw"]["A"] == pytest.approx(rep["fitted"]["A0_Pa"] * l**-5, rel=1e-12)
+    assert rep["fitted"]["raw"]["f_N_s_per_m"] == pytest.approx(rep["fitted"]["eta0_Pa_s"] * l, rel=1e-12)
+    assert (tmp_path / "out" / "overlay.png").stat().st_size > 1000
+    assert len((tmp_path / "out" / "evaluations.jsonl").read_text().splitlines()) == rep["evaluations"]["total"]
+
+
+@pytest.mark.slow
+def test_dask_evaluations_reproduce_the_serial_fit(tmp_path):
+    """The Jacobian columns on a LocalCluster of the sweep runner give the serial answer exactly."""
+    pytest.importorskip("dask.distributed")
+    scene = load_scene("reversed-torsion", overrides=list(TWIN), lattice="16")
+    C.synthesize_experiment(scene, A_TRUE, ETA_TRUE, tmp_path / "twin.csv", noise_rel=0.005, seed=2)
+    exp = C.read_experiment(tmp_path / "twin.csv")
+    kw = dict(start={"A0": A_TRUE / 2, "eta0": ETA_TRUE * 3}, progress=False, plot=False, max_evals=6)
+    serial = C.calibrate(scene, exp, scheduler="serial", **kw)
+    dask = C.calibrate(scene, exp, scheduler="local", **kw)
+    assert dask["parallel"] == "dask LocalCluster"
+    # the default does not start a cluster for runs of a fraction of a second
+    assert C.calibrate(scene, exp, scheduler=None, **kw)["parallel"].startswith("serial")
+    assert dask["fitted"]["A0_Pa"] == serial["fitted"]["A0_Pa"]
+    assert dask["fitted"]["eta0_Pa_s"] == serial["fitted"]["eta0_Pa_s"]

@@ -1,0 +1,242 @@
+"""``macromol report``: a real report from a tiny case, opened and checked like a reader would.
+
+One report is built per module from a tiny reversed schedule on the 16 lattice (all nine
+modes in a few tens of milliseconds simulated) with the verification's short case shrunk
+the same way, so every figure comes from real runs and real check records; the tests then
+decode every embedded image, read every table, and rebuild to see the cache at work.
+"""
+from __future__ import annotations
+
+import base64
+import dataclasses
+import io
+import json
+import math
+import xml.etree.ElementTree as ET
+from html.parser import HTMLParser
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from macromol.report import (WindowSpec, _FIGURE_TITLES, _matching_run, build_report, corner_psd, make_plan,
+                             observed_order_nonuniform, window_overrides)
+
+# nine modes in ≈ 0.03 s at the scene's 5 °/s; samples every 0.0005° of drive (100 µs)
+TINY = ("load.angles_deg=[0.02,-0.012,0.006]", "grips.backlash_deg=0.01", "output.sample_angle_deg=0.0005",
+        "load.control_angle_deg=0.0005")
+WINDOW = WindowSpec(first_angle_deg=0.01, backlash_deg=0.005, sample_s=4e-6, dt=1e-6)
+RANGES = {"numba-hht": (1e-3, 1e-5), "scipy-radau": (1e-6,)}
+# a cheap reference pair for the tiny case (the quick report's explicit reference takes 5 s here)
+REFERENCE = (("numba-hht", {"dt": 5e-6}), ("numba-hht", {"dt": 1e-5}))
+
+
+def _plan():
+    plan = make_plan("reversed-torsion", "16", quick=True)
+    # the convergence check's lattice runs take only the short case's angles; the small
+    # backlash (valid for its clamped scene too) keeps their 160 run short
+    checks = {k: dataclasses.replace(v, overrides=("grips.backlash_deg=0.01",)) for k, v in plan.checks.items()}
+    return dataclasses.replace(plan, overrides=TINY, window=WINDOW, checks=checks, wp_ranges=RANGES,
+                               wp_reference=REFERENCE[0], wp_check_reference=REFERENCE[1])
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    from macromol.verification import dynamics
+
+    mp = pytest.MonkeyPatch()
+    # the run checks' short case shrunk to the tiny schedule (the checks read it at call time)
+    mp.setattr(dynamics, "SHORT_OVERRIDES", TINY)
+    out_dir = tmp_path_factory.mktemp("report")
+    try:
+        out = build_report(_plan(), out_dir, runs_dir=None, progress=False)
+        yield out_dir, out
+    finally:
+        mp.undo()
+
+
+class _Page(HTMLParser):
+    """Images (src), SVG links (href) and tables (rows of cell texts) of the report."""
+
+    def __init__(self):
+        super().__init__()
+        self.images, self.svgs, self.tables, self.figure_ids = [], [], {}, []
+        self._table = None
+        self._row = None
+        self._cell = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "img":
+            self.images.append(a.get("src", ""))
+        elif tag == "a" and a.get("href", "").startswith("data:image/svg+xml"):
+            self.svgs.append(a["href"])
+        elif tag == "h2" and a.get("id"):
+            self.figure_ids.append(a["id"])
+        elif tag == "table":
+            self._table = a.get("data-name", f"table {len(self.tables)}")
+            self.tables[self._table] = []
+        elif tag == "tr" and self._table is not None:
+            self._row = []
+        elif tag in ("td", "th") and self._row is not None:
+            self._cell = [tag, ""]
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell[1] += data
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self._row.append(tuple(self._cell))
+            self._cell = None
+        elif tag == "tr" and self._row is not None:
+            self.tables[self._table].append(self._row)
+            self._row = None
+        elif tag == "table":
+            self._table = None
+
+
+def _page(out):
+    p = _Page()
+    p.feed(open(out["html"], encoding="utf-8").read())
+    return p
+
+
+def _number(text):
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def test_every_figure_is_embedded_and_decodes(built):
+    from PIL import Image
+
+    _, out = built
+    page = _page(out)
+    assert [k for k in _FIGURE_TITLES if k in page.figure_ids] == list(_FIGURE_TITLES), "a figure section is missing"
+    assert len(page.images) == len(_FIGURE_TITLES)
+    for src in page.images:
+        assert src.startswith("data:image/png;base64,")
+        img = Image.open(io.BytesIO(base64.b64decode(src.split(",", 1)[1], validate=True)))
+        img.load()
+        assert img.width > 400 and img.height > 250
+        px = np.asarray(img.convert("L"), dtype=float)
+        # a drawn figure has ink: many distinct grey levels and a real share of non-white pixels
+        assert len(np.unique(px)) > 20 and np.mean(px < 200) > 0.01
+    assert len(page.svgs) == len(_FIGURE_TITLES)
+    for href in page.svgs:
+        root = ET.fromstring(base64.b64decode(href.split(",", 1)[1], validate=True))
+        assert root.tag.endswith("svg") and len(list(root.iter())) > 50
+
+
+def test_figure_files_are_written_as_png_and_svg(built):
+    _, out = built
+    assert set(out["figures"]) == set(_FIGURE_TITLES)
+    for name, files in out["figures"].items():
+        png, svg = open(files["png"], "rb").read(), open(files["svg"], "rb").read()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert b"<svg" in svg[:2000], name
+
+
+def test_tables_carry_numbers(built):
+    _, out = built
+    page = _page(out)
+    for name in ("run statistics", "torque–twist figures", "stability verdicts", "work–precision", "reproducibility"):
+        assert name in page.tables, f"table {name!r} missing; have {list(page.tables)}"
+    assert any(n.startswith("back-end agreement") for n in page.tables)
+    for name, rows in page.tables.items():
+        header, body = rows[0], rows[1:]
+        assert all(kind == "th" for kind, _ in header) and body, name
+        numbers = [_number(text) for row in body for kind, text in row]
+        assert any(v is not None and math.isfinite(v) for v in numbers), f"table {name!r} has no numbers"
+    stats = page.tables["run statistics"]
+    cols = [text for _, text in stats[0]]
+    steps = [_number(row[cols.index("steps")][1]) for row in stats[1:]]
+    assert all(s is not None and s > 0 for s in steps)
+    status = [row[cols.index("status")][1] for row in stats[1:]]
+    assert set(status) == {"completed"}, status
+    repro = {row[0][1]: row[1][1] for row in page.tables["reproducibility"][1:]}
+    assert len(repro["scene hash (lattice of the file)"]) == 16
+    assert repro["version numpy"] == np.__version__
+
+
+def test_rebuild_reuses_every_run_and_check(built, tmp_path):
+    from macromol.verification import dynamics
+
+    out_dir, first = built
+    assert any(r["source"] == "computed" for r in first["runs"])
+    bench = tmp_path / "wp.csv"
+    pd.DataFrame({"lattice": ["16", "16"], "backend": ["numba-hht", "numba-hht"], "knob": ["tol", "tol"],
+                  "value": [1e-3, 1e-5], "error": [3e-3, 2e-5], "wall_s": [0.5, 2.0], "steps": [100, 900]}).to_csv(bench, index=False)
+    mp = pytest.MonkeyPatch()
+    mp.setattr(dynamics, "SHORT_OVERRIDES", TINY)
+    try:
+        again = build_report(_plan(), out_dir, runs_dir=None, bench=bench, progress=False)
+    finally:
+        mp.undo()
+    assert {r["source"] for r in again["runs"]} == {"reused"}
+    assert {c["source"] for c in again["checks"].values()} == {"reused"}
+    assert str(bench) in again["work_precision_source"]
+    wp = json.loads((out_dir / "tables.json").read_text())["work–precision"]
+    assert [row["error"] for row in wp] == [3e-3, 2e-5]
+
+
+def test_a_run_with_other_options_is_not_reused(built):
+    out_dir, out = built
+    folder = next(r["folder"] for r in out["runs"] if r["label"].startswith("window"))
+    meta = json.loads(open(f"{folder}/run.json").read())
+    wanted = {"scene_hash": meta["metadata"]["scene_hash"], "backend": "numba-hht", "options": meta["metadata"]["options"]}
+    from pathlib import Path
+
+    assert _matching_run(Path(folder), wanted) is not None
+    assert _matching_run(Path(folder), {**wanted, "options": {**wanted["options"], "dt": 2e-6}}) is None
+    assert _matching_run(Path(folder), {**wanted, "scene_hash": "0" * 16}) is None
+
+
+def test_window_run_samples_densely_and_keeps_the_schedule_shape():
+    ov = window_overrides("reversed-torsion", (), WindowSpec(first_angle_deg=0.05, backlash_deg=0.02, sample_s=2e-6, dt=5e-7))
+    d = dict(o.split("=", 1) for o in ov)
+    assert json.loads(d["load.angles_deg"]) == pytest.approx([0.05, -0.05 * 20 / 30, 0.05 * 10 / 30], rel=1e-5)
+    assert float(d["output.sample_angle_deg"]) == pytest.approx(5.0 * 2e-6)  # 5 °/s × 2 µs
+    assert float(d["grips.backlash_deg"]) == 0.02
+
+
+def test_welch_psd_finds_a_known_tone():
+    fs, f0 = 200e3, 31e3
+    t = np.arange(0, 0.05, 1 / fs)
+    s = pd.DataFrame({"t": t, "corner_ax": 3.0 * np.sin(2 * np.pi * f0 * t), "corner_ay": np.zeros_like(t),
+                      "corner_az": np.zeros_like(t)})
+    spec = corner_psd(s)
+    assert spec["fs"] == pytest.approx(fs)
+    assert spec["f"][np.argmax(spec["psd"])] == pytest.approx(f0, abs=2 * fs / spec["nperseg"])
+    # Parseval: the PSD integrates to the variance (amplitude² / 2)
+    df = spec["f"][1] - spec["f"][0]
+    assert np.sum(spec["psd"]) * df == pytest.approx(4.5, rel=0.05)
+
+
+def test_observed_order_with_uneven_refinement():
+    h = np.array([10.0, 5.0, 10.0 / 3.0])
+    assert observed_order_nonuniform(h, 1.0 + 2.0 * h ** 1.5) == pytest.approx(1.5, abs=1e-8)
+    assert math.isnan(observed_order_nonuniform(h, np.array([1.0, 2.0, 1.0])))
+
+
+@pytest.mark.parametrize("bad, key", [("17", "lattices"), ("16,16", "lattices"), ("", "lattices")])
+def test_bad_lattices_name_the_key(bad, key):
+    with pytest.raises(ValueError, match=key):
+        make_plan("reversed-torsion", bad)
+
+
+def test_bad_window_names_the_key():
+    with pytest.raises(ValueError, match="window.dt"):
+        WindowSpec(dt=-1.0)
+    with pytest.raises(ValueError, match="window.dt"):
+        WindowSpec(dt=1e-5, sample_s=1e-6)
+
+
+def test_cli_report_rejects_a_missing_bench_table(tmp_path, capsys):
+    from macromol.cli import main
+
+    code = main(["report", "--quick", "--out", str(tmp_path / "r"), "--bench", str(tmp_path / "nope.csv"), "--no-progress"])
+    assert code == 2
+    assert "--bench" in capsys.readouterr().err
