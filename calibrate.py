@@ -742,25 +742,12 @@ class _Runner:
         if self._address is None:
             # one LocalCluster for the whole fit: a cluster per Jacobian would pay the worker
             # start-up (and the numba cache load) every iteration
-            import os
-            from dask.distributed import LocalCluster
-            from .sweeps import DEFAULT_WORKERS, worker_environment
+            from .sweeps import DEFAULT_WORKERS, start_local_cluster
 
-            env = worker_environment()
-            saved = {k: os.environ.get(k) for k in env}
-            os.environ.update(env)
-            try:
-                with warnings.catch_warnings():
-                    # "Port 8787 is already in use": another cluster on the machine; a free port is taken
-                    warnings.simplefilter("ignore", UserWarning)
-                    self._cluster = LocalCluster(n_workers=DEFAULT_WORKERS, threads_per_worker=1, processes=True,
-                                                 dashboard_address=None, silence_logs=40)
-            finally:
-                for k, v in saved.items():
-                    if v is None:
-                        os.environ.pop(k, None)
-                    else:
-                        os.environ[k] = v
+            with warnings.catch_warnings():
+                # "Port 8787 is already in use": another cluster on the machine; a free port is taken
+                warnings.simplefilter("ignore", UserWarning)
+                self._cluster = start_local_cluster(DEFAULT_WORKERS, dashboard_address=None)
             self._address = self._cluster.scheduler_address
         return self._address
 
@@ -1246,15 +1233,9 @@ def run_command(args, print_json) -> int:
         overrides.append(f"load.time_scale={args.time_scale}")
     scene = load_scene(args.scene, overrides=overrides, lattice=args.lattice)
     exp = read_experiment(args.experiment, backlash=args.backlash, twist_factor=args.twist_factor)
-    options = {}
-    for item in args.option:
-        if "=" not in item:
-            raise ValueError(f"--option {item!r} is not KEY=VALUE")
-        k, v = item.split("=", 1)
-        try:
-            options[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            options[k.strip()] = v
+    from .backends.base import parse_key_values
+
+    options = parse_key_values(args.option)
     if args.tol is not None:
         from .backends import get_backend
 

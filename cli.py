@@ -150,28 +150,16 @@ def _cmd_show(args) -> int:
     return 0
 
 
-def _parse_options(items):
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--option {item!r} is not KEY=VALUE")
-        k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k.strip()] = v
-    return out
-
-
 def _cmd_run(args) -> int:
     from .backends import get_backend
+    from .backends.base import parse_key_values
     from .backends.results import RunWriter
 
     if args.time_scale is not None:
         args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
     scene, model = _load(args)
     cls = get_backend(args.backend)
-    options = _parse_options(args.option)
+    options = parse_key_values(args.option)
     if args.dt is not None:
         options["dt"] = args.dt
     if args.tol is not None:  # the tolerance knob: "tol" (HHT) or "rtol" (scipy solvers)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .backends.results import RunResult, RunWriter, _atomic_write_bytes, versions
+from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
 from .core.curves import curve_figures
 
 __all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_arguments", "run_command", "RunStore", "corner_psd",
@@ -210,18 +210,6 @@ def _particles(lattice: str) -> int:
 
 
 # ---- results on disk -------------------------------------------------------------------------------
-def _jsonable(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (tuple, set)):
-        return list(o)
-    return str(o)
-
-
 def _canon(obj) -> str:
     return json.dumps(obj, sort_keys=True, default=_jsonable)
 

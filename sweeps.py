@@ -29,6 +29,25 @@ def worker_environment() -> dict:
     return dict(_WORKER_ENV)
 
 
+def start_local_cluster(n_workers: int, dashboard_address=":0"):
+    """A LocalCluster of ``n_workers`` single-threaded worker processes with
+    :func:`worker_environment` (workers inherit the parent's environment at spawn, so it is
+    set for the spawn and restored after)."""
+    from dask.distributed import LocalCluster
+
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    os.environ.update(_WORKER_ENV)
+    try:
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                            dashboard_address=dashboard_address, silence_logs=40)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], scheduler: str | None = None, progress: bool = True,
               on_result: Callable[[int, Any], None] | None = None, n_workers: int = DEFAULT_WORKERS,
               description: str = "tasks") -> list:
@@ -105,7 +124,7 @@ def _run_serial(fn, tasks: Sequence, progress: bool, on_result, description: str
 
 def _run_dask(fn, tasks: Sequence, scheduler: str | None, progress: bool, on_result, n_workers: int, description: str) -> list:
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, as_completed
     except ModuleNotFoundError as exc:  # pragma: no cover - dask is in the bench and test extras
         raise ValueError("scheduler: dask.distributed is not installed; pip install 'macromol[bench]' "
                          "or pass scheduler='serial' (--scheduler serial)") from exc
@@ -113,18 +132,8 @@ def _run_dask(fn, tasks: Sequence, scheduler: str | None, progress: bool, on_res
         return []
     cluster = None
     if scheduler is None:
-        saved = {k: os.environ.get(k) for k in _WORKER_ENV}
-        os.environ.update(_WORKER_ENV)  # workers inherit the parent's environment at spawn
-        try:
-            # dashboard on a free port (":0"): 8787 may be taken by another sweep on the machine
-            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=40)
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+        # dashboard on a free port (":0"): 8787 may be taken by another sweep on the machine
+        cluster = start_local_cluster(n_workers, dashboard_address=":0")
         client = Client(cluster)
     elif scheduler.endswith(".json"):
         client = Client(scheduler_file=scheduler)

@@ -25,14 +25,14 @@ import abc
 import dataclasses
 import difflib
 import enum
+import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-from ..core.curves import curve_figures
 from ..core.schedule import MODE_NAMES, ScheduleError
 
 __all__ = [
@@ -143,6 +143,21 @@ class Statistics:
 BACKENDS: dict[str, type] = {}
 
 
+def parse_key_values(items, what: str = "--option") -> dict:
+    """Back-end options from ``KEY=VALUE`` words: a value is JSON when it parses (numbers,
+    true/false, lists), else the string itself."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{what} {item!r} is not KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k.strip()] = v.strip()
+    return out
+
+
 def register(cls):
     """Class decorator: add a back end to :data:`BACKENDS` under ``cls.name``."""
     BACKENDS[cls.name] = cls
@@ -249,7 +264,7 @@ class Backend(abc.ABC):
         max_wall_s : float, optional
             Stop cleanly (status wall-limit) after this much wall time.
         """
-        from .results import RunResult, make_metadata
+        from .results import RunResult
         from .layout import AUX
 
         model = self.model
@@ -259,7 +274,6 @@ class Backend(abc.ABC):
         cs = ctrl.initial_state()
         q0, v0 = model.initial_state()
         self._start(q0, v0, 0.0, cs.theta0)
-        theta_L0 = 0.0
         rows: list[dict] = []
         pending: list[dict] = []
         status, message = Status.COMPLETED, Status.COMPLETED.message()

@@ -9,10 +9,9 @@ from __future__ import annotations
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -195,4 +194,6 @@ def _jsonable(o):
         return float(o)
     if isinstance(o, np.ndarray):
         return o.tolist()
+    if isinstance(o, (tuple, set)):
+        return list(o)
     return str(o)

@@ -321,18 +321,11 @@ def _knob_of(name: str, opts: dict) -> str:
 def parse_backend_spec(text: str) -> tuple[str, dict]:
     """``BACKEND:KEY=VALUE[,KEY=VALUE…]`` → (back end, options), validated against the back end."""
     from macromol.backends import get_backend
+    from macromol.backends.base import parse_key_values
 
     name, _, rest = text.partition(":")
     cls = get_backend(name.strip())
-    opts = {}
-    for item in filter(None, (i.strip() for i in rest.split(","))):
-        if "=" not in item:
-            raise ValueError(f"--reference {text!r}: {item!r} is not KEY=VALUE")
-        k, v = item.split("=", 1)
-        try:
-            opts[k.strip()] = json.loads(v)
-        except json.JSONDecodeError:
-            opts[k.strip()] = v.strip()
+    opts = parse_key_values(filter(None, (i.strip() for i in rest.split(","))), what=f"--reference {text!r}:")
     checked = {k: v for k, v in opts.items() if k != "dt_factor"}
     cls._validate(checked)  # unknown option or bad value: the back end's own one-line error
     _knob_of(cls.name, opts)
