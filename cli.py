@@ -24,6 +24,10 @@ import numpy as np  # noqa: E402
 
 __all__ = ["main", "describe_model"]
 
+#: `macromol run` warns when the run's own energy ledger misses by more than this fraction of
+#: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene)
+LEDGER_WARNING = 1e-2
+
 
 def _json_default(o):
     if isinstance(o, (np.integer,)):
@@ -178,16 +182,23 @@ def _cmd_run(args) -> int:
     result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
     summary = result.summary()
     summary["outputs"] = writer.outputs
-    warn = None
+    warnings = []
     if result.max_kinetic_ratio > 0.05:
-        warn = (f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the torsion modes "
-                f"(> 5%): the run is not quasi-static; lower --time-scale")
-        summary["warnings"] = [warn]
+        warnings.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
+                        f"torsion modes (> 5%): the run is not quasi-static; lower --time-scale")
+    ledger = summary.get("energy_residual_rel")
+    if result.ok and ledger is not None and ledger > LEDGER_WARNING:
+        # the torque curve can look right while the integration is not (scipy-dop853 at rtol 1e-3:
+        # curve within 1e-4 of the reference, ledger residual ~100 %): the ledger needs no reference
+        warnings.append(f"the energy ledger misses by {100 * ledger:.3g}% of the driven work (> {100 * LEDGER_WARNING:g}%): "
+                        f"the integration is not to be trusted at these settings; use a tighter --tol or a smaller --dt")
+    if warnings:
+        summary["warnings"] = warnings
     if args.json:
         _print_json(summary)
     else:
         _print_summary(summary)
-    if warn:
+    for warn in warnings:
         print(f"macromol: warning: {warn}", file=sys.stderr)
     return 0 if result.ok else 1
 

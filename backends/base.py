@@ -133,6 +133,10 @@ class Statistics:
     factorizations: int = 0
     newton_iterations: int = 0
     neighbour_rebuilds: int = 0
+    #: force evaluations that came out NaN or infinite at a trial state the integrator then
+    #: rejected (scipy's explicit RK methods past their stability limit); accepted states are
+    #: always finite, or the run stops as diverged
+    nonfinite_trial_evaluations: int = 0
     compile_s: float = 0.0
     wall_s: float = 0.0
 

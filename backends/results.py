@@ -63,7 +63,7 @@ class RunResult:
         The sampled time series (t, angles, twist, torques, mode 1–9, energy terms, corner acceleration).
     statistics : dict
         steps, rejected_steps, force_evaluations, jacobian_evaluations, factorizations,
-        newton_iterations, neighbour_rebuilds, compile_s, wall_s.
+        newton_iterations, neighbour_rebuilds, nonfinite_trial_evaluations, compile_s, wall_s.
     status : str
         "completed" or the failure kind; ``message`` says what happened and what to do.
     metadata : dict

@@ -338,6 +338,8 @@ class _ScipyBackend(Backend):
     def _rhs(self, t, y):
         out = np.empty(self.N)  # fresh: the solvers keep references to returned derivatives
         _first_order_rhs(self.sys, t, y, out)
+        if not math.isfinite(out.sum()):
+            self.stats.nonfinite_trial_evaluations += 1  # a trial stage the solver will reject (see _step)
         return out
 
     def _jac(self, t, y):
@@ -420,7 +422,12 @@ class _ScipyBackend(Backend):
     def _step(self):
         s = self.solver
         try:
-            message = s.step()
+            # an explicit RK trial step far past its stability limit overflows inside a stage;
+            # scipy then sees a NaN error norm and rejects the step (h × 0.2) — a rejection, not
+            # a result: its RuntimeWarning is silenced here, the accepted state is checked for
+            # finiteness by the base class and the trial evaluations are counted (_rhs)
+            with np.errstate(invalid="ignore", over="ignore"):
+                message = s.step()
         except (np.linalg.LinAlgError, RuntimeError, ZeroDivisionError) as exc:
             # SuperLU: "Factor is exactly singular"; LAPACK: singular matrix
             raise Divergence(Status.NEWTON_FAILED, s.t, "iteration matrix",

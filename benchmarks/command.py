@@ -41,6 +41,13 @@ def add_arguments(p) -> None:
     s.add_argument("--repeats", type=int, default=3, help="timed stretches per lattice (default: %(default)s)")
     s.add_argument("--out", default="runs/bench/scaling", help="output folder (default: %(default)s)")
     s.add_argument("--json", action="store_true")
+    s = sub.add_parser("compile", help="compile time of each back end in a fresh process, cold and warm caches")
+    s.add_argument("--backends", help="comma-separated back ends (default: every registered one)")
+    s.add_argument("--lattice", default="16,63", help="comma-separated lattices (default: %(default)s)")
+    s.add_argument("--cache", default="cold,warm",
+                   help="cache states: cold (empty Numba/heyoka disk caches), warm (default: %(default)s)")
+    s.add_argument("--out", default="runs/bench/compile", help="output folder (default: %(default)s)")
+    s.add_argument("--json", action="store_true")
     s = sub.add_parser("speed", help="kernel and step timings (ns per pair, µs per step)")
     s.add_argument("--pair-lattices", default="160,28x10x10")
     s.add_argument("--step-lattices", default="160,28x10x10")
@@ -70,6 +77,8 @@ def run_command(args, print_json) -> int:
         return _work_precision(args, print_json)
     if args.bench_command == "scaling":
         return _scaling(args, print_json)
+    if args.bench_command == "compile":
+        return _compile(args, print_json)
     from .speed import main as speed_main
 
     argv = ["--pair-lattices", args.pair_lattices, "--step-lattices", args.step_lattices] + (["--json"] if args.json else [])
@@ -134,3 +143,23 @@ def _scaling(args, print_json) -> int:
               f"({fit.get('largest_fitting_particles', 0):,} particles)")
     print(f"outputs: {out['outputs']['json']}")
     return 0
+
+
+def _compile(args, print_json) -> int:
+    from .compile_times import compile_times
+
+    words = lambda text: [x.strip() for x in text.split(",") if x.strip()]  # noqa: E731
+    lattices, caches = words(args.lattice), words(args.cache)
+    if not lattices:
+        raise ValueError(f"--lattice = {args.lattice!r} is not allowed: comma-separated lattices, e.g. 16,63")
+    out = compile_times(words(args.backends) if args.backends else None, lattices, caches, args.out,
+                        progress=not args.json)
+    if args.json:
+        print_json(out)
+        return 0 if all(r["status"] == "completed" for r in out["rows"]) else 1
+    print(f"{'backend':<15} {'lattice':<8} {'cache':<6} {'wall s':>8} {'CPU s':>8}  status")
+    for r in out["rows"]:
+        print(f"{r['backend']:<15} {r['lattice']:<8} {r['cache']:<6} {r['wall_s']:>8.3g} {r['cpu_s']:>8.3g}  "
+              f"{r['status']}{(': ' + r['message']) if r['message'] else ''}")
+    print(f"outputs: {out['outputs']['json']}")
+    return 0 if all(r["status"] == "completed" for r in out["rows"]) else 1

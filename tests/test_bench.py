@@ -29,6 +29,9 @@ def run_cli(capsys, *argv):
     (["work-precision", "--repeats", "0"], "--repeats = 0"),
     (["scaling", "--sizes", "5x2x2"], "not cubic"),
     (["scaling", "--sizes", "big"], "lattice 'big'"),
+    (["compile", "--cache", "hot"], "--cache = 'hot' is not allowed"),
+    (["compile", "--backends", "numba-hhtt"], "did you mean 'numba-hht'"),
+    (["compile", "--lattice", "17"], "lattice.size = '17'"),
 ])
 def test_bad_input_is_one_line_naming_the_value(capsys, argv, needle):
     code, _, err = run_cli(capsys, "bench", *argv)
@@ -65,9 +68,9 @@ def test_tiny_work_precision_sweep_writes_tables_figure_and_checked_reference(ca
     assert [(r["error"], r["wall_s"]) for r in again] == [(r["error"], r["wall_s"]) for r in recs]
 
 
-def _record(backend, value, error, wall, status="completed", lattice="16"):
+def _record(backend, value, error, wall, status="completed", lattice="16", ledger=1e-6):
     return {"lattice": lattice, "backend": backend, "knob": "tol", "value": value, "setting": f"tol={value:g}",
-            "status": status, "error": error, "wall_s": wall, "compile_s": 0.1}
+            "status": status, "error": error, "wall_s": wall, "compile_s": 0.1, "energy_residual_rel": ledger}
 
 
 def test_cost_to_reach_error_takes_the_cheapest_measured_point_below_each_threshold():
@@ -75,12 +78,36 @@ def test_cost_to_reach_error_takes_the_cheapest_measured_point_below_each_thresh
 
     recs = [_record("a", 1e-2, 3e-2, 1.0), _record("a", 1e-3, 5e-3, 2.0), _record("a", 1e-4, 4e-4, 5.0),
             _record("a", 1e-5, 1e-4, 4.0),  # cheaper than the 1e-4 point (noise): the cheaper one counts
-            _record("b", 1e-2, 2e-3, 3.0), _record("b", 1e-3, 1e-3, 9.0, status="wall-limit")]
+            _record("b", 1e-2, 2e-3, 3.0, ledger=0.9), _record("b", 1e-3, 1e-3, 9.0, status="wall-limit")]
     rows = {r["backend"]: r for r in cost_to_reach_error(recs)}
     assert rows["a"]["wall_s_to_0.01"] == 2.0 and rows["a"]["setting_to_0.01"] == "tol=0.001"
     assert rows["a"]["wall_s_to_0.001"] == 4.0 and not rows["a"]["loosest_reached_0.01"]
     assert rows["b"]["wall_s_to_0.01"] == 3.0 and rows["b"]["loosest_reached_0.01"]
     assert math.isnan(rows["b"]["wall_s_to_0.001"])  # the failed run does not count
+    # the chosen point's own energy balance comes with it: b reached 1 % with a broken ledger
+    assert rows["b"]["ledger_residual_at_0.01"] == 0.9 and rows["a"]["ledger_residual_at_0.01"] == 1e-6
+
+
+def test_work_precision_diagram_rings_points_whose_ledger_is_broken(tmp_path, monkeypatch):
+    """The diagram has a torque-error and an energy-ledger panel; a run whose ledger misses by
+    more than LEDGER_FLAG is ringed on the torque panel, a capped run is named as such."""
+    import matplotlib.pyplot as plt
+
+    from macromol.benchmarks import work_precision as wp
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to inspect it
+    recs = [_record("a", 1e-3, 5e-3, 2.0), _record("a", 1e-5, 1e-4, 4.0, ledger=0.5),
+            _record("b", 1e-3, 1e-3, 9.0, status="wall-limit"), _record("b", 1e-6, 1e-5, 30.0)]
+    wp.plot_work_precision(recs, tmp_path / "wp.png", title="t")
+    assert (tmp_path / "wp.png").stat().st_size > 10_000
+    fig = figures[0]
+    err_ax, ledger_ax = fig.axes[:2]
+    labels = [t.get_text() for t in err_ax.get_legend().get_texts()]
+    assert "b (1 stopped at the wall cap)" in labels and any("ledger residual > 1%" in t for t in labels)
+    rings = [c for c in err_ax.collections if len(c.get_offsets()) == 1]
+    assert [tuple(c.get_offsets()[0]) for c in rings] == [(4.0, 1e-4)]
+    assert sorted(len(line.get_xdata()) for line in ledger_ax.get_lines() if line.get_marker() not in (None, "None", "")) == [1, 2]
 
 
 def test_scaling_fit_recovers_a_linear_cost_and_the_memory_line():
@@ -128,3 +155,16 @@ def test_asv_discovery_finds_no_benchmark_names_outside_the_suite():
             assert not name.startswith(prefixes), f"{mod.__name__}.{name}"
             if inspect.isclass(obj) and obj.__module__ == mod.__name__:
                 assert not [m for m in vars(obj) if m.startswith(prefixes)], f"{mod.__name__}.{name}"
+
+
+@pytest.mark.parametrize("cache", ["warm", pytest.param("cold", marks=pytest.mark.slow)])
+def test_compile_time_is_measured_in_a_fresh_process(capsys, tmp_path, cache):
+    """A fresh process per measurement: warm reuses the disk caches (well under a second of
+    prepare() for HHT on 16 here), cold JITs every kernel into an empty cache (~20 s)."""
+    code, out, _ = run_cli(capsys, "bench", "compile", "--backends", "numba-hht", "--lattice", "16", "--cache", cache,
+                           "--out", str(tmp_path), "--json")
+    assert code == 0
+    (row,) = json.loads(out)["rows"]
+    assert row["status"] == "completed" and row["cache"] == cache and row["cpu_s"] > 0
+    assert (row["cpu_s"] > 5.0) if cache == "cold" else (row["cpu_s"] < 5.0)
+    assert json.loads((tmp_path / "compile_times.json").read_text()) == json.loads(out)["rows"]

@@ -119,3 +119,19 @@ def test_run_warns_at_a_loose_scipy_rtol_with_contact(capsys, tmp_path):
     err = capsys.readouterr().err
     assert code in (0, 1)
     assert "warning" in err and "rtol = 0.0001" in err and "1e-6" in err, err
+
+
+def test_run_warns_when_its_energy_ledger_does_not_close(capsys, tmp_path):
+    """scipy-dop853 at rtol 1e-3 on a contact case: the torque curve looks fine, the ledger
+    misses by ~100 % (energy pumped into the stiffest modes, taken out by pair damping);
+    the run says so, in the JSON and on stderr. HHT at its default closes it: no warning."""
+    case = ["one-way-torsion", "--set", "load.angles_deg=[0.1]", "--set", "grips.backlash_deg=0.02",
+            "--set", "contact.stiction_velocity_mm_s=100", "--set", "output.sample_angle_deg=0.01", "--json", "--no-progress"]
+    code, out, err = run_cli(capsys, "run", *case, "--backend", "scipy-dop853", "--tol", "1e-3",
+                             "--option", "events=false", "--out", str(tmp_path / "dop"))
+    s = json.loads(out)
+    assert code == 0 and s["energy_residual_rel"] > 0.1
+    assert any("energy ledger misses" in w for w in s["warnings"]) and "energy ledger misses" in err
+    code, out, err = run_cli(capsys, "run", *case, "--out", str(tmp_path / "hht"))
+    s = json.loads(out)
+    assert code == 0 and s["energy_residual_rel"] < 1e-2 and "ledger" not in err and "warnings" not in s

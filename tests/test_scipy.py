@@ -337,3 +337,23 @@ def test_the_63_lattice_leaves_rest_in_a_few_steps():
     b._start(q, v, 0.0, ctrl.theta_start)
     b._advance(2e-5, ctrl.theta_start, ctrl.rate)
     assert b.t == 2e-5 and b.stats.steps < 100, b.stats
+
+
+def test_dop853_past_its_stability_limit_rejects_overflowing_trial_stages_quietly():
+    """DOP853 at rtol 1e-3 on a contact case takes trial steps far past its stability limit:
+    some stages overflow (states ~1e200, the force NaN), scipy sees a NaN error norm and rejects
+    the step. That is a rejection, not a result: no RuntimeWarning reaches the user, the
+    evaluations are counted, every accepted sample is finite — and the energy ledger shows
+    what the torque curve hides (the run pumps energy into the stiffest modes)."""
+    import warnings
+
+    model = build_model(load_scene("one-way-torsion", overrides=[
+        "load.angles_deg=[0.1]", "grips.backlash_deg=0.02", "contact.stiction_velocity_mm_s=100",
+        "output.sample_angle_deg=0.01"]), "16")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        b, r = run(model, "scipy-dop853", rtol=1e-3, events=False)
+    assert r.ok, r.message
+    assert r.statistics["nonfinite_trial_evaluations"] > 0
+    assert np.isfinite(r.samples.drop(columns=["mode"]).to_numpy(float)).all()
+    assert r.energy_residual_rel() > 0.1
