@@ -161,6 +161,10 @@ def test_asv_discovery_finds_no_benchmark_names_outside_the_suite():
 def test_compile_time_is_measured_in_a_fresh_process(capsys, tmp_path, cache):
     """A fresh process per measurement: warm reuses the disk caches (well under a second of
     prepare() for HHT on 16 here), cold JITs every kernel into an empty cache (~20 s)."""
+    from macromol.benchmarks.compile_times import measure_compile
+
+    if cache == "warm":  # this file run alone on a fresh clone: the first process fills the caches
+        assert measure_compile("numba-hht", "16", "warm")["status"] == "completed"
     code, out, _ = run_cli(capsys, "bench", "compile", "--backends", "numba-hht", "--lattice", "16", "--cache", cache,
                            "--out", str(tmp_path), "--json")
     assert code == 0
