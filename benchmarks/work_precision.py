@@ -479,7 +479,9 @@ def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[di
 
     Measured, not interpolated: the figure is the cheapest swept setting that reached the
     error, so it is an upper bound of the true time-to-error (``loosest_reached`` says the
-    loosest setting swept already did, i.e. the bound may be loose).
+    loosest setting swept already did, i.e. the bound may be loose). ``ledger_residual_at_*``
+    is the chosen point's own energy-ledger residual; ``*_trusted`` repeat the choice among
+    the points whose ledger also closes to :data:`LEDGER_FLAG`.
     """
     out = []
     groups: dict = {}
@@ -488,7 +490,8 @@ def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[di
     for (lat, name), rows in sorted(groups.items()):
         done = [r for r in rows if r["status"] == "completed" and math.isfinite(r["error"])]
         row = {"lattice": lat, "backend": name, "compile_s": max((r["compile_s"] for r in rows), default=math.nan),
-               "min_error": min((r["error"] for r in done), default=math.nan)}
+               # error 0: the point is the reference run itself (a sweep point of its back end)
+               "min_error": min((r["error"] for r in done if r["error"] > 0), default=math.nan)}
         loosest = max(done, key=lambda r: r["value"], default=None)
         for thr in thresholds:
             hits = [r for r in done if r["error"] <= thr]
@@ -502,6 +505,12 @@ def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[di
             best_cpu = min(hits, key=lambda r: r.get("cpu_s", math.nan), default=None)
             row[f"cpu_s_to_{tag}"] = best_cpu.get("cpu_s", math.nan) if best_cpu else math.nan
             row[f"loosest_reached_{tag}"] = bool(loosest is not None and loosest["error"] <= thr)
+            # the same among points whose own ledger also closes (|residual| ≤ LEDGER_FLAG)
+            trusted = [r for r in hits if abs(r.get("energy_residual_rel", math.nan)) <= LEDGER_FLAG]
+            best_trusted = min(trusted, key=lambda r: r["wall_s"], default=None)
+            row[f"wall_s_to_{tag}_trusted"] = best_trusted["wall_s"] if best_trusted else math.nan
+            row[f"cpu_s_to_{tag}_trusted"] = best_trusted.get("cpu_s", math.nan) if best_trusted else math.nan
+            row[f"setting_to_{tag}_trusted"] = best_trusted["setting"] if best_trusted else None
         out.append(row)
     return out
 

@@ -78,6 +78,7 @@ def test_cost_to_reach_error_takes_the_cheapest_measured_point_below_each_thresh
 
     recs = [_record("a", 1e-2, 3e-2, 1.0), _record("a", 1e-3, 5e-3, 2.0), _record("a", 1e-4, 4e-4, 5.0),
             _record("a", 1e-5, 1e-4, 4.0),  # cheaper than the 1e-4 point (noise): the cheaper one counts
+            _record("a", 1e-7, 0.0, 50.0),  # the reference run itself, a sweep point of its back end
             _record("b", 1e-2, 2e-3, 3.0, ledger=0.9), _record("b", 1e-3, 1e-3, 9.0, status="wall-limit")]
     rows = {r["backend"]: r for r in cost_to_reach_error(recs)}
     assert rows["a"]["wall_s_to_0.01"] == 2.0 and rows["a"]["setting_to_0.01"] == "tol=0.001"
@@ -85,7 +86,9 @@ def test_cost_to_reach_error_takes_the_cheapest_measured_point_below_each_thresh
     assert rows["b"]["wall_s_to_0.01"] == 3.0 and rows["b"]["loosest_reached_0.01"]
     assert math.isnan(rows["b"]["wall_s_to_0.001"])  # the failed run does not count
     # the chosen point's own energy balance comes with it: b reached 1 % with a broken ledger
+    assert rows["a"]["min_error"] == 1e-4  # not the reference's own 0
     assert rows["b"]["ledger_residual_at_0.01"] == 0.9 and rows["a"]["ledger_residual_at_0.01"] == 1e-6
+    assert math.isnan(rows["b"]["wall_s_to_0.01_trusted"]) and rows["a"]["wall_s_to_0.01_trusted"] == 2.0
 
 
 def test_work_precision_diagram_rings_points_whose_ledger_is_broken(tmp_path, monkeypatch):
