@@ -478,6 +478,10 @@ def _slope_guide(ax, p: int) -> None:
 
 
 # ---- work–precision --------------------------------------------------------------------------------
+#: ledger residual above which a work–precision point is ringed (benchmarks.work_precision.LEDGER_FLAG)
+LEDGER_RING = 1e-2
+
+
 def work_precision_figure(table: pd.DataFrame, source: str = "", references: dict | None = None) -> plt.Figure:
     """Error against wall time, one line per back end (and lattice), each point labelled with its knob.
 
@@ -518,6 +522,14 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
             for _, row in g.iterrows():
                 ax.annotate(f"{row['knob']}={row['value']:.0e}", (row["wall_s"], row["error"]), textcoords="offset points",
                             xytext=(4, 3), fontsize=6.5, color=backend_colour(str(name)))
+        if "energy_residual_rel" in table.columns:
+            # a close curve with a broken energy ledger is luck, not accuracy (docs/benchmarks.md:
+            # scipy-dop853 at rtol 1e-3): ring those points, as `macromol bench` does
+            bad = table[np.isfinite(table["error"]) & (table["error"] > 0) & np.isfinite(table["wall_s"])
+                        & (table["energy_residual_rel"].abs() > LEDGER_RING)]
+            if not bad.empty:
+                ax.scatter(bad["wall_s"], bad["error"], s=150, facecolors="none", edgecolors="k", linewidths=1.1,
+                           zorder=5, label=f"energy ledger residual > {LEDGER_RING:.0%}")
         ax.set_xlabel("wall time of the run (compile excluded)  [s]")
         ax.set_ylabel("curve error (L2 / peak torque) vs reference  [–]")
         ax.set_title("Work–precision" + (f" ({source})" if source else ""))

@@ -240,3 +240,21 @@ def test_cli_report_rejects_a_missing_bench_table(tmp_path, capsys):
     code = main(["report", "--quick", "--out", str(tmp_path / "r"), "--bench", str(tmp_path / "nope.csv"), "--no-progress"])
     assert code == 2
     assert "--bench" in capsys.readouterr().err
+
+
+def test_work_precision_figure_rings_points_whose_ledger_is_broken():
+    """The report's work-precision figure marks, as `macromol bench` does, a point whose own
+    energy ledger misses by more than 1 %: its curve may be close to the reference by luck."""
+    from macromol.plots import work_precision_figure
+
+    table = pd.DataFrame({"backend": ["scipy-dop853", "scipy-dop853", "numba-hht"], "knob": ["rtol", "rtol", "tol"],
+                          "value": [1e-3, 1e-7, 1e-5], "error": [5e-4, 7e-7, 3e-5], "wall_s": [438.0, 446.0, 1.25],
+                          "energy_residual_rel": [0.998, 9e-8, 6e-4], "status": ["completed"] * 3})
+    fig = work_precision_figure(table, "test")
+    ax = fig.axes[0]
+    rings = [c for c in ax.collections if len(c.get_offsets())]
+    assert [tuple(o) for c in rings for o in c.get_offsets()] == [(438.0, 5e-4)]
+    assert any("ledger residual > 1%" in t.get_text() for t in ax.get_legend().get_texts())
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
