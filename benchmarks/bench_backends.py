@@ -64,15 +64,9 @@ class CompileFreshProcess(Benchmark):
             require_xslow("cold JIT of every kernel")
 
     def timeraw_compile(self, backend, lattice, cache):
-        cold = ""
-        if cache == "cold":
-            cold = ("import os, tempfile; d = tempfile.mkdtemp(prefix='macromol_cold_'); os.environ['NUMBA_CACHE_DIR'] = d\n"
-                    "try:\n    import heyoka; heyoka.llvm_state.set_diskcache_path(d)\nexcept ImportError:\n    pass\n")
-        setup = (cold + "import os; os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')\n"
-                 "from macromol.core import build_model, load_scene\nfrom macromol.backends import get_backend\n"
-                 f"model = build_model(load_scene('reversed-torsion', lattice={lattice!r}))\n"
-                 f"cls = get_backend({backend!r})\n")
-        return "cls(model).prepare()", setup
+        from macromol.benchmarks.compile_times import child_setup
+
+        return "cls(model).prepare()", child_setup(backend, lattice, cache)
 
 
 class Step(Benchmark):

@@ -19,32 +19,27 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["CACHE_STATES", "compile_times", "measure_compile"]
+__all__ = ["CACHE_STATES", "child_setup", "compile_times", "measure_compile"]
 
 CACHE_STATES = ("cold", "warm")
 
-#: the child: untimed imports and model build, then prepare() timed in wall and CPU seconds
-_CHILD = r'''
-import json, os, sys, tempfile, time
-backend, lattice, cache = sys.argv[1:4]
-if cache == "cold":
-    folder = tempfile.mkdtemp(prefix="macromol_cold_")
-    os.environ["NUMBA_CACHE_DIR"] = folder
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-try:
-    import heyoka
+def child_setup(backend: str, lattice: str, cache: str) -> str:
+    """Python source that prepares a fresh process: the cache folders (a temporary one when
+    ``cache == "cold"``), imports, the model and back-end class ``cls`` — all untimed.
+    Shared with the asv benchmark ``bench_backends.CompileFreshProcess``."""
+    cold = ""
     if cache == "cold":
-        heyoka.llvm_state.set_diskcache_path(folder)
-except ImportError:
-    pass
-from macromol.core import build_model, load_scene
-from macromol.backends import get_backend
-model = build_model(load_scene("reversed-torsion", lattice=lattice))
-b = get_backend(backend)(model)
-w0, c0 = time.perf_counter(), time.process_time()
-b.prepare()
-print(json.dumps({"wall_s": time.perf_counter() - w0, "cpu_s": time.process_time() - c0}))
-'''
+        cold = ("import os, tempfile; d = tempfile.mkdtemp(prefix='macromol_cold_'); os.environ['NUMBA_CACHE_DIR'] = d\n"
+                "try:\n    import heyoka; heyoka.llvm_state.set_diskcache_path(d)\nexcept ImportError:\n    pass\n")
+    return (cold + "import os; os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')\n"
+            "from macromol.core import build_model, load_scene\nfrom macromol.backends import get_backend\n"
+            f"model = build_model(load_scene('reversed-torsion', lattice={str(lattice)!r}))\n"
+            f"cls = get_backend({backend!r})\n")
+
+
+#: the timed part of the child: prepare() in wall and CPU seconds
+_TIMED = ("import json, time\nb = cls(model)\nw0, c0 = time.perf_counter(), time.process_time()\nb.prepare()\n"
+          "print(json.dumps({'wall_s': time.perf_counter() - w0, 'cpu_s': time.process_time() - c0}))\n")
 
 
 def measure_compile(backend: str, lattice: str, cache: str, timeout_s: float = 900.0) -> dict:
@@ -53,7 +48,7 @@ def measure_compile(backend: str, lattice: str, cache: str, timeout_s: float = 9
         raise ValueError(f"cache = {cache!r} is not allowed: one of {', '.join(CACHE_STATES)}")
     row = {"backend": backend, "lattice": str(lattice), "cache": cache}
     try:
-        proc = subprocess.run([sys.executable, "-c", _CHILD, backend, str(lattice), cache], capture_output=True,
+        proc = subprocess.run([sys.executable, "-c", child_setup(backend, lattice, cache) + _TIMED], capture_output=True,
                               text=True, timeout=timeout_s, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     except subprocess.TimeoutExpired:
         return {**row, "status": "timeout", "wall_s": math.nan, "cpu_s": math.nan, "message": f"> {timeout_s:g} s"}
