@@ -25,8 +25,9 @@ import numpy as np  # noqa: E402
 __all__ = ["main", "describe_model"]
 
 #: `macromol run` warns when the run's own energy ledger misses by more than this fraction of
-#: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene)
-LEDGER_WARNING = 1e-2
+#: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene); one threshold
+#: for the warning, the diagrams' rings and the cost table's "trusted" settings
+from .backends.results import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
 
 
 def _json_default(o):

@@ -478,62 +478,131 @@ def _slope_guide(ax, p: int) -> None:
 
 
 # ---- work–precision --------------------------------------------------------------------------------
-#: ledger residual above which a work–precision point is ringed (benchmarks.work_precision.LEDGER_FLAG)
-LEDGER_RING = 1e-2
+#: markers per back end, so the diagrams of different lattices read alike (colours: backend_colour)
+_BACKEND_MARKERS = {"numba-hht": "o", "numba-explicit": "s", "scipy-radau": "^", "scipy-bdf": "v",
+                    "scipy-lsoda": "D", "scipy-dop853": "P", "heyoka": "X"}
+_LATTICE_MARKERS = ("o", "s", "^", "D", "v")
+_TIME_LABELS = {"wall_s": "wall time of the run  [s]  (median; compile excluded)",
+                "cpu_s": "CPU time of the run  [s]  (median; compile excluded)"}
 
 
-def work_precision_figure(table: pd.DataFrame, source: str = "", references: dict | None = None) -> plt.Figure:
-    """Error against wall time, one line per back end (and lattice), each point labelled with its knob.
+def work_precision_figure(table: pd.DataFrame, source: str = "", references: dict | None = None,
+                          time_key: str = "wall_s", title: str | None = None) -> plt.Figure:
+    """Work–precision diagram: error and energy-ledger residual against time, log–log.
+
+    Left panel: the torque–twist error against the reference, one line per back end (and
+    lattice, when the table holds several), traced loose → tight and each point labelled with
+    its knob value; points whose own energy ledger misses by more than
+    :data:`~macromol.backends.results.LEDGER_TRUST` are ringed (their curve may be close by
+    luck: scipy-dop853 at rtol 1e-3, docs/benchmarks.md). Right panel: each run's own ledger
+    residual, which needs no reference. One legend below both panels.
 
     Parameters
     ----------
     table : DataFrame
-        Columns ``backend, knob, value, error, wall_s`` and optionally ``lattice``.
+        One row per sweep point: ``backend, knob, value, error`` and the time column; optional
+        ``lattice``, ``status`` (runs that did not complete are counted in the legend, not
+        drawn), ``energy_residual_rel``.
     source : str
-        Where the table came from (shown in the title).
+        Where the table came from (shown in the default title).
     references : dict, optional
         lattice → the sweep's reference record (``distance`` between the reference and its
         independent check): drawn as the error floor the sweep can resolve.
+    time_key : {"wall_s", "cpu_s"}
+        The time axis: the median wall time of a run, or its CPU time (on a shared machine the
+        wall time also counts other load).
+    title : str, optional
+        Title of the error panel (default "Work–precision (source)").
     """
-    if "status" in table.columns:
-        table = table[table["status"] == "completed"]
+    if time_key not in _TIME_LABELS:
+        raise ValueError(f"time_key={time_key!r}: allowed are {', '.join(map(repr, _TIME_LABELS))}")
+    from .backends.results import LEDGER_TRUST
+
+    table = table.copy()
+    table["error"] = pd.to_numeric(table["error"], errors="coerce")
+    table[time_key] = pd.to_numeric(table[time_key], errors="coerce")
+    has_ledger = "energy_residual_rel" in table.columns
+    if has_ledger:
+        table["energy_residual_rel"] = pd.to_numeric(table["energy_residual_rel"], errors="coerce")
+    status = table["status"] if "status" in table.columns else pd.Series("completed", index=table.index)
+    by_lattice = "lattice" in table.columns and table["lattice"].nunique() > 1
+    references = {str(k): v for k, v in (references or {}).items()}
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(7.5, 4.8))
-        for lat, ref in (references or {}).items():
+        if has_ledger:
+            fig, (ax, ax_e) = plt.subplots(1, 2, figsize=(12.5, 5.9), gridspec_kw={"width_ratios": [1.45, 1]})
+        else:
+            fig, ax = plt.subplots(figsize=(7.5, 5.4))
+            ax_e = None
+        for lat, ref in references.items():
             d = ref.get("distance")
             if d is not None and np.isfinite(d) and d > 0:
-                ax.axhline(d, color="#888888", ls=":", lw=1.0,
-                           label=f"lattice {lat}: reference vs its check ({ref['check']['backend']} {ref['check']['setting']}): {d:.2g}")
-        groups = ["backend"] + (["lattice"] if "lattice" in table.columns and table["lattice"].nunique() > 1 else [])
-        markers = ("o", "s", "^", "D", "v")
-        lat_marker = {}
+                where = f"lattice {lat}: " if by_lattice else ""
+                ax.axhline(d, color="k", ls=":", lw=1.0,
+                           label=f"{where}reference vs its check ({ref['check']['backend']} {ref['check']['setting']}): {d:.2g}")
+        groups = ["backend"] + (["lattice"] if by_lattice else [])
+        lattice_marker: dict = {}
+        flagged = []
         for key, g in table.groupby(groups, sort=True):
             key = key if isinstance(key, tuple) else (key,)
-            name = key[0]
-            lat = key[1] if len(key) > 1 else None
-            mk = lat_marker.setdefault(lat, markers[len(lat_marker) % len(markers)])
-            g = g.sort_values("value", ascending=False)
-            ok = np.isfinite(g["error"]) & (g["error"] > 0) & np.isfinite(g["wall_s"])
-            g = g[ok]
-            if g.empty:
+            name, lat = str(key[0]), (key[1] if by_lattice else None)
+            marker = (lattice_marker.setdefault(lat, _LATTICE_MARKERS[len(lattice_marker) % len(_LATTICE_MARKERS)])
+                      if by_lattice else _BACKEND_MARKERS.get(name, "o"))
+            colour = backend_colour(name)
+            st = status.loc[g.index]
+            capped, failed = int((st == "wall-limit").sum()), int((~st.isin(["completed", "wall-limit"])).sum())
+            # traced loose → tight (a larger tol, rtol or dt is looser): the line shows what
+            # tightening buys, also where a looser setting costs more (HHT far from its default)
+            done = g[(st == "completed") & np.isfinite(g["error"]) & (g["error"] > 0) & np.isfinite(g[time_key])]
+            done = done.sort_values("value", ascending=False)
+            notes = ([f"{capped} stopped at the wall cap"] if capped else []) + ([f"{failed} failed"] if failed else [])
+            label = name + (f", lattice {lat}" if lat is not None else "") + (f" ({', '.join(notes)})" if notes else "")
+            if done.empty:
+                if notes:  # nothing to draw, but the legend says what happened to its runs
+                    ax.plot([], [], marker=marker, color=colour, ls="-", label=label)
                 continue
-            ax.loglog(g["wall_s"], g["error"], marker=mk, ls="-", color=backend_colour(str(name)),
-                      label=f"{name}" + (f", lattice {lat}" if lat is not None else ""))
-            for _, row in g.iterrows():
-                ax.annotate(f"{row['knob']}={row['value']:.0e}", (row["wall_s"], row["error"]), textcoords="offset points",
-                            xytext=(4, 3), fontsize=6.5, color=backend_colour(str(name)))
-        if "energy_residual_rel" in table.columns:
-            # a close curve with a broken energy ledger is luck, not accuracy (docs/benchmarks.md:
-            # scipy-dop853 at rtol 1e-3): ring those points, as `macromol bench` does
-            bad = table[np.isfinite(table["error"]) & (table["error"] > 0) & np.isfinite(table["wall_s"])
-                        & (table["energy_residual_rel"].abs() > LEDGER_RING)]
-            if not bad.empty:
-                ax.scatter(bad["wall_s"], bad["error"], s=150, facecolors="none", edgecolors="k", linewidths=1.1,
-                           zorder=5, label=f"energy ledger residual > {LEDGER_RING:.0%}")
-        ax.set_xlabel("wall time of the run (compile excluded)  [s]")
-        ax.set_ylabel("curve error (L2 / peak torque) vs reference  [–]")
-        ax.set_title("Work–precision" + (f" ({source})" if source else ""))
-        ax.legend(loc="best")
-        fig.tight_layout()
+            ax.loglog(done[time_key], done["error"], marker=marker, ls="-", color=colour, label=label)
+            for _, row in done.iterrows():
+                ax.annotate(_knob_text(row), (row[time_key], row["error"]), textcoords="offset points",
+                            xytext=(4, 3), fontsize=6.5, color=colour)
+            if has_ledger:
+                led = done[np.isfinite(done["energy_residual_rel"]) & (done["energy_residual_rel"] != 0)]
+                if not led.empty:
+                    ax_e.loglog(led[time_key], led["energy_residual_rel"].abs(), marker=marker, ls="-", color=colour)
+                flagged.append(done[done["energy_residual_rel"].abs() > LEDGER_TRUST])
+        flagged = pd.concat(flagged) if flagged else pd.DataFrame()
+        if not flagged.empty:
+            ax.scatter(flagged[time_key], flagged["error"], s=160, facecolors="none", edgecolors="k", linewidths=1.2,
+                       zorder=5, label=f"energy ledger residual > {LEDGER_TRUST:.0%}")
+        for thr in (1e-2, 1e-3):
+            ax.axhline(thr, color="0.7", lw=0.8, ls="--")
+        ax.set_xlabel(_TIME_LABELS[time_key])
+        ax.set_ylabel("torque–twist L2 error / peak torque  [–]")
+        if title is None:
+            title = "Work–precision" + (f" ({source})" if source else "")
+        if len(references) == 1:
+            ref = next(iter(references.values()))
+            if "reference" in ref:
+                title += f"\nreference: {ref['reference']['backend']} {ref['reference']['setting']}"
+        ax.set_title(title, fontsize=9)
+        if ax_e is not None:
+            ax_e.axhline(LEDGER_TRUST, color="0.7", lw=0.8, ls="--")
+            ax_e.set_xlabel(_TIME_LABELS[time_key])
+            ax_e.set_ylabel("|energy-ledger residual| / max(driven work, dissipation)  [–]")
+            ax_e.set_title("energy balance of each run (needs no reference)", fontsize=9)
+        # one legend for both panels, below them: inside an axes it covered points (lattice 160)
+        handles, labels = ax.get_legend_handles_labels()
+        ncol = 3 if len(labels) > 4 else max(len(labels), 1)
+        rows = -(-len(labels) // ncol)
+        fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7.5, frameon=False)
+        fig.tight_layout(rect=(0, min(0.02 + 0.035 * rows, 0.4), 1, 1))
     return fig
+
+
+def _knob_text(row) -> str:
+    """The knob's value as the sweep set it: "1e-05" for tol=1e-05, "0.5" for dt_factor=0.5
+    (the ``value`` column holds the resulting step there), else the value itself."""
+    setting = row.get("setting") if hasattr(row, "get") else None
+    if isinstance(setting, str) and "=" in setting:
+        return setting.split(",")[0].split("=", 1)[1]
+    return f"{row['value']:g}"
 

@@ -19,7 +19,14 @@ import pandas as pd
 
 from ..core.curves import curve_figures
 
-__all__ = ["RunResult", "RunWriter", "make_metadata", "versions"]
+__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST"]
+
+#: largest energy-ledger residual (:meth:`RunResult.energy_residual_rel`) of a run whose
+#: integration is trusted: above it ``macromol run`` warns, the work–precision diagrams ring
+#: the point and the cost table looks for a "trusted" setting. A torque curve can be close
+#: while the ledger is not (scipy-dop853 at rtol 1e-3: curve within 1e-4 of the reference,
+#: residual ~100 %, docs/benchmarks.md); the ledger needs no reference.
+LEDGER_TRUST = 1e-2
 
 
 def versions() -> dict:

@@ -38,6 +38,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from macromol.backends.results import LEDGER_TRUST
+
 __all__ = [
     "SWEEP_OVERRIDES", "KNOB_RANGES", "REFERENCE", "CHECK_REFERENCE", "CSV_COLUMNS", "PointSpec",
     "measure_point", "work_precision", "plot_work_precision", "cost_to_reach_error", "parse_range", "parse_backend_spec",
@@ -65,6 +67,9 @@ KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
 #: (explicit generalized-α at half its default step, itself a sweep point)
 REFERENCE = ("heyoka", {"tol": 1e-13})
 CHECK_REFERENCE = ("numba-explicit", {"dt_factor": 0.5})
+#: a run whose energy ledger misses by more than this is ringed on the diagram and is not
+#: "trusted" in the cost table (one threshold with `macromol run`'s warning)
+LEDGER_FLAG = LEDGER_TRUST
 #: fallback reference pair where heyoka is not installed
 REFERENCE_WITHOUT_HEYOKA = (("numba-explicit", {"dt_factor": 0.5}), ("numba-hht", {"dt": 2.5e-6}))
 
@@ -515,85 +520,24 @@ def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[di
     return out
 
 
-#: fixed colours and markers per back end, so the diagrams of different lattices read alike
-_STYLE = {"numba-hht": ("C0", "o"), "numba-explicit": ("C1", "s"), "scipy-radau": ("C2", "^"), "scipy-bdf": ("C3", "v"),
-          "scipy-lsoda": ("C4", "D"), "scipy-dop853": ("C5", "P"), "heyoka": ("C6", "X")}
-
-
-#: a run whose energy ledger misses by more than this is flagged on the diagram: its torque curve
-#: may still be close to the reference while the integration is not (DOP853 at rtol 1e-3 pumps
-#: energy into the stiffest modes and the pair damping takes it out: ledger residual ~100 %)
-LEDGER_FLAG = 1e-2
-
-
 def plot_work_precision(records: list[dict], path, reference: dict | None = None, title: str = "",
                         time_key: str = "wall_s") -> str:
-    """Error against time, log–log, one line per back end; the reference check as a floor line.
+    """Write the work–precision diagram of one lattice's points (:func:`macromol.plots.work_precision_figure`).
 
-    Two panels: the torque–twist error (left; points whose energy ledger misses by more than
-    :data:`LEDGER_FLAG` are ringed) and the run's own energy-ledger residual (right), both
-    against the run's time. ``time_key``: ``"wall_s"`` (the median wall time of the run,
-    compile excluded) or ``"cpu_s"`` (its CPU time: on a shared machine the wall time also
-    counts other load).
+    ``time_key``: ``"wall_s"`` (the median wall time of the run, compile excluded) or
+    ``"cpu_s"`` (its CPU time: on a shared machine the wall time also counts other load).
+    Returns the PNG's path; the file is replaced atomically.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import pandas as pd
 
-    fig, (ax, ax_e) = plt.subplots(1, 2, figsize=(12.5, 5.5), gridspec_kw={"width_ratios": [1.45, 1]})
-    groups: dict = {}
-    for r in records:
-        groups.setdefault(r["backend"], []).append(r)
-    flagged = []
-    for name, rows in sorted(groups.items()):
-        # traced in knob order, loose → tight (larger tol, rtol or dt is looser): the line shows
-        # what tightening buys, also where a looser setting costs more (HHT far from its default)
-        done = sorted((r for r in rows if r["status"] == "completed" and math.isfinite(r["error"]) and r["error"] > 0),
-                      key=lambda r: -r["value"])
-        pts = [(r[time_key], r["error"], r["setting"]) for r in done]
-        if not pts:
-            continue
-        capped = sum(r["status"] == "wall-limit" for r in rows)
-        failed = sum(r["status"] not in ("completed", "wall-limit") for r in rows)
-        notes = ([f"{capped} stopped at the wall cap"] if capped else []) + ([f"{failed} failed"] if failed else [])
-        colour, marker = _STYLE.get(name, (None, "o"))
-        label = name + (f" ({', '.join(notes)})" if notes else "")
-        ax.loglog([p[0] for p in pts], [p[1] for p in pts], marker=marker, color=colour, label=label)
-        for w, e, s in pts:
-            ax.annotate(s.split("=")[1], (w, e), textcoords="offset points", xytext=(4, 3), fontsize=6, color=colour)
-        ledger = [(r[time_key], abs(r["energy_residual_rel"])) for r in done
-                  if math.isfinite(r.get("energy_residual_rel", math.nan)) and r["energy_residual_rel"] != 0]
-        if ledger:
-            ax_e.loglog([p[0] for p in ledger], [p[1] for p in ledger], marker=marker, color=colour, label=name)
-        flagged += [(r[time_key], r["error"]) for r in done
-                    if math.isfinite(r.get("energy_residual_rel", math.nan)) and abs(r["energy_residual_rel"]) > LEDGER_FLAG]
-    if flagged:
-        ax.scatter([f[0] for f in flagged], [f[1] for f in flagged], s=160, facecolors="none", edgecolors="k",
-                   linewidths=1.2, zorder=5, label=f"energy ledger residual > {LEDGER_FLAG:.0%}")
-    if reference is not None and math.isfinite(reference.get("distance", math.nan)) and reference["distance"] > 0:
-        ax.axhline(reference["distance"], color="k", ls=":", lw=1,
-                   label=f"reference check: {reference['check']['backend']} {reference['check']['setting']}")
-    for thr in (1e-2, 1e-3):
-        ax.axhline(thr, color="0.7", lw=0.8, ls="--")
-    ax_e.axhline(LEDGER_FLAG, color="0.7", lw=0.8, ls="--")
-    xlabel = {"wall_s": "wall time of the run [s] (median; compile excluded)",
-              "cpu_s": "CPU time of the run [s] (median; compile excluded)"}[time_key]
-    ax.set_xlabel(xlabel)
-    ax_e.set_xlabel(xlabel)
-    ax.set_ylabel("torque–twist L2 error / peak torque")
-    ax_e.set_ylabel("|energy-ledger residual| / max(driven work, dissipation)")
-    ref_label = f"{reference['reference']['backend']} {reference['reference']['setting']}" if reference else "reference"
-    ax.set_title(f"{title}\nreference: {ref_label}", fontsize=9)
-    ax_e.set_title("energy balance of each run (no reference needed)", fontsize=9)
-    for a in (ax, ax_e):
-        a.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    ax_e.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    path = Path(path)
     from macromol.backends.results import _atomic_write_bytes
+    from macromol.plots import work_precision_figure
 
+    lattice = records[0]["lattice"] if records else ""
+    refs = {lattice: reference} if reference is not None else None
+    fig = work_precision_figure(pd.DataFrame(records), references=refs, time_key=time_key, title=title)
+    path = Path(path)
     _atomic_write_bytes(path, lambda p: fig.savefig(p, dpi=120, format="png"))
     plt.close(fig)
     return str(path)

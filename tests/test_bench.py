@@ -101,16 +101,24 @@ def test_work_precision_diagram_rings_points_whose_ledger_is_broken(tmp_path, mo
     figures = []
     monkeypatch.setattr(plt, "close", figures.append)  # keep the figure to inspect it
     recs = [_record("a", 1e-3, 5e-3, 2.0), _record("a", 1e-5, 1e-4, 4.0, ledger=0.5),
-            _record("b", 1e-3, 1e-3, 9.0, status="wall-limit"), _record("b", 1e-6, 1e-5, 30.0)]
+            _record("b", 1e-3, 1e-3, 9.0, status="wall-limit"), _record("b", 1e-6, 1e-5, 30.0),
+            dict(_record("c", 3.2e-8, 2e-6, 50.0), knob="dt_factor", setting="dt_factor=0.5")]
     wp.plot_work_precision(recs, tmp_path / "wp.png", title="t")
     assert (tmp_path / "wp.png").stat().st_size > 10_000
     fig = figures[0]
     err_ax, ledger_ax = fig.axes[:2]
-    labels = [t.get_text() for t in err_ax.get_legend().get_texts()]
+    # one legend for both panels, below them (inside an axes it covered points on lattice 160)
+    assert err_ax.get_legend() is None and ledger_ax.get_legend() is None and len(fig.legends) == 1
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert "b (1 stopped at the wall cap)" in labels and any("ledger residual > 1%" in t for t in labels)
+    fig.canvas.draw()
+    legend_top = fig.legends[0].get_window_extent().y1
+    assert legend_top <= min(a.get_window_extent().y0 for a in (err_ax, ledger_ax)) + 1
+    # points are labelled with the knob as set (tol=1e-05 → "1e-05"), not with the step it gave
+    assert sorted(t.get_text() for t in err_ax.texts) == sorted(["0.001", "1e-05", "1e-06", "0.5"])
     rings = [c for c in err_ax.collections if len(c.get_offsets()) == 1]
     assert [tuple(c.get_offsets()[0]) for c in rings] == [(4.0, 1e-4)]
-    assert sorted(len(line.get_xdata()) for line in ledger_ax.get_lines() if line.get_marker() not in (None, "None", "")) == [1, 2]
+    assert sorted(len(line.get_xdata()) for line in ledger_ax.get_lines() if line.get_marker() not in (None, "None", "")) == [1, 1, 2]
 
 
 def test_scaling_fit_recovers_a_linear_cost_and_the_memory_line():

@@ -254,7 +254,19 @@ def test_work_precision_figure_rings_points_whose_ledger_is_broken():
     ax = fig.axes[0]
     rings = [c for c in ax.collections if len(c.get_offsets())]
     assert [tuple(o) for c in rings for o in c.get_offsets()] == [(438.0, 5e-4)]
-    assert any("ledger residual > 1%" in t.get_text() for t in ax.get_legend().get_texts())
+    assert any("ledger residual > 1%" in t.get_text() for t in fig.legends[0].get_texts())
+    # the second panel: each run's own ledger residual, drawn without a reference
+    ledger_ax = fig.axes[1]
+    assert sorted(tuple(line.get_ydata()) for line in ledger_ax.get_lines() if line.get_marker() not in (None, "None", "")) \
+        == [(6e-4,), (0.998, 9e-8)]
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def test_work_precision_figure_names_the_allowed_time_axes():
+    from macromol.plots import work_precision_figure
+
+    table = pd.DataFrame({"backend": ["numba-hht"], "knob": ["tol"], "value": [1e-5], "error": [3e-5], "wall_s": [1.2]})
+    with pytest.raises(ValueError, match=r"time_key='wall'.*'wall_s', 'cpu_s'"):
+        work_precision_figure(table, time_key="wall")
