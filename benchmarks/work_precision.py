@@ -59,7 +59,8 @@ KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
     "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     # explicit methods whose step is stability-limited: the cost hardly depends on the knob
-    "scipy-dop853": ("rtol", (1e-3, 1e-7), {"events": False}),
+    # (DOP853 at rtol 1e-2 and 1e-3 lands close while its ledger is broken: docs/benchmarks.md)
+    "scipy-dop853": ("rtol", (1e-2, 1e-3, 1e-7), {"events": False}),
     "heyoka": ("tol", (1e-6, 1e-9, 1e-13), {}),
 }
 #: the reference: the tightest setting of the most accurate back end — Taylor at tol 1e-13
