@@ -58,6 +58,30 @@ def _load(args):
     return scene, build_model(scene)
 
 
+#: τ_max = T/(α a³) and T = β G a⁴ θ/L for a square a×a bar (Saint-Venant): surface shear
+#: strain at the mid-face γ = (β/α) a θ / L
+SQUARE_SHEAR_FACTOR = 0.1406 / 0.208
+
+
+def describe_law(model) -> dict:
+    """The pair law in words and figures: the paper's, or the staircase and where it yields."""
+    law = model.law
+    classes = getattr(law, "plastic_classes", ())
+    if not classes:
+        return {"kind": "paper", "equation": "eq. (3)"}
+    spec = model.scene.specimen if model.scene is not None else None
+    gamma = law.yield_strain
+    out = {"kind": "staircase", "yield_shear_MPa": law.yield_shear / 1e6, "yield_shear_strain": gamma,
+           "hardening": law.hardening, "tooth_drop": law.tooth_drop,
+           "classes": [{"distance_l": c.distance, "tooth_period_percent": 100 * c.period / c.distance,
+                        "yield_stretch_percent": 100 * law.rise_half_width * c.period / c.distance,
+                        "teeth_in_basin": (c.upper - c.lower) / c.period} for c in classes]}
+    if spec is not None:
+        # the twist at which the continuum's surface (mid-face) reaches the yield strain
+        out["first_yield_twist_deg_continuum"] = math.degrees(gamma * spec.length / (SQUARE_SHEAR_FACTOR * spec.width))
+    return out
+
+
 def describe_model(model) -> dict:
     """The figures ``macromol show --json`` prints: the model a user is about to run."""
     law, lat = model.law, model.lattice
@@ -84,6 +108,7 @@ def describe_model(model) -> dict:
                                        "l*sqrt3": float(law.stiffness(lat.spacing * math.sqrt(3))),
                                        "2l": float(law.stiffness(2 * lat.spacing))},
         },
+        "law": describe_law(model),
         "pairs_interacting": model.interacting_pairs_at_rest(),
         "pair_candidates": int(len(model.pairs)),
         "contact_candidates": {"left": model.contacts.count(0), "right": model.contacts.count(1)},
@@ -141,6 +166,16 @@ def _cmd_show(args) -> int:
     mat = info["material"]
     print(f"  material: A0 = {mat['A0_Pa']:.4g} Pa, eta0 = {mat['eta0_Pa_s']:.4g} Pa·s, p = {mat['p']}, s = {mat['s']}, "
           f"R = {mat['range']}  →  raw A = {mat['A_raw']:.4g} {mat['A_raw_unit']}, f = {mat['f_raw_N_s_per_m']:.4g} N·s/m")
+    lw = info["law"]
+    if lw["kind"] == "staircase":
+        teeth = ", ".join(f"l·{c['distance_l']:.4g}: period {c['tooth_period_percent']:.3g} %, yield at {c['yield_stretch_percent']:.3g} %"
+                          for c in lw["classes"])
+        print(f"  law: staircase (not the paper's eq. 3; docs/model.md): τ_y = {lw['yield_shear_MPa']:.4g} MPa, "
+              f"γ_y = {lw['yield_shear_strain']:.3g}, hardening {lw['hardening']:g}; first yield of the continuum at "
+              f"{lw.get('first_yield_twist_deg_continuum', float('nan')):.3g}° twist")
+        print(f"    teeth (stretch of the bond): {teeth}")
+    else:
+        print("  law: the paper's eq. (3)")
     print(f"  pairs: {info['pairs_interacting']} interacting at rest, {info['pair_candidates']} candidates (cutoff + skin)")
     print(f"  contact candidates: left {info['contact_candidates']['left']}, right {info['contact_candidates']['right']}; "
           f"glued: left {info['glued']['left']}, right {info['glued']['right']}")

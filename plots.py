@@ -160,30 +160,36 @@ def _mode_legend_handles():
 
 
 # ---- Fig. 11 form ----------------------------------------------------------------------------------
-def hysteresis_figure(curves: dict) -> plt.Figure:
+def hysteresis_figure(curves: dict, plastic: dict | None = None) -> plt.Figure:
     """Torque–twist curves of several lattices overlaid, backlash modes removed (paper Fig. 11).
 
     Parameters
     ----------
     curves : dict
-        label → (particles, samples DataFrame) of a nine-mode run.
+        label → (particles, samples DataFrame) of a nine-mode run (the paper's law).
+    plastic : dict, optional
+        The same for the staircase law: drawn in a second panel beside the first.
     """
+    panels = [("the paper's law (eq. 3)", curves)]
+    if plastic:
+        panels.append(("staircase law (yields; not the paper's)", plastic))
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(7.0, 4.6))
-        for label, (particles, samples) in curves.items():
-            nb = remove_backlash(samples)
-            # one line per mode: the backlash travel removed leaves gaps between the modes
-            first = True
-            for _, seg in nb.groupby((nb["mode"] != nb["mode"].shift()).cumsum()):
-                ax.plot(np.degrees(seg["twist_nb"]), seg["torque"], color=lattice_colour(particles),
-                        label=label if first else None)
-                first = False
-        ax.axhline(0.0, color="k", lw=0.6)
-        ax.axvline(0.0, color="k", lw=0.6)
-        ax.set_xlabel("twist, backlash removed  [deg]")
-        ax.set_ylabel("torque at the left grip  [N·m]")
-        ax.set_title("Torque–twist hysteresis (backlash modes 1, 4, 7 removed)")
-        ax.legend(title="lattice", loc="upper left")
+        fig, axes = plt.subplots(1, len(panels), figsize=(7.0 * len(panels), 4.6), squeeze=False)
+        for ax, (title, runs) in zip(axes[0], panels):
+            for label, (particles, samples) in runs.items():
+                nb = remove_backlash(samples)
+                # one line per mode: the backlash travel removed leaves gaps between the modes
+                first = True
+                for _, seg in nb.groupby((nb["mode"] != nb["mode"].shift()).cumsum()):
+                    ax.plot(np.degrees(seg["twist_nb"]), seg["torque"], color=lattice_colour(particles),
+                            lw=0.9, label=label if first else None)
+                    first = False
+            ax.axhline(0.0, color="k", lw=0.6)
+            ax.axvline(0.0, color="k", lw=0.6)
+            ax.set_xlabel("twist, backlash removed  [deg]")
+            ax.set_ylabel("torque at the left grip  [N·m]")
+            ax.set_title(f"Torque–twist, {title}" if plastic else "Torque–twist hysteresis (backlash modes 1, 4, 7 removed)")
+            ax.legend(title="lattice", loc="upper left")
         fig.tight_layout()
     return fig
 

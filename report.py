@@ -38,6 +38,8 @@ DEFAULT_OUT = "report"
 DEFAULT_BENCH = "runs/bench/work-precision"
 #: the back end of the nine-mode runs (the paper's integrator: HHT, as MSC.Adams)
 RUN_BACKEND = "numba-hht"
+#: the scene of the staircase-law runs shown beside the paper's in the hysteresis figure
+PLASTIC_SCENE = "reversed-torsion-plastic"
 #: lattices when none are given, and with --quick
 FULL_LATTICES = ("16", "63", "160")
 QUICK_LATTICES = ("16", "63")
@@ -586,7 +588,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     cache = out / "cache"
     figdir = out / "figures"
     store = RunStore(cache, runs_dir, refresh=refresh, progress=progress)
-    n_parts = len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 1 + 7
+    n_parts = 2 * len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 1 + 7
     bar = _Bar(n_parts, progress)
     try:
         # nine-mode runs
@@ -594,6 +596,12 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         for lat in plan.lattices:
             bar.set_description(f"nine-mode run {lat} ({RUN_BACKEND})")
             full[lat] = store.get(f"nine modes {lat}", plan.scene, lat, plan.overrides, RUN_BACKEND)
+            bar.step()
+        # the same schedule with the staircase law (a pair law that yields; docs/model.md), beside the paper's
+        plastic = {}
+        for lat in plan.lattices:
+            bar.set_description(f"nine-mode run {lat}, staircase law ({RUN_BACKEND})")
+            plastic[lat] = store.get(f"nine modes staircase {lat}", PLASTIC_SCENE, lat, (), RUN_BACKEND)
             bar.step()
         # high-rate windows
         wover = window_overrides(plan.scene, plan.overrides, plan.window)
@@ -627,8 +635,9 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
 
         bar.set_description("figure: hysteresis")
         curves = {_run_label(r): (r.particles, r.result.samples) for r in full.values()}
-        figures["hysteresis"] = plots.save_figure(plots.hysteresis_figure(curves), figdir, "hysteresis")
-        captions["hysteresis"] = _caption_hysteresis(full)
+        staircase = {_run_label(r): (r.particles, r.result.samples) for r in plastic.values()}
+        figures["hysteresis"] = plots.save_figure(plots.hysteresis_figure(curves, staircase), figdir, "hysteresis")
+        captions["hysteresis"] = _caption_hysteresis(full, plastic)
         bar.step()
 
         bar.set_description("figure: raw torque")
@@ -711,14 +720,22 @@ def _fmt(x, digits=3) -> str:
     return f"{x:.{digits}g}"
 
 
-def _caption_hysteresis(full) -> str:
-    parts = []
-    for r in full.values():
-        f = curve_figures(r.result.samples)
-        pk = ", ".join(f"mode {m}: {_fmt(v, 4)} N·m" for m, v in f["peak_torque_Nm"].items())
-        parts.append(f"{_run_label(r)}: peak torque {pk}; loop energy {_fmt(f['loop_energy_J'])} J")
-    return ("Torque at the left grip against twist with the backlash modes (1, 4, 7) removed — the paper's Fig. 11 form "
-            "(16 red, 63 blue, 160 green), numba-hht at its default tolerance. " + "; ".join(parts) + ".")
+def _caption_hysteresis(full, plastic=None) -> str:
+    def figures_of(runs):
+        parts = []
+        for r in runs.values():
+            f = curve_figures(r.result.samples)
+            pk = ", ".join(f"mode {m}: {_fmt(v, 4)} N·m" for m, v in f["peak_torque_Nm"].items())
+            res = ", ".join(f"after {m}: {_fmt(v, 3)}°" for m, v in f["residual_twist_deg"].items())
+            parts.append(f"{_run_label(r)}: peak torque {pk}; residual twist {res}; loop energy {_fmt(f['loop_energy_J'])} J")
+        return "; ".join(parts)
+
+    text = ("Torque at the left grip against twist with the backlash modes (1, 4, 7) removed — the paper's Fig. 11 form "
+            "(16 red, 63 blue, 160 green), numba-hht at its default tolerance. Left, the paper's law: " + figures_of(full) + ".")
+    if plastic:
+        text += (" Right, the same schedule with the staircase law (scene reversed-torsion-plastic: not the paper's law, "
+                 "a pair law that yields at τ_y = 90 MPa; docs/model.md): " + figures_of(plastic) + ".")
+    return text
 
 
 def _caption_raw(r: StoredRun) -> str:

@@ -54,7 +54,7 @@ import numpy as np
 
 import heyoka as hy
 
-from .base import Backend, Capabilities, Divergence, Option, Statistics, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, register
 from .heyoka_model import CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
@@ -199,6 +199,14 @@ class HeyokaTaylor(Backend):
     }
 
     def __init__(self, model, **options):
+        if getattr(model.law, "plastic_classes", ()):
+            # every tooth edge of the staircase is a switch of the law (C¹, not C²) that a Taylor
+            # step must not cross unseen (DESIGN §4: select() misses switches silently); locating
+            # them needs a tooth index per pair as an event-driven parameter, which is not built
+            raise BackendError(
+                "heyoka does not run material.law = 'staircase' (its tooth edges need one located event "
+                "per pair and tooth, not built): allowed: material.law = 'paper', or another back end "
+                "(numba-hht, numba-explicit, scipy-*)")
         super().__init__(model, **options)
         self.stats = HeyokaStatistics()
         self.stats.taylor_order = taylor_order(self.opts["tol"])

@@ -124,6 +124,15 @@ ModelArrays = namedtuple("ModelArrays", [
     "pot_c",             # centre c of the potential polynomials (t = ξ - c)
     "pot_inner",         # coefficients (low → high) of u on ξ < R s, zero-padded
     "pot_outer",         # coefficients of u on R s ≤ ξ < R, zero-padded to the same length
+    # staircase law (core.forcelaw.StaircaseLaw; st_n = 0 for the paper's law): per class k
+    "st_n",              # number of shear-carrying classes whose basin is a staircase
+    "st_class",          # (K, 8): d, lower, upper, ramp_lower, ramp_upper, period ω, slope φ'(d), u(upper)
+    "st_delta",          # (K,) potential offset below basin k: ∫_basin (φ_paper - φ_staircase)
+    "st_nb",             # (K,) breakpoints of basin k
+    "st_bp",             # (K, NB) breakpoints in ξ, padded with +inf
+    "st_J",              # (K, NB) ∫_{b_i}^{upper} φ at each breakpoint
+    "st_a", "st_eps",    # tooth rise half-width a and drop width ε (units of the period)
+    "st_hard",           # hardening η: share of the bond stiffness kept as a linear spring
     # grip contacts (DESIGN: Adams IMPACT + regularised Coulomb friction)
     "c_particle", "c_grip", "c_normal", "c_offset",
     "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
@@ -162,6 +171,28 @@ def _coefficients(poly) -> np.ndarray:
     return _f64(poly.convert().coef)
 
 
+def _staircase_arrays(law) -> dict:
+    """The staircase law's tables (empty, st_n = 0, for the paper's law)."""
+    classes = getattr(law, "plastic_classes", ())
+    K = len(classes)
+    if K == 0:
+        return dict(st_n=0, st_class=np.zeros((0, 8)), st_delta=np.zeros(0), st_nb=np.zeros(0, dtype=np.int64),
+                    st_bp=np.zeros((0, 1)), st_J=np.zeros((0, 1)), st_a=0.5, st_eps=0.0, st_hard=0.0)
+    deltas, tops = law._offsets
+    tables = law.breakpoints
+    nb = max(len(b) for b, _ in tables)
+    bp = np.full((K, nb), np.inf)
+    J = np.zeros((K, nb))
+    for k, (b, Jk) in enumerate(tables):
+        bp[k, : len(b)] = b
+        J[k, : len(b)] = Jk
+    cls = np.array([[c.distance, c.lower, c.upper, c.ramp_lower, c.ramp_upper, c.period, c.slope, tops[k]]
+                    for k, c in enumerate(classes)])
+    return dict(st_n=K, st_class=_f64(cls), st_delta=_f64(deltas), st_nb=_i64([len(b) for b, _ in tables]),
+                st_bp=_f64(bp), st_J=_f64(J), st_a=float(law.rise_half_width), st_eps=float(law.tooth_drop),
+                st_hard=float(law.hardening))
+
+
 def flatten_model(model) -> ModelArrays:
     """The :class:`ModelArrays` of a :class:`~macromol.core.Model` (copies; built once)."""
     lat, law, con = model.lattice, model.law, model.contact
@@ -176,6 +207,7 @@ def flatten_model(model) -> ModelArrays:
     n_pot = max(len(pot_inner), len(pot_outer))
     pot_inner = np.concatenate([pot_inner, np.zeros(n_pot - len(pot_inner))])
     pot_outer = np.concatenate([pot_outer, np.zeros(n_pot - len(pot_outer))])
+    st = _staircase_arrays(law)
     cts = model.contacts
     rotor = model.rotor
     n_free = len(model.free)
@@ -202,6 +234,7 @@ def flatten_model(model) -> ModelArrays:
         pot_c=float(c),
         pot_inner=pot_inner,
         pot_outer=pot_outer,
+        **st,
         c_particle=_i64(cts.particle),
         c_grip=_i64(cts.grip),
         c_normal=_f64(cts.local_normal, (-1, 3)),
@@ -336,6 +369,87 @@ def _envelope(xi, xi_s, xi_R):
     return 1.0 - d * d * (3.0 - 2.0 * d), -6.0 * d * (1.0 - d) / w
 
 
+@njit(**_KERNEL, inline="always")
+def _sawtooth(z, a, eps):
+    """Unit C¹ sawtooth and its slope (:func:`macromol.core.forcelaw.sawtooth`)."""
+    zr = z - math.floor(z + 0.5)
+    if abs(zr) <= a:
+        return zr, 1.0
+    t = (zr - a) / eps if zr > a else (zr + 1.0 - a) / eps
+    p = a * (4.0 * t * t * t - 6.0 * t * t + 1.0) + eps * (2.0 * t * t * t - 3.0 * t * t + t)
+    dp = (a * (12.0 * t * t - 12.0 * t) + eps * (6.0 * t * t - 6.0 * t + 1.0)) / eps
+    return p, dp
+
+
+@njit(**_KERNEL, inline="always")
+def _step(x, x0, h0, x1, h1):
+    """Adams STEP(x, x0, h0, x1, h1) and its derivative (core.step)."""
+    w = x1 - x0
+    d = min(max((x - x0) / w, 0.0), 1.0)
+    return h0 + (h1 - h0) * d * d * (3.0 - 2.0 * d), (h1 - h0) * 6.0 * d * (1.0 - d) / w
+
+
+@njit(**_KERNEL)
+def _staircase_class_force(xi, k, m):
+    """φ and φ' of the staircase in basin k (:meth:`StaircaseLaw._class_force`)."""
+    c = m.st_class[k]
+    S, dS = _sawtooth((xi - c[0]) / c[5], m.st_a, m.st_eps)
+    if xi < c[3]:
+        W, dW = _step(xi, c[1], 0.0, c[3], 1.0)
+    else:
+        W, dW = _step(xi, c[4], 1.0, c[2], 0.0)
+    h = m.st_hard
+    g = h * (xi - c[0]) + (1.0 - h) * c[5] * S
+    return c[6] * g * W, c[6] * ((h + (1.0 - h) * dS) * W + g * dW)
+
+
+@njit(**_KERNEL, inline="always")
+def _staircase_bond(j, k, m):
+    """Is pair (j, k) a staircase bond: its rest vector has an x component (core.forcelaw.staircase_pairs)."""
+    return abs(m.rest[j, 0] - m.rest[k, 0]) > 0.5 / m.inv_spacing
+
+
+@njit(**_KERNEL)
+def _staircase_basin(xi, m):
+    """The staircase basin that holds ξ, or -1 (the paper's law applies there)."""
+    for k in range(m.st_n):
+        if m.st_class[k, 1] < xi < m.st_class[k, 2]:
+            return k
+    return -1
+
+
+_GAUSS_X = np.array([-0.8611363115940526, -0.3399810435848563, 0.3399810435848563, 0.8611363115940526])
+_GAUSS_W = np.array([0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.3478548451374538])
+
+
+@njit(**_KERNEL)
+def _staircase_potential(xi, u_paper, m):
+    """Exact dimensionless potential of the staircase law (:meth:`StaircaseLaw.u`).
+
+    Inside basin k: ``u(upper) - J(b_i) - ∫_ξ^{b_i+1} φ`` by 4-point Gauss–Legendre over the
+    one polynomial piece (exact); elsewhere the paper's ``u`` plus the offsets of the basins above.
+    """
+    k = _staircase_basin(xi, m)
+    if k < 0:
+        u = u_paper
+        for kk in range(m.st_n):
+            if xi <= m.st_class[kk, 1]:
+                u += m.st_delta[kk]
+        return u
+    nb = m.st_nb[k]
+    b = m.st_bp[k]
+    i = np.searchsorted(b[:nb], xi, side="right") - 1
+    i = min(max(i, 0), nb - 2)
+    x1 = b[i + 1]
+    half = 0.5 * (x1 - xi)
+    mid = 0.5 * (x1 + xi)
+    s = 0.0
+    for g in range(4):
+        f, _ = _staircase_class_force(mid + half * _GAUSS_X[g], k, m)
+        s += _GAUSS_W[g] * f
+    return m.st_class[k, 7] - (m.st_J[k, i + 1] + half * s)
+
+
 @njit(**_KERNEL)
 def _pair_forces(pairs, m, with_energy):
     """Accumulate the pair forces of eq. (3) into the force columns of ``m.state``.
@@ -388,6 +502,7 @@ def _pair_forces(pairs, m, with_energy):
     u6 = np.uint64(6)
     u7 = np.uint64(7)
     u8 = np.uint64(8)
+    u9 = np.uint64(9)
     U = 0.0
     D = 0.0
     P = pairs.shape[0]
@@ -444,6 +559,12 @@ def _pair_forces(pairs, m, with_energy):
             xi = br2[i]
             d = min(max((xi - xi_s) / w, 0.0), 1.0)
             bF[i] = fs * ((bF[i] * (xi - r_last)) * (1.0 - d * d * (3.0 - 2.0 * d)))
+        if m.st_n > 0:  # staircase law: the shear-carrying basins (scalar pass, only for that law)
+            for i in range(n):
+                k = _staircase_basin(br2[i], m)
+                if k >= 0 and _staircase_bond(bjb[i] // u9, bkb[i] // u9, m):
+                    ph, _ = _staircase_class_force(br2[i], k, m)
+                    bF[i] = fs * ph
         if with_energy:
             # u(ξ): Horner over the padded coefficients of the piece of each pair, one
             # vectorised pass per coefficient (a scalar Horner per pair is latency-bound)
@@ -455,6 +576,10 @@ def _pair_forces(pairs, m, with_energy):
                 co = pot_outer[c]
                 for i in range(n):
                     bu[i] = bu[i] * bt[i] + (ci if br2[i] < xi_s else co)
+            if m.st_n > 0:
+                for i in range(n):
+                    if _staircase_bond(bjb[i] // u9, bkb[i] // u9, m):
+                        bu[i] = _staircase_potential(br2[i], bu[i], m)
             for i in range(n):
                 U += bu[i] if br2[i] < xi_R else 0.0
         # ---- pass 3: damping f ẋ, scatter F_j = -F u, F_k = +F u
@@ -807,6 +932,12 @@ def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, v
             fco = m.f if x < cutoff else 0.0
             F = m.force_scale * (poly * S) + fco * xdot
             kpos = m.stiffness_scale * (dpoly * S + poly * dS)
+            if m.st_n > 0:
+                kb_ = _staircase_basin(xi, m)
+                if kb_ >= 0 and _staircase_bond(j, k, m):
+                    ph, dph = _staircase_class_force(xi, kb_, m)
+                    F = m.force_scale * ph + fco * xdot
+                    kpos = m.stiffness_scale * dph
             # wP = wᵀ(I - uuᵀ)/x
             wp0 = (w0 - xdot * u0) * inv_x
             wp1 = (w1 - xdot * u1) * inv_x

@@ -17,7 +17,8 @@ from numpy.polynomial import Polynomial
 
 from .step import step, step_derivative
 
-__all__ = ["lattice_distances", "force_roots", "ForceLaw", "shear_stiffness_factor"]
+__all__ = ["lattice_distances", "force_roots", "ForceLaw", "shear_stiffness_factor", "StaircaseLaw", "sawtooth",
+           "staircase_pairs"]
 
 
 def _is_sum_of_three_squares(n: int) -> bool:
@@ -244,3 +245,259 @@ class ForceLaw:
         C11 = float(np.sum(w * n[:, 0] ** 4))
         C12 = float(np.sum(w * n[:, 0] ** 2 * n[:, 1] ** 2))
         return {"C11": C11, "C12": C12, "C44": C12}
+
+
+# =============================================================================================
+# A law that yields: the staircase (Prandtl–Tomlinson) variant of eq. (3) — not in the paper
+# =============================================================================================
+#: Gauss–Legendre nodes and weights on [-1, 1], 4 points: exact for polynomials of degree ≤ 7.
+#: Inside one piece of the staircase the force is a cubic tooth times a cubic window (degree
+#: 6), so these four points give the potential exactly (to round-off), with no coefficient table.
+GAUSS4_NODES = np.array([-0.8611363115940526, -0.3399810435848563, 0.3399810435848563, 0.8611363115940526])
+GAUSS4_WEIGHTS = np.array([0.3478548451374538, 0.6521451548625461, 0.6521451548625461, 0.3478548451374538])
+#: Fraction of each half-basin over which the staircase window falls from 1 to 0 (STEP):
+#: the teeth carry their full height over the inner 70 % of a basin, i.e. up to ±10 % stretch
+#: of a face diagonal — past any strain the reversed-torsion schedule reaches.
+STAIRCASE_RAMP = 0.3
+
+
+def sawtooth(z, rise_half_width, drop_width):
+    """Unit C¹ sawtooth of period 1 and its derivative (staircase law, docs/model.md).
+
+    ``S(z) = z - n`` on the rise ``|z - n| ≤ a`` (slope 1, zero at every integer n); between two
+    rises, over ``ε = 1 - 2a``, a cubic Hermite drop from ``+a`` to ``-a`` with slope 1 at both
+    ends (so S is C¹ everywhere; its slope in the drop reaches ``1 - 3a/ε·…`` ≈ -13 for ε = 0.1).
+    """
+    a, eps = rise_half_width, drop_width
+    z = np.asarray(z, dtype=float)
+    zr = z - np.floor(z + 0.5)                      # ∈ [-1/2, 1/2): offset from the nearest tooth
+    t = np.where(zr > a, (zr - a) / eps, (zr + 1.0 - a) / eps)
+    p = a * (4 * t**3 - 6 * t**2 + 1) + eps * (2 * t**3 - 3 * t**2 + t)
+    dp = (a * (12 * t**2 - 12 * t) + eps * (6 * t**2 - 6 * t + 1)) / eps
+    rise = np.abs(zr) <= a
+    return np.where(rise, zr, p), np.where(rise, 1.0, dp)
+
+
+def _window(xi, lo, ramp_lo, ramp_hi, hi):
+    """Staircase window W(ξ) and W'(ξ): 0 at the basin edges, STEP up to 1, 1 inside, STEP down."""
+    up, dup = step(xi, lo, 0.0, ramp_lo, 1.0), step_derivative(xi, lo, 0.0, ramp_lo, 1.0)
+    down, ddown = step(xi, ramp_hi, 1.0, hi, 0.0), step_derivative(xi, ramp_hi, 1.0, hi, 0.0)
+    below = np.asarray(xi) < ramp_lo
+    return np.where(below, up, down), np.where(below, dup, ddown)
+
+
+@dataclass(frozen=True)
+class PlasticClass:
+    """One shear-carrying lattice distance of the staircase law (all in units of l)."""
+
+    distance: float     # d: the lattice distance (a stable root of eq. 1)
+    lower: float        # the unstable root below d (midpoint, paper eq. 1): basin edge
+    upper: float        # the unstable root above d: basin edge
+    ramp_lower: float   # window is 1 from here ...
+    ramp_upper: float   # ... to here
+    period: float       # ω: tooth period
+    slope: float        # φ'(d) of the paper's law: the elastic bond stiffness, kept
+    shear_factor: float  # c = max |v_i v_j| / d: bond stretch per unit engineering shear
+
+
+@dataclass(frozen=True)
+class StaircaseLaw(ForceLaw):
+    """Eq. (3) with a staircase in every shear-carrying basin: a pair law that yields.
+
+    Not the paper's law (scene ``material.law = "staircase"``; docs/model.md "A law that
+    yields"). Inside the basin of each lattice distance whose bonds carry shear (R = 2: l√2 and
+    l√3; R = 3 adds l√5, l√6, l√8) the paper's positional force is replaced by
+    ``A0 l² · k_d ω sawtooth((ξ - d)/ω) · W(ξ)``: teeth of the paper's own stiffness
+    ``k_d = φ'(d)`` that rise to a yield force and drop to the next well, a Prandtl–Tomlinson
+    staircase. A bond stretched past ``a·ω`` snaps into the next well; the energy of the snap
+    goes to the pair damping whatever the rate, so the loop is rate-independent. The nearest
+    bond (l), 2l and 3l carry no shear (their stretch is second order in torsion) and keep the
+    paper's law: the bulk response stays elastic, as a metal's does.
+
+    The period follows the chosen yield shear stress: ``γ_y = τ_y / C44`` and ``ω = γ_y c / a``
+    with ``c = max|v_i v_j|/d`` (the bond's stretch per unit shear in its most favourable
+    plane), so every class reaches its yield force at the same shear strain. The law is
+    conservative and positional (its potential is exact), C¹ inside each basin and C⁰ at the
+    basin edges (the unstable roots, where both laws vanish).
+
+    Parameters
+    ----------
+    yield_shear : float
+        Shear yield stress τ_y [Pa] of the lattice (AlMg6: σ0.2/√3 ≈ 90 MPa).
+    tooth_drop : float
+        ε: fraction of the tooth period over which the force drops (0 < ε ≤ 0.5).
+    hardening : float
+        η ∈ [0, 1): the share of the bond stiffness kept as a linear spring under the teeth,
+        ``φ = k_d W(ξ) [η (ξ - d) + (1 - η) ω S((ξ - d)/ω)]``: the yield force grows by
+        ``η k_d`` per unit stretch past yield (linear kinematic hardening, with its Bauschinger
+        effect); the elastic stiffness stays ``k_d`` and the first yield stays at ``γ_y``.
+    """
+
+    yield_shear: float = 90e6
+    tooth_drop: float = 0.1
+    hardening: float = 0.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name, value, ok, allowed in (
+            ("yield_shear", self.yield_shear, self.yield_shear > 0, "> 0"),
+            ("tooth_drop", self.tooth_drop, 0 < self.tooth_drop <= 0.5, "in (0, 0.5]"),
+            ("hardening", self.hardening, 0 <= self.hardening < 1, "in [0, 1)"),
+        ):
+            if not ok or not math.isfinite(value):
+                raise ValueError(f"force law {name} = {value!r} is not allowed: {allowed}")
+        base = ForceLaw(spacing=1.0, A0=1.0, p=self.p, s=self.s, interaction_range=self.interaction_range)
+        gamma = self.yield_strain
+        for c in self.plastic_classes:
+            teeth = (c.upper - c.ramp_upper) / c.period
+            if teeth < 2:
+                limit = self.yield_shear * teeth / 2
+                raise ValueError(
+                    f"force law yield_shear = {self.yield_shear / 1e6:g} MPa is too large for the staircase: "
+                    f"the yield strain {gamma:.3g} leaves fewer than two teeth in the l·{c.distance:.4g} basin; "
+                    f"allowed: yield_shear < {limit / 1e6:.3g} MPa (or a larger shear modulus)")
+        del base
+
+    # ---- the staircase's constants -------------------------------------------------------
+    @property
+    def rise_half_width(self) -> float:
+        """a = (1 - ε)/2: a tooth rises over ±a·ω around its well."""
+        return 0.5 * (1.0 - self.tooth_drop)
+
+    @property
+    def yield_strain(self) -> float:
+        """γ_y = τ_y / C44: engineering shear strain at which the staircase bonds yield."""
+        return self.yield_shear / self.elastic_constants()["C44"]
+
+    @cached_property
+    def plastic_classes(self) -> tuple:
+        """The :class:`PlasticClass` of every shear-carrying lattice distance below R."""
+        R = self.interaction_range
+        d = lattice_distances(R)
+        roots = force_roots(R)
+        base = ForceLaw(spacing=1.0, A0=1.0, p=self.p, s=self.s, interaction_range=R)
+        gamma = self.yield_shear / (self.A0 * shear_stiffness_factor(R, self.p, self.s))
+        a = self.rise_half_width
+        rng = np.arange(-R, R + 1)
+        v = np.array(np.meshgrid(rng, rng, rng, indexing="ij")).reshape(3, -1).T
+        n2 = (v**2).sum(axis=1)
+        out = []
+        for dist in d[:-1]:
+            vs = v[n2 == int(round(dist**2))]
+            cross = np.max(np.abs(np.stack([vs[:, 0] * vs[:, 1], vs[:, 1] * vs[:, 2], vs[:, 0] * vs[:, 2]])))
+            if cross == 0:
+                continue  # bonds along the axes only: no first-order stretch in shear
+            i = int(np.argmin(np.abs(roots - dist)))
+            lo, hi = float(roots[i - 1]), float(roots[i + 1])
+            c = float(cross) / float(dist)
+            out.append(PlasticClass(
+                distance=float(dist), lower=lo, upper=hi,
+                ramp_lower=lo + STAIRCASE_RAMP * (dist - lo), ramp_upper=hi - STAIRCASE_RAMP * (hi - dist),
+                period=gamma * c / a, slope=float(base.dphi(dist)), shear_factor=c))
+        return tuple(out)
+
+    def _class_force(self, c: PlasticClass, xi):
+        S, dS = sawtooth((xi - c.distance) / c.period, self.rise_half_width, self.tooth_drop)
+        W, dW = _window(xi, c.lower, c.ramp_lower, c.ramp_upper, c.upper)
+        h = self.hardening
+        g = h * (xi - c.distance) + (1.0 - h) * c.period * S  # linear (kinematic) hardening + teeth
+        dg = h + (1.0 - h) * dS
+        return c.slope * g * W, c.slope * (dg * W + g * dW)
+
+    @cached_property
+    def breakpoints(self) -> tuple:
+        """Per class: (sorted breakpoints b_i in ξ, J(b_i) = ∫_{b_i}^{upper} φ) — the exact potential's table."""
+        out = []
+        a = self.rise_half_width
+        for c in self.plastic_classes:
+            n_lo = math.floor((c.lower - c.distance) / c.period) - 1
+            n_hi = math.ceil((c.upper - c.distance) / c.period) + 1
+            n = np.arange(n_lo, n_hi + 1)
+            teeth = c.distance + c.period * np.concatenate([n - a, n + a])
+            b = np.concatenate([[c.lower, c.ramp_lower, c.ramp_upper, c.upper],
+                                teeth[(teeth > c.lower) & (teeth < c.upper)]])
+            b = np.unique(b)
+            seg = np.array([self._gauss(c, b[i], b[i + 1]) for i in range(len(b) - 1)])
+            J = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])
+            out.append((b, J))
+        return tuple(out)
+
+    def _gauss(self, c, x0, x1):
+        """∫_{x0}^{x1} φ over one piece (exact: the piece is a polynomial of degree ≤ 6)."""
+        x0, x1 = np.asarray(x0, float), np.asarray(x1, float)
+        half = 0.5 * (x1 - x0)
+        pts = 0.5 * (x0 + x1)[..., None] + half[..., None] * GAUSS4_NODES
+        f, _ = self._class_force(c, pts)
+        return half * (f @ GAUSS4_WEIGHTS)
+
+    @cached_property
+    def _offsets(self):
+        # Δ_k = ∫_basin (φ_paper - φ_staircase): what the potential below basin k gains
+        base_u = super().u
+        deltas, tops = [], []
+        for c, (b, J) in zip(self.plastic_classes, self.breakpoints):
+            deltas.append(float(base_u(c.upper) - base_u(c.lower)) - float(J[0]))
+        for k, c in enumerate(self.plastic_classes):
+            tops.append(float(base_u(c.upper)) + sum(deltas[k + 1:]))
+        return np.array(deltas), np.array(tops)
+
+    # ---- the law ------------------------------------------------------------------------
+    # ``plastic`` (bool or array broadcast against ξ) says which pairs are staircase bonds: a
+    # pair whose rest vector lies in one cross-section layer (no x component) keeps the paper's
+    # law (:func:`staircase_pairs`, docs/model.md); True by default (the law on its own).
+    def phi(self, xi, plastic=True):
+        """φ(ξ): eq. (3) outside the shear-carrying basins, the staircase inside them."""
+        xi = np.asarray(xi, dtype=float)
+        out = np.asarray(super().phi(xi), dtype=float)
+        for c in self.plastic_classes:
+            f, _ = self._class_force(c, xi)
+            out = np.where((xi > c.lower) & (xi < c.upper) & plastic, f, out)
+        return out
+
+    def dphi(self, xi, plastic=True):
+        """dφ/dξ."""
+        xi = np.asarray(xi, dtype=float)
+        out = np.asarray(super().dphi(xi), dtype=float)
+        for c in self.plastic_classes:
+            _, df = self._class_force(c, xi)
+            out = np.where((xi > c.lower) & (xi < c.upper) & plastic, df, out)
+        return out
+
+    def positional_force(self, x, plastic=True):
+        return self.force_scale * self.phi(np.asarray(x, dtype=float) / self.spacing, plastic)
+
+    def stiffness(self, x, plastic=True):
+        return self.A0 * self.spacing * self.dphi(np.asarray(x, dtype=float) / self.spacing, plastic)
+
+    def potential(self, x, plastic=True):
+        return self.A0 * self.spacing**3 * self.u(np.asarray(x, dtype=float) / self.spacing, plastic)
+
+    def u(self, xi, plastic=True):
+        """Exact potential: ``u = -∫_ξ^R φ`` (the paper's pieces shifted by the basins above ξ)."""
+        xi = np.asarray(xi, dtype=float)
+        paper = np.asarray(super().u(xi), dtype=float)
+        out = paper
+        deltas, tops = self._offsets
+        for k, c in enumerate(self.plastic_classes):
+            out = out + np.where(xi <= c.lower, deltas[k], 0.0)
+        for k, (c, (b, J)) in enumerate(zip(self.plastic_classes, self.breakpoints)):
+            inside = (xi > c.lower) & (xi < c.upper)
+            if np.any(inside):
+                xin = np.clip(xi, c.lower, c.upper)
+                i = np.clip(np.searchsorted(b, xin, side="right") - 1, 0, len(b) - 2)
+                Jx = J[i + 1] + self._gauss(c, xin, b[i + 1])
+                out = np.where(inside, tops[k] - Jx, out)
+        return np.where(plastic, out, paper)
+
+
+def staircase_pairs(rest_positions, pairs, spacing) -> np.ndarray:
+    """Which pairs are staircase bonds: those whose rest vector has an x component.
+
+    Torsion about x shears the xy and xz planes only; the bonds inside one cross-section layer
+    (rest vector ⊥ x) hold the section's shape against the grips' corner loads and keep the
+    paper's law (docs/model.md "A law that yields": with them plastic, the gripped end layer
+    sheared into a rhombus and turned inside its socket at ~16° on the 63 lattice).
+    """
+    p = np.asarray(rest_positions)
+    pairs = np.asarray(pairs)
+    return np.abs(p[pairs[:, 0], 0] - p[pairs[:, 1], 0]) > 0.5 * spacing

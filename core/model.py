@@ -16,7 +16,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .contact import ContactParameters, contact_forces
-from .forcelaw import ForceLaw, lattice_distances, shear_stiffness_factor
+from .forcelaw import ForceLaw, StaircaseLaw, lattice_distances, shear_stiffness_factor, staircase_pairs
+from .units import SceneError
 from .grips import GripContacts, contact_candidates, glued_layers, saint_venant_stiffness, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
 from .schedule import LoadController, build_segments
@@ -156,6 +157,12 @@ class Model:
             vel[self.glued_right] = omega_R * np.stack([np.zeros(len(p)), -p[:, 2], p[:, 1]], axis=1)
         return vel
 
+    def _staircase_kw(self) -> dict:
+        # the staircase law needs to know which pairs are its bonds (rest vector with an x component)
+        if not isinstance(self.law, StaircaseLaw):
+            return {}
+        return {"plastic": staircase_pairs(self.lattice.positions, self.pairs, self.lattice.spacing)}
+
     # ---- the reference right-hand side --------------------------------------------------
     def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False) -> Evaluation:
         """Reference right-hand side of paper eq. (2) at one state (pure numpy).
@@ -179,7 +186,8 @@ class Model:
         w = vel[j] - vel[k]
         xdot = np.einsum("ij,ij->i", u, w)
         inside = x < law.cutoff
-        Fpos = law.positional_force(x)
+        staircase = self._staircase_kw()
+        Fpos = law.positional_force(x, **staircase)
         fcoef = np.where(inside, law.f, 0.0)
         F = Fpos + fcoef * xdot
         fj = -F[:, None] * u
@@ -187,7 +195,7 @@ class Model:
         np.add.at(force, k, -fj)
         energy = {t: 0.0 for t in ENERGY_TERMS}
         rates = {"driven_power": 0.0, **{t: 0.0 for t in DISSIPATION_TERMS}}
-        energy["pair"] = float(np.sum(law.potential(x)))
+        energy["pair"] = float(np.sum(law.potential(x, **staircase)))
         rates["pair"] = float(np.sum(fcoef * xdot**2))
 
         theta_L = self.left_angle(q)
@@ -243,7 +251,7 @@ class Model:
         rows_C, cols_C, vals_C = [], [], []
         I3 = np.eye(3)
         # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
-        kpos = law.stiffness(x)
+        kpos = law.stiffness(x, **self._staircase_kw())
         Pu = I3[None] - u[:, :, None] * u[:, None, :]
         wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
         Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)
@@ -390,6 +398,19 @@ def _csr(rows, cols, vals, shape):
                          shape=shape).tocsr()
 
 
+def force_law(material, spacing: float, A0: float) -> ForceLaw:
+    """The pair law a scene's ``[material]`` asks for: the paper's eq. (3), or its staircase variant."""
+    common = dict(spacing=spacing, A0=A0, eta0=material.eta0, p=material.p, s=material.s,
+                  interaction_range=material.interaction_range)
+    if material.law == "staircase":
+        try:
+            return StaircaseLaw(**common, yield_shear=material.yield_shear, tooth_drop=material.tooth_drop,
+                                hardening=material.hardening)
+        except ValueError as err:
+            raise SceneError(f"material.yield_shear_MPa / material.tooth_drop: {err}") from None
+    return ForceLaw(**common)
+
+
 def build_model(scene, lattice: str | tuple | None = None) -> Model:
     """Assemble the :class:`Model` of a validated scene (DESIGN §2 decisions applied here).
 
@@ -404,7 +425,7 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     lat = build_lattice(scene.lattice, spec.length, spec.width, spec.density)
     mat = scene.material
     A0 = mat.A0 if mat.A0 is not None else mat.shear_modulus / shear_stiffness_factor(mat.interaction_range, mat.p, mat.s)
-    law = ForceLaw(spacing=lat.spacing, A0=A0, eta0=mat.eta0, p=mat.p, s=mat.s, interaction_range=mat.interaction_range)
+    law = force_law(mat, lat.spacing, A0)
     skin = scene.numerics.pair_skin * lat.spacing
     pairs = pair_candidates(lat.positions, law.cutoff + skin)
     C44 = law.elastic_constants()["C44"]

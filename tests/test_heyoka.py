@@ -1,7 +1,7 @@
 """The heyoka Taylor back end: its symbolic model against the kernels, its switches, its
 pair-list guard, its JIT cache, and its curve against numba-hht.
 
-Skipped when heyoka is not installed. The default tests use the 16-particle lattice and
+heyoka is a test dependency (the `test` extra), so nothing here skips. The default tests use the 16-particle lattice and
 runs of a few milliseconds (time-scaled); compile is a few seconds the first time and
 comes from heyoka's JIT caches afterwards. Long agreement runs are marked slow.
 """
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-hy = pytest.importorskip("heyoka")
+import heyoka as hy  # a test dependency (the `test` extra): no skip, CI runs it
 
 from macromol.backends import BACKENDS, get_backend  # noqa: E402
 from macromol.backends.base import SAMPLE_COLUMNS, Divergence  # noqa: E402

@@ -37,6 +37,9 @@ def models():
         "sock63_p2_R3": _model("reversed-torsion", "63", "material.p=2", "material.range=3"),
         "clamp16": _model("clamped-torsion", "16", "environment.gravity_m_s2=9.81"),
         "clamp63": _model("clamped-torsion", "63"),
+        # the staircase law (core.forcelaw.StaircaseLaw): bonds in random teeth of every basin
+        "stair16": _model("clamped-torsion", "16", "material.law=staircase"),
+        "stair63_R3": _model("reversed-torsion", "63", "material.law=staircase", "material.range=3"),
     }
 
 
@@ -152,6 +155,7 @@ CASES = [
     ("sock16", "rest"), ("sock63", "rest"), ("clamp16", "rest"), ("clamp63", "rest"),
     ("sock16", "contact"), ("sock63", "contact"), ("sock63_p2_R3", "contact"),
     ("clamp16", "clamped"), ("clamp63", "clamped"),
+    ("stair16", "rest"), ("stair16", "clamped"), ("stair63_R3", "contact"), ("stair63_R3", "rest"),
 ]
 
 
@@ -240,7 +244,7 @@ def test_non_finite_state_gives_nan(models, compiled):
 
 # ---- Jacobian ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("name,kind", [("sock16", "contact"), ("sock63", "contact"), ("sock63_p2_R3", "contact"),
-                                       ("clamp63", "clamped")])
+                                       ("clamp63", "clamped"), ("stair16", "clamped"), ("stair63_R3", "contact")])
 def test_jacobian_matches_reference(models, compiled, name, kind):
     model, cm = models[name], compiled[name]
     q, v, th, om = _state(model, kind)

@@ -1,0 +1,261 @@
+"""``macromol verify staircase``: what the staircase law (a pair law that yields) does.
+
+Contract: :func:`staircase` returns :class:`~macromol.verification.records.Record` rows, check
+``"staircase"``, for the ``reversed-torsion-plastic`` scene (or the scene given, with the
+staircase law forced on) with ``numba-hht``:
+
+* ``loop`` per lattice: the first loading's departure from its initial slope (5 %) against the
+  continuum's first-yield twist, peak and flow torque of every torsion mode (flow: mean over the
+  last quarter of the mode; serration: its spread there), residual twist and elastic
+  spring-back after every unloading, the energy ledger (the snaps' energy is in ``D_pair``).
+* ``rate``: the same figures at 0.5 and 5 °/s (issue 16 §3), and beside them the viscous route
+  of the paper's law (a large eta0: a Kelvin–Voigt loop) at the same two rates.
+* ``convergence``: peaks, flow torques and residuals over the lattices, monotone or not, with
+  the observed order in l and a Richardson estimate from the three finest.
+* ``agreement``: a short schedule (+3/−2/+1°) on the first lattice with ``numba-explicit`` and
+  ``scipy-radau`` against ``numba-hht`` at a tight tolerance: curve distance and residuals.
+
+Runs are cached on disk beside the plasticity check's (``VerifyOptions.cache_dir``/staircase);
+a re-run reuses every finished run whose scene, back end and options match.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..core.curves import curve_distance, curve_figures, remove_backlash
+from .records import Record, VerifyOptions
+
+__all__ = ["staircase", "loop_figures", "STAIRCASE_CHECKS"]
+
+SCENE = "reversed-torsion-plastic"
+#: samples every 0.01° (the departure from the initial slope is read on them)
+LOOP_OVERRIDES = ("output.sample_angle_deg=0.01",)
+RATES_DEG_S = (0.5, 5.0)
+#: the viscous route: the paper's law with a damping large enough to open a loop at 5 °/s
+VISCOUS_OVERRIDES = ("material.law=paper", "material.eta0_Pa_s=2e9", "load.angles_deg=[30,-20,10]")
+SHORT_OVERRIDES = ("load.angles_deg=[3,-2,1]", "grips.backlash_deg=0.25", "load.time_scale=10",
+                   "load.control_angle_deg=0.001", "output.sample_angle_deg=0.005")
+#: the reference of the agreement case and the back ends compared with it
+AGREEMENT_REFERENCE = ("scipy-radau", {"rtol": 1e-7})
+AGREEMENT_BACKENDS = (("numba-explicit", {}), ("numba-hht", {}), ("numba-hht", {"tol": 1e-7}), ("scipy-bdf", {"rtol": 1e-6}))
+#: issue 16 §3 criteria
+PEAK_RANGE_NM = (30.0, 70.0)
+RATE_TOLERANCE = 0.05
+AGREEMENT_TOLERANCE = 0.01
+LEDGER_TOLERANCE = 0.01
+DEPARTURE = 0.05
+
+
+def loop_figures(samples) -> dict:
+    """Figures of one reversed-torsion loop (backlash removed, twist from contact).
+
+    ``first_yield_twist_deg``: twist past contact where the first loading falls ``DEPARTURE``
+    below its initial slope (fitted over the first 0.2° past contact); per torsion mode its
+    peak |torque|, its flow torque (mean |torque| over the mode's last quarter of twist) and
+    serration (std / mean there); per unloading the residual twist and the spring-back (the
+    twist recovered by unloading).
+    """
+    nb = remove_backlash(samples)
+    figs = curve_figures(samples)
+    out = {"peak_torque_Nm": {}, "flow_torque_Nm": {}, "serration": {}, "residual_twist_deg": {}, "spring_back_deg": {}}
+    for mode in (2, 5, 8):
+        s = nb[nb["mode"] == mode]
+        if len(s) < 4:
+            continue
+        tw = np.degrees(s["twist_nb"].to_numpy())
+        T = np.abs(s["torque"].to_numpy())
+        travel = np.abs(tw - tw[0])
+        last = travel >= 0.75 * travel[-1]
+        out["peak_torque_Nm"][mode] = float(T.max())
+        out["flow_torque_Nm"][mode] = float(T[last].mean())
+        out["serration"][mode] = float(T[last].std() / max(T[last].mean(), 1e-300))
+        if mode == 2:
+            fit = (travel > 0.02) & (travel <= 0.2)
+            if fit.sum() >= 3:
+                k0 = float(np.polyfit(travel[fit], T[fit], 1)[0])
+                below = (travel > 0.2) & (T < (1 - DEPARTURE) * k0 * travel)
+                out["initial_slope_Nm_per_deg"] = k0
+                out["first_yield_twist_deg"] = float(travel[np.argmax(below)]) if below.any() else float("nan")
+    for mode, residual in figs["residual_twist_deg"].items():
+        out["residual_twist_deg"][mode] = float(residual)
+        prev = nb[nb["mode"] == mode - 1]
+        if len(prev):
+            out["spring_back_deg"][mode] = float(abs(math.degrees(prev["twist_nb"].iloc[-1]) - residual))
+    out["loop_energy_J"] = float(figs["loop_energy_J"])
+    return out
+
+
+def _store(opts: VerifyOptions, scene: str):
+    from .plasticity import RunStore
+
+    folder = Path(opts.cache_dir) / "staircase" if getattr(opts, "cache_dir", None) else None
+    return RunStore(folder, max_wall_s=opts.run_wall_s, scene=scene)
+
+
+def _scene(opts: VerifyOptions) -> str:
+    # the check's own scene unless the user named another one (then the staircase is forced on)
+    return SCENE if opts.scene in ("reversed-torsion", SCENE) else opts.scene
+
+
+def _overrides(opts, *extra):
+    base = () if _scene(opts) == SCENE else ("material.law=staircase",)
+    return (*base, *opts.overrides, *extra)
+
+
+def _loop_record(result, model, lattice, case):
+    figs = loop_figures(result.samples)
+    law = model.law
+    spec = model.scene.specimen
+    from ..cli import SQUARE_SHEAR_FACTOR
+
+    continuum = math.degrees(law.yield_strain * spec.length / (SQUARE_SHEAR_FACTOR * spec.width))
+    ledger = result.energy_residual_rel()
+    flat = {"first_yield_twist_deg": figs.get("first_yield_twist_deg", float("nan")),
+            "first_yield_twist_continuum_deg": continuum,
+            "initial_slope_Nm_per_deg": figs.get("initial_slope_Nm_per_deg", float("nan")),
+            "saint_venant_Nm_per_deg": model.saint_venant * math.pi / 180,
+            "ledger_residual_rel": ledger, "dissipated_pair_J": float(result.samples["D_pair"].iloc[-1]),
+            "driven_work_max_J": float(result.samples["W_driven"].abs().max()),
+            "loop_energy_J": figs["loop_energy_J"], "steps": result.statistics["steps"],
+            "wall_s": result.statistics["wall_s"]}
+    for key in ("peak_torque_Nm", "flow_torque_Nm", "serration", "residual_twist_deg", "spring_back_deg"):
+        for mode, v in figs[key].items():
+            flat[f"{key}[{mode}]"] = v
+    peak = figs["peak_torque_Nm"].get(2, float("nan"))
+    ok = (result.ok and ledger < LEDGER_TOLERANCE and PEAK_RANGE_NM[0] <= peak <= PEAK_RANGE_NM[1])
+    note = (f"status {result.status}; peak at +30° {peak:.3g} N·m (AlMg6 order {PEAK_RANGE_NM[0]:g}–{PEAK_RANGE_NM[1]:g}); "
+            f"ledger {ledger:.2g} of the driven work")
+    return Record("staircase", {"part": "loop", "lattice": lattice, **case}, flat, "pass" if ok else "fail", note), figs
+
+
+def _relative_change(a: dict, b: dict) -> dict:
+    return {k: abs(b[k] - a[k]) / max(abs(a[k]), 1e-300) for k in a if k in b}
+
+
+def _rate_record(store, opts, lattice):
+    figs = {}
+    rows = {}
+    for rate in RATES_DEG_S:
+        r, _ = store.run(lattice, _overrides(opts, *LOOP_OVERRIDES, f"load.rate_deg_s={rate}"))
+        rows[rate] = loop_figures(r.samples) if r.ok else None
+        v, _ = store.run(lattice, (*opts.overrides, *VISCOUS_OVERRIDES, *LOOP_OVERRIDES, f"load.rate_deg_s={rate}"))
+        rows[("viscous", rate)] = loop_figures(v.samples) if v.ok else None
+    worst = {}
+    for kind, (a, b) in (("staircase", (rows[RATES_DEG_S[0]], rows[RATES_DEG_S[1]])),
+                         ("viscous", (rows[("viscous", RATES_DEG_S[0])], rows[("viscous", RATES_DEG_S[1])]))):
+        if a is None or b is None:
+            worst[kind] = float("nan")
+            continue
+        for key in ("residual_twist_deg", "flow_torque_Nm", "peak_torque_Nm"):
+            for mode, change in _relative_change(a[key], b[key]).items():
+                figs[f"{kind}:{key}[{mode}]_rel_change"] = change
+            for rate, row in zip(RATES_DEG_S, (a, b)):
+                for mode, value in row[key].items():
+                    figs[f"{kind}:{key}[{mode}]@{rate:g}deg_s"] = value
+        figs[f"{kind}:loop_energy_J@{RATES_DEG_S[0]:g}deg_s"] = a["loop_energy_J"]
+        figs[f"{kind}:loop_energy_J@{RATES_DEG_S[1]:g}deg_s"] = b["loop_energy_J"]
+        changes = [v for k, v in figs.items() if k.startswith(f"{kind}:") and k.endswith("_rel_change")
+                   and ("residual" in k or "flow" in k)]
+        worst[kind] = max(changes) if changes else float("nan")
+    figs["staircase_worst_rel_change"] = worst["staircase"]
+    figs["viscous_worst_rel_change"] = worst["viscous"]
+    ok = worst["staircase"] < RATE_TOLERANCE
+    note = (f"10× rate change: staircase residuals/flow torques move ≤ {worst['staircase']:.2g}, the viscous route "
+            f"(paper's law, eta0 = 2e9 Pa·s, a Kelvin–Voigt loop) ≤ {worst['viscous']:.2g}")
+    return Record("staircase", {"part": "rate", "lattice": lattice, "rates_deg_s": list(RATES_DEG_S)}, figs,
+                  "pass" if ok else "fail", note)
+
+
+def _convergence_record(lattices, loops, spacings):
+    from .dynamics import _observed_order
+
+    figs = {}
+    monotone = True
+    for key in ("flow_torque_Nm", "residual_twist_deg", "peak_torque_Nm"):
+        modes = sorted(set.intersection(*(set(loops[l][key]) for l in lattices))) if lattices else []
+        for mode in modes:
+            values = [loops[l][key][mode] for l in lattices]
+            for l, v in zip(lattices, values):
+                figs[f"{key}[{mode}]@{l}"] = v
+            d = np.diff(values)
+            mono = bool(np.all(d > 0) or np.all(d < 0))
+            figs[f"{key}[{mode}]_monotone"] = mono
+            if key != "peak_torque_Nm":
+                monotone &= mono
+            if len(values) >= 3:
+                h = spacings[-3:]
+                v = values[-3:]
+                e = [abs(v[0] - v[1]), abs(v[1] - v[2])]
+                order = _observed_order([h[0], h[1]], e)[0] if all(x > 0 for x in e) else float("nan")
+                figs[f"{key}[{mode}]_observed_order"] = order
+                if math.isfinite(order) and order > 0:
+                    ratio = (h[1] / h[2]) ** order
+                    figs[f"{key}[{mode}]_richardson"] = v[2] + (v[2] - v[1]) / (ratio - 1)
+    verdict = "pass" if monotone and len(lattices) >= 2 else ("fail" if len(lattices) >= 2 else "unfinished")
+    return Record("staircase", {"part": "convergence", "lattices": list(lattices)}, figs, verdict,
+                  "flow torques and residuals over the lattices (peaks are reported, not judged: a snap decides them)")
+
+
+def _agreement_record(opts, lattice):
+    from .plasticity import RunStore
+
+    folder = Path(opts.cache_dir) / "staircase" if getattr(opts, "cache_dir", None) else None
+    name, options = AGREEMENT_REFERENCE
+    ref_store = RunStore(folder, max_wall_s=opts.run_wall_s, scene=_scene(opts), backend=name, options=options)
+    ref, _ = ref_store.run(lattice, _overrides(opts, *SHORT_OVERRIDES))
+    figs, worst = {}, 0.0
+    rf = loop_figures(ref.samples) if ref.ok else None
+    for name, options in AGREEMENT_BACKENDS:
+        st = RunStore(folder, max_wall_s=opts.run_wall_s, scene=_scene(opts), backend=name, options=options)
+        r, _ = st.run(lattice, _overrides(opts, *SHORT_OVERRIDES))
+        label = name + "".join(f" {k}={v:g}" for k, v in options.items())
+        if not (r.ok and ref.ok):
+            figs[f"{label}:status"] = r.status
+            worst = float("inf")
+            continue
+        dist = curve_distance(r.samples, ref.samples)
+        figs[f"{label}:curve_distance"] = dist
+        f = loop_figures(r.samples)
+        for mode, v in f["residual_twist_deg"].items():
+            figs[f"{label}:residual_twist_deg[{mode}]"] = v
+        for mode, v in f["peak_torque_Nm"].items():
+            figs[f"{label}:peak_torque_Nm[{mode}]"] = v
+            rel = abs(v - rf["peak_torque_Nm"].get(mode, np.nan)) / rf["peak_torque_Nm"].get(mode, np.nan)
+            figs[f"{label}:peak_torque_Nm[{mode}]_rel_diff"] = rel
+        figs[f"{label}:wall_s"] = r.statistics["wall_s"]
+        worst = max(worst, dist)
+    for mode, v in (rf or {}).get("residual_twist_deg", {}).items():
+        figs[f"reference:residual_twist_deg[{mode}]"] = v
+    figs["worst_curve_distance"] = worst
+    return Record("staircase", {"part": "agreement", "lattice": lattice, "schedule": "+3/-2/+1 deg, backlash 0.25 deg",
+                                "reference": "scipy-radau rtol=1e-7"}, figs,
+                  "pass" if worst < AGREEMENT_TOLERANCE else "fail",
+                  "curve distance: L2 of the torque–twist curves / peak torque, mode by mode")
+
+
+def staircase(opts: VerifyOptions) -> list[Record]:
+    """The staircase law's loops, rate-(in)dependence, convergence over lattices and agreement."""
+    from ..core import build_model, load_scene
+
+    scene = _scene(opts)
+    store = _store(opts, scene)
+    lattices = opts.lattice_list()
+    out, loops, spacings = [], {}, []
+    for lattice in lattices:
+        r, model = store.run(lattice, _overrides(opts, *LOOP_OVERRIDES))
+        rec, figs = _loop_record(r, model, lattice, {"rate_deg_s": math.degrees(model.controller.rate)})
+        out.append(rec)
+        if r.ok:
+            loops[lattice] = figs
+            spacings.append(model.lattice.spacing)
+    done = [l for l in lattices if l in loops]
+    out.append(_convergence_record(done, loops, spacings))
+    out.append(_rate_record(store, opts, lattices[0] if not opts.full or len(lattices) < 2 else lattices[1]))
+    out.append(_agreement_record(opts, lattices[0]))
+    return out
+
+
+STAIRCASE_CHECKS = {"staircase": staircase}
