@@ -120,7 +120,7 @@ from scipy.integrate._ivp import bdf as _bdf_module
 from scipy.integrate._ivp import radau as _radau_module
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
-from .kernels import AUX_DRIVE_TORQUE, AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
+from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
 from .layout import RATE_INDEX
 
 __all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance", "first_order_jacobian"]
@@ -504,7 +504,8 @@ class _ScipyBackend(Backend):
         d = float(seg.direction)
         if seg.end == "contact":
             thr = ctrl.contact_torque
-            return lambda aux: d * aux[AUX_DRIVE_TORQUE] >= thr
+            # the curve torque, as LoadController.update: torque through the bar to the fixed grip
+            return lambda aux: d * aux[AUX_TORQUE] >= thr
         thr = ctrl.zero_torque
         return lambda aux: -d * aux[AUX_TORQUE] <= thr
 
@@ -514,7 +515,7 @@ class _ScipyBackend(Backend):
         ctrl = self.model.controller
         if seg.end == "contact":
             d, thr = float(seg.direction), ctrl.contact_torque
-            g = lambda aux: d * aux[AUX_DRIVE_TORQUE] - thr
+            g = lambda aux: d * aux[AUX_TORQUE] - thr
         else:
             d, thr = float(seg.direction), ctrl.zero_torque
             g = lambda aux: thr + d * aux[AUX_TORQUE]

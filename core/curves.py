@@ -21,13 +21,15 @@ def remove_backlash(samples: pd.DataFrame) -> pd.DataFrame:
 
     The drive turns freely in modes 1, 4 and 7; the paper's Fig. 11 omits them, so the
     curve's twist axis is the driven-grip angle minus the left-grip angle minus the angle
-    travelled in backlash so far (zero at first contact).
+    travelled in backlash so far, minus the twist at t = 0: zero at first contact, also for a
+    schedule that starts in contact (``load.initial_backlash = false``: the twist then starts
+    at the free play, twice the backlash, which is no deformation of the bar).
     """
     df = samples.sort_values("t", kind="stable")
     in_backlash = df["mode"].isin(BACKLASH_MODES).to_numpy()
     dtw = np.diff(df["twist"].to_numpy(), prepend=df["twist"].to_numpy()[:1])
     # travel during a backlash mode: increments whose END sample is in backlash
-    offset = np.cumsum(np.where(in_backlash, dtw, 0.0))
+    offset = np.cumsum(np.where(in_backlash, dtw, 0.0)) + df["twist"].to_numpy()[0]
     out = df.assign(twist_nb=df["twist"].to_numpy() - offset)
     return out[~in_backlash].reset_index(drop=True)
 

@@ -90,6 +90,10 @@ class Model:
         Continuum torsional stiffness of the part with the lattice's C44 [N·m/rad].
     corner_particle : int
         The particle of paper Fig. 10 (lower right-hand corner of the right grip).
+    initial_rotation : float
+        Angle [rad] about x of the bar at t = 0: zero when the schedule starts centred in the
+        sockets; ±backlash when it starts in contact (``load.initial_backlash = false``), the
+        bar then touching the left socket's faces and the drive at ±2·backlash touching it.
     """
 
     lattice: Lattice
@@ -109,6 +113,7 @@ class Model:
     corner_particle: int
     scene: object = None
     slot: np.ndarray = field(default=None, repr=False)
+    initial_rotation: float = 0.0
 
     # ---- layout ----------------------------------------------------------------------------
     @property
@@ -131,8 +136,14 @@ class Model:
         return m
 
     def initial_state(self):
-        """(q0, v0): the undeformed lattice at rest, left grip at zero."""
-        q = self.lattice.positions[self.free].ravel().copy()
+        """(q0, v0): the undeformed lattice at rest, turned by :attr:`initial_rotation`, left grip at zero.
+
+        A rigid rotation leaves every pair distance, hence the equilibrium of eq. (2), unchanged.
+        """
+        rest = self.lattice.positions[self.free]
+        if self.initial_rotation:
+            rest = _rotate_x(rest, self.initial_rotation)
+        q = rest.ravel().copy()
         if self.rotor is not None:
             q = np.append(q, 0.0)
         return q, np.zeros_like(q)
@@ -445,10 +456,18 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     load = scene.load
     segments = build_segments(load.schedule, load.angles, load.initial_backlash, load.unload, glued)
     rate = load.rate * load.time_scale
-    torque_unit = K_sv * np.radians(1e-3)  # the torque of a 0.001° elastic twist of the part
-    theta_start = 0.0
+    # the torque of a 0.001° elastic twist of the part: K_sv comes from the lattice's own C44
+    # (the scene's A0 when given), so both thresholds follow the material
+    torque_unit = K_sv * np.radians(1e-3)
+    theta_start = bar_start = 0.0
     if not glued and not load.initial_backlash:
-        theta_start = segments[0].direction * grips.backlash  # start at contact onset
+        # start in contact with both grips: the free play is 2·backlash (the bar turns ±backlash
+        # in each socket), so the bar starts turned by one backlash against the left socket's
+        # faces and the drive by two against the bar; torsion then counts from contact, as
+        # after mode 1 of the reversed schedule (issue 16: starting the drive at one backlash
+        # left the other inside the first torsion mode's angle)
+        bar_start = segments[0].direction * grips.backlash
+        theta_start = 2.0 * bar_start
     controller = LoadController(
         segments=segments,
         rate=rate,
@@ -460,4 +479,5 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     nx, ny, nz = lat.shape
     corner = lat.index(nx - 1, ny - 1, 0)  # right grip, y = +h ("right-hand"), z = -h ("lower")
     return Model(lat, law, pairs, skin, free, gl, gr, contacts, contact, rotor,
-                 scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot)
+                 scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot,
+                 float(bar_start))

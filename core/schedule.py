@@ -35,7 +35,8 @@ class ScheduleError(RuntimeError):
 class Segment:
     """One mode of the load schedule: drive ``direction`` (±1) until ``end`` is met.
 
-    ``end`` is "contact" (drive torque reaches the contact threshold in the drive direction),
+    ``end`` is "contact" (the curve torque, the torque that reaches the fixed grip through
+    the bar, reaches the contact threshold in the drive direction),
     "angle" (the drive has turned ``angle`` [rad] since the segment started) or
     "zero_torque" (the curve torque has fallen to the zero threshold).
     """
@@ -175,7 +176,12 @@ class LoadController:
             if done:  # land exactly on the target angle
                 theta = state.theta0 + seg.direction * seg.angle
         elif seg.end == "contact":
-            done = seg.direction * drive_torque >= self.contact_torque
+            # the free play is taken up when torque reaches the fixed grip through the bar, as
+            # a machine's load cell sees it; the drive torque also carries the inertia of the
+            # free bar pushed across the backlash, which does not scale with the material's
+            # stiffness: with A0 = 266 GPa it crossed the (stiffness-scaled) threshold 0.17°
+            # before the bar touched the left socket (issue 16)
+            done = seg.direction * torque >= self.contact_torque
         elif seg.end == "zero_torque":
             done = -seg.direction * torque <= self.zero_torque
         else:  # pragma: no cover - build_segments only makes the three kinds

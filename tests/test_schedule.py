@@ -157,7 +157,7 @@ def test_backlash_mode_waits_for_contact_in_its_own_direction():
 def test_one_way_instron_is_mode_2_only():
     segs = build_segments("one-way", (30 * DEG,), initial_backlash=False, unload=False)
     b = 3 * DEG
-    ctl = make_controller(segs, theta_start=b)  # starts at contact onset, as build_model does
+    ctl = make_controller(segs, theta_start=b)  # starts at contact onset (the toy's free play is ±b)
     run = drive(ctl, ToyBar(backlash=b))
     assert run.modes == [2]
     assert run.segments[0][4] - run.segments[0][3] == pytest.approx(30 * DEG, rel=1e-13)
@@ -189,8 +189,10 @@ def test_bundled_scene_schedules(scene, modes):
     m = build_model(load_scene(scene), "16")
     assert [s.mode for s in m.controller.segments] == modes
     if scene == "one-way-torsion":
-        # no initial backlash: the drive starts at contact onset
-        assert m.controller.theta_start == pytest.approx(m.backlash, rel=1e-15)
+        # no initial backlash: bar and drive start in contact (free play 2·backlash, the bar
+        # turned by one backlash in each socket)
+        assert m.controller.theta_start == pytest.approx(2 * m.backlash, rel=1e-15)
+        assert m.initial_rotation == pytest.approx(m.backlash, rel=1e-15)
 
 
 # ------------------------------------------------------------------ errors
@@ -219,3 +221,87 @@ def test_schedule_error_is_raised_just_past_the_limit():
     assert ctl.update(state, t_limit, 0.0, 0.0) == state
     with pytest.raises(ScheduleError, match="mode 1"):
         ctl.update(state, t_limit * (1 + 1e-9), 0.0, 0.0)
+
+
+# ------------------------------------------------------------------ issue 16: start in contact
+def test_contact_is_the_torque_through_the_bar_not_the_drive_torque():
+    """A backlash mode ends when torque reaches the fixed grip through the bar. The drive
+    torque alone (pushing the free bar's inertia across the free play) is not contact: with
+    A0 = 266 GPa it crossed the threshold 0.17° early and left a spurious residual twist."""
+    segs = build_segments("one-way", (30 * DEG,), initial_backlash=True, unload=True)
+    ctl = make_controller(segs, threshold=1.0)
+    state = ctl.initial_state()
+    t = ctl.control_interval
+    assert ctl.update(state, t, torque=0.0, drive_torque=10.0) == state  # drive pushes, bar free
+    assert ctl.update(state, t, torque=-10.0, drive_torque=10.0) == state  # wrong direction
+    assert ctl.update(state, t, torque=1.0, drive_torque=0.0).index == 1  # torque reached the left grip
+
+
+def _side_penetrations(m, q, theta_R):
+    """Largest penetration δ of the side-face rows of each grip at (q, θ_R), in units of l."""
+    from macromol.core.contact import face_normals
+
+    pos = m.positions(q, theta_R)
+    c = m.contacts
+    side = c.face != "bottom"
+    th = np.where(c.grip == 0, m.left_angle(q), theta_R)
+    e, _ = face_normals(c.local_normal, th)
+    delta = np.einsum("ij,ij->i", e, pos[c.particle]) + m.contact.radius - c.offset
+    return [float(delta[side & (c.grip == g)].max()) / m.lattice.spacing for g in (0, 1)]
+
+
+@pytest.mark.parametrize("sign", [1, -1], ids=["positive", "negative"])
+def test_no_initial_backlash_starts_in_contact_with_both_grips(sign):
+    m = build_model(load_scene("one-way-torsion", overrides=[f"load.angles_deg=[{30 * sign}]"]), "16")
+    q, v = m.initial_state()
+    left, right = _side_penetrations(m, q, m.controller.theta_start)
+    # both sockets touch the bar's corners exactly (δ = 0 to round-off), none penetrates
+    assert abs(left) < 1e-12 and abs(right) < 1e-12
+    # and the start is still an equilibrium: a rigid rotation changes no pair distance
+    ev = m.evaluate(q, v, m.controller.theta_start, 0.0)
+    assert np.max(np.abs(ev.force)) <= 1e-13 * m.law.force_scale
+    # a further 0.001° of drive meets the bar at once: no free play left at the drive
+    ev = m.evaluate(q, v, m.controller.theta_start + sign * 1e-3 * DEG, 0.0)
+    assert sign * ev.contact_torque[1] < 0.0  # the bar resists the drive
+
+
+def test_curve_twist_counts_from_contact_when_the_run_starts_in_contact():
+    import pandas as pd
+
+    from macromol.core.curves import curve_figures, remove_backlash
+
+    b2 = 6 * DEG  # the free play at t = 0: twist starts there, in contact
+    tw = b2 + np.array([0.0, 10.0, 20.0, 30.0, 15.0, 0.5]) * DEG
+    df = pd.DataFrame({"t": np.arange(6.0), "theta_R": tw, "theta_L": 0.0, "twist": tw,
+                       "torque": [0.0, 1.0, 2.0, 3.0, 1.0, 0.0], "mode": [2, 2, 2, 2, 3, 3]})
+    nb = remove_backlash(df)
+    np.testing.assert_allclose(np.degrees(nb["twist_nb"]), [0.0, 10.0, 20.0, 30.0, 15.0, 0.5], atol=1e-12)
+    assert curve_figures(df)["residual_twist_deg"][3] == pytest.approx(0.5, abs=1e-12)
+
+
+@pytest.fixture(scope="module")
+def one_way_runs():
+    """One-way +30° and back on 16 (elastic): started in contact, and with the initial backlash."""
+    from macromol.backends import get_backend
+
+    out = {}
+    for name, extra in (("contact", ()), ("soft-backlash", ("material.A0_GPa=266", "load.initial_backlash=true"))):
+        m = build_model(load_scene("one-way-torsion", overrides=["load.unload=true", *extra]), "16")
+        res = get_backend("numba-hht")(m).run()
+        assert res.ok, res.message
+        out[name] = res.summary()
+    return out
+
+
+def test_one_way_started_in_contact_turns_30_degrees_past_contact(one_way_runs):
+    s = one_way_runs["contact"]
+    # elastic: back to zero torque at the contact point (old code: 6.00°, the free play)
+    assert abs(s["residual_twist_deg"]["3"]) < 0.005
+    # the same 30° past contact as mode 2 of the reversed scene (2 997.2 N·m; old: 2 679)
+    assert s["peak_torque_Nm"]["2"] == pytest.approx(2997.2, rel=2e-3)
+
+
+def test_soft_material_leaves_no_residual_from_early_contact(one_way_runs):
+    # A0 = 266 GPa, 60× softer than the default: the old drive-torque contact fired 0.17°
+    # early; now the residual is the control resolution (0.01°) at most
+    assert abs(one_way_runs["soft-backlash"]["residual_twist_deg"]["3"]) < 0.015

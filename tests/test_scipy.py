@@ -302,8 +302,8 @@ def test_nine_modes_on_16(name):
     s = r.samples
     ctrl = m.controller
     for mode in (1, 4, 7):  # contact located on the dense output: the switch sample sits on the threshold
-        last = s[s["mode"] == mode].iloc[-1]
-        assert abs(last["drive_torque"]) == pytest.approx(ctrl.contact_torque, rel=1e-4)
+        last = s[s["mode"] == mode].iloc[-1]  # of the torque through the bar (core/schedule.py)
+        assert abs(last["torque"]) == pytest.approx(ctrl.contact_torque, rel=1e-4)
     for mode in (3, 6, 9):
         last = s[s["mode"] == mode].iloc[-1]
         assert abs(last["torque"]) == pytest.approx(ctrl.zero_torque, rel=1e-4)
