@@ -60,6 +60,8 @@ def _load(args):
 
 def describe_model(model) -> dict:
     """The figures ``macromol show --json`` prints: the model a user is about to run."""
+    from .core.model import model_warnings
+
     law, lat = model.law, model.lattice
     el = law.elastic_constants()
     crit = model.critical_time_step()
@@ -107,6 +109,8 @@ def describe_model(model) -> dict:
         "segments": [{"mode": s.mode, "name": s.name, "direction": s.direction, "end": s.end,
                       **({"angle_deg": math.degrees(s.angle)} if s.end == "angle" else {})} for s in ctrl.segments],
         "ndof": model.ndof,
+        # known trouble, said before any run (issue 16: odd p diverged only after the run started)
+        "warnings": model_warnings(model),
     }
     return out
 
@@ -127,9 +131,15 @@ def _cmd_scenes(args) -> int:
     return 0
 
 
+def _warn(lines) -> None:
+    for line in lines:
+        print(f"macromol: warning: {line}", file=sys.stderr)
+
+
 def _cmd_show(args) -> int:
     scene, model = _load(args)
     info = describe_model(model)
+    _warn(info["warnings"])
     if args.json:
         _print_json(info)
         return 0
@@ -163,6 +173,11 @@ def _cmd_run(args) -> int:
     if args.time_scale is not None:
         args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
     scene, model = _load(args)
+    from .core.model import model_warnings
+
+    # before the run, not after a blow-up: the model's known trouble (odd p, ...)
+    warnings = model_warnings(model)
+    _warn(warnings)
     cls = get_backend(args.backend)
     options = parse_key_values(args.option)
     if args.dt is not None:
@@ -183,7 +198,7 @@ def _cmd_run(args) -> int:
     result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
     summary = result.summary()
     summary["outputs"] = writer.outputs
-    warnings = []
+    before = len(warnings)  # the model's warnings were printed already
     if result.max_kinetic_ratio > 0.05:
         warnings.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
                         f"torsion modes (> 5%): the run is not quasi-static; lower --time-scale")
@@ -199,8 +214,7 @@ def _cmd_run(args) -> int:
         _print_json(summary)
     else:
         _print_summary(summary)
-    for warn in warnings:
-        print(f"macromol: warning: {warn}", file=sys.stderr)
+    _warn(warnings[before:])
     return 0 if result.ok else 1
 
 

@@ -139,6 +139,17 @@ class ForceLaw:
         """A0·l² [N]: the unit of force of φ."""
         return self.A0 * self.spacing**2
 
+    @property
+    def nearest_bond_attracts_in_compression(self) -> bool:
+        """True when a compressed nearest pair (ξ < 1) attracts: odd p (paper eq. 3).
+
+        Near ξ = 1, eq. (3) is ``φ ≈ c (ξ − 1)^(p+1)`` with c = Π_{i≥2}(1 − α_i) S(1) ≠ 0 (the
+        first root a1 = l counted p + 1 times). With p odd the power is even: φ has the sign
+        of the stretched side (attraction) on both sides of l, so a nearest bond pushed
+        shorter is pulled shorter still and the lattice collapses in compression.
+        """
+        return self.p % 2 == 1
+
     # ---- dimensionless law φ(ξ) ------------------------------------------------------
     def _all_roots(self) -> np.ndarray:
         # (ξ-1)^p Π(ξ-α_i): the first root repeated p more times.

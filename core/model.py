@@ -21,7 +21,7 @@ from .grips import GripContacts, contact_candidates, glued_layers, saint_venant_
 from .lattice import Lattice, build_lattice, pair_candidates
 from .schedule import LoadController, build_segments
 
-__all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "ENERGY_TERMS", "DISSIPATION_TERMS"]
+__all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "model_warnings", "ENERGY_TERMS", "DISSIPATION_TERMS"]
 
 ENERGY_TERMS = ("kinetic", "pair", "contact", "spring", "gravity")
 DISSIPATION_TERMS = ("pair", "contact", "friction", "grip")
@@ -370,6 +370,30 @@ class Model:
         p = self.lattice.positions
         x = np.linalg.norm(p[self.pairs[:, 0]] - p[self.pairs[:, 1]], axis=1)
         return int(np.sum(x < self.law.cutoff * (1 - 1e-12)))
+
+
+def model_warnings(model) -> list[str]:
+    """What the model is known to do badly, said before it runs (``show`` and ``run``, issue 16).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    list of str
+        One line each, naming the scene key, its value and what is safe. Warnings, not errors:
+        these models are legitimate experiments (the verification suite's stability and
+        extremes checks build odd p on purpose).
+    """
+    out = []
+    law = model.law
+    if law.nearest_bond_attracts_in_compression:
+        out.append(f"material.p = {law.p} is odd: the nearest-neighbour bond of eq. (3) attracts when compressed "
+                   f"(φ ~ (ξ−1)^{law.p + 1} keeps one sign across l), so the lattice is unstable in compression and "
+                   f"runs are expected to diverge (p = 1 on 16 reversed: diverged at t = 2.1 s); allowed for a stable "
+                   f"bond: an even p (0, the default, or 2)")
+    return out
 
 
 def _rotate_x(p, theta):

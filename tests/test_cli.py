@@ -135,3 +135,35 @@ def test_run_warns_when_its_energy_ledger_does_not_close(capsys, tmp_path):
     code, out, err = run_cli(capsys, "run", *case, "--out", str(tmp_path / "hht"))
     s = json.loads(out)
     assert code == 0 and s["energy_residual_rel"] < 1e-2 and "ledger" not in err and "warnings" not in s
+
+
+# ---------------------------------------------------------------- issue 16: odd p said up front
+@pytest.mark.parametrize("p,warned", [(0, False), (1, True), (2, False), (3, True)])
+def test_show_warns_about_odd_p_before_any_run(capsys, p, warned):
+    code, out, err = run_cli(capsys, "show", "--set", f"material.p={p}", "--json")
+    assert code == 0
+    warnings = json.loads(out)["warnings"]
+    if warned:
+        assert len(warnings) == 1 and f"material.p = {p} is odd" in warnings[0]
+        assert "unstable in compression" in warnings[0] and "even p" in warnings[0]  # the reason, and what is safe
+        assert f"macromol: warning: material.p = {p} is odd" in err
+    else:
+        assert warnings == [] and "warning" not in err
+
+
+def test_run_warns_about_odd_p_before_the_run_starts(capsys, tmp_path, monkeypatch):
+    from macromol.backends.base import Backend
+
+    seen = {}
+    original = Backend.run
+
+    def run(self, *args, **kwargs):  # what the user had been told when the run began
+        seen["err"] = capsys.readouterr().err
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(Backend, "run", run)
+    code, out, err = run_cli(capsys, "run", "clamped-torsion", "--set", "material.p=1", "--set", "load.angles_deg=[0.01]",
+                             "--json", "--no-progress", "--out", str(tmp_path / "p1"))
+    assert "macromol: warning: material.p = 1 is odd" in seen["err"]
+    s = json.loads(out)
+    assert any("material.p = 1 is odd" in w for w in s["warnings"])

@@ -145,6 +145,12 @@ def test_compressed_nearest_pair_repulsive_for_even_p_attractive_for_odd_p(law, 
         assert f > 0, f
 
 
+@given(laws(), st.floats(0.5 + 1e-6, 1.0 - 1e-6))
+def test_compression_flag_says_what_phi_does(law, xi):
+    # the flag show/run warn on (issue 16) is the sign of φ below l, not a rule of thumb
+    assert law.nearest_bond_attracts_in_compression == bool(phi(law, xi) > 0)
+
+
 @given(laws(), st.floats(1e-6, 1.0 - 1e-6))
 def test_stretched_nearest_pair_attracts(law, frac):
     xi = 1.0 + frac * (law.unit_roots[1] - 1.0)

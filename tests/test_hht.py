@@ -128,8 +128,11 @@ def test_secant_friction_tangent_gives_the_exact_tangents_curve():
     from macromol.core.curves import curve_distance
 
     m = socket16(time_scale=10)
-    secant = HHT(m).run()
-    exact = HHT(m, friction_tangent="exact").run()
+    # tol 1e-5: the case starts in contact (issue 16), and at the default tol the two runs'
+    # different step sequences differ by their own integration error through the start-up
+    # transient (3.2e-4); at 1e-5 that error is 1.8e-6, so what is left is the tangent's effect
+    secant = HHT(m, tol=1e-5).run()
+    exact = HHT(m, tol=1e-5, friction_tangent="exact").run()
     assert secant.ok and exact.ok, (secant.message, exact.message)
     assert secant.samples["D_friction"].iloc[-1] > 0  # friction did work: the case means something
     assert curve_distance(secant.samples, exact.samples) < 1e-4
