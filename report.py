@@ -43,7 +43,7 @@ FULL_LATTICES = ("16", "63", "160")
 QUICK_LATTICES = ("16", "63")
 #: statuses of a finished run (reusable from disk); "running", "interrupted" and "wall-limit"
 #: are work in progress or cut short by the machine, not answers of the method
-_FINAL = {"completed", "diverged", "newton-failed", "step-too-small", "schedule-failed"}
+_FINAL = {"completed", "diverged", "newton-failed", "step-too-small", "schedule-failed", "grip-breach"}
 
 
 @dataclass(frozen=True)

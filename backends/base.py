@@ -80,6 +80,7 @@ class Status(enum.Enum):
     SCHEDULE_FAILED = "schedule-failed"
     INTERRUPTED = "interrupted"
     WALL_LIMIT = "wall-limit"
+    GRIP_BREACH = "grip-breach"
 
     def message(self, t: float = 0.0, quantity: str = "", detail: str = "") -> str:
         hints = {
@@ -91,6 +92,8 @@ class Status(enum.Enum):
             Status.SCHEDULE_FAILED: "check load.contact_torque_Nm, load.zero_torque_Nm and grips.backlash_deg",
             Status.INTERRUPTED: "the run was interrupted; the samples up to that time are kept",
             Status.WALL_LIMIT: "the wall-time limit was reached; raise max_wall_s or use --time-scale; samples so far are kept",
+            Status.GRIP_BREACH: "the bar rearranged beyond what the sockets hold (docs/model.md, Grips); the samples "
+                                "up to that time are kept",
         }
         if self is Status.COMPLETED:
             return hints[self]
@@ -323,6 +326,11 @@ class Backend(abc.ABC):
                 theta, _ = ctrl.drive(cs, self.t)
                 Q, aux = self._measure(theta, omega)
                 self._check(Q, aux, e_guard)
+                if model.guard is not None:
+                    # nothing passes through a socket face unseen (issue 16): every control instant
+                    breach = model.guard.breach(self.q, model.left_angle(self.q), theta)
+                    if breach is not None:
+                        raise Divergence(Status.GRIP_BREACH, self.t, "socket contact", breach)
                 mode = ctrl.mode(cs)
                 new = ctrl.update(cs, self.t, aux[AUX["torque"]], aux[AUX["drive_torque"]])
                 seg = ctrl.segment(cs)

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 
 from .contact import ContactParameters, contact_forces
 from .forcelaw import ForceLaw, lattice_distances, shear_stiffness_factor
-from .grips import GripContacts, contact_candidates, glued_layers, saint_venant_stiffness, socket_half_width
+from .grips import GripContacts, SocketGuard, contact_candidates, glued_layers, saint_venant_stiffness, socket_guard, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
 from .schedule import LoadController, build_segments
 
@@ -94,6 +94,9 @@ class Model:
         Angle [rad] about x of the bar at t = 0: zero when the schedule starts centred in the
         sockets; ±backlash when it starts in contact (``load.initial_backlash = false``), the
         bar then touching the left socket's faces and the drive at ±2·backlash touching it.
+    guard : SocketGuard or None
+        Socket grips: checks during a run that the contact candidates still cover every
+        particle touching a face (the run loop stops with ``grip-breach`` otherwise).
     """
 
     lattice: Lattice
@@ -114,6 +117,7 @@ class Model:
     scene: object = None
     slot: np.ndarray = field(default=None, repr=False)
     initial_rotation: float = 0.0
+    guard: SocketGuard | None = field(default=None, repr=False)
 
     # ---- layout ----------------------------------------------------------------------------
     @property
@@ -305,7 +309,10 @@ class Model:
         if include_contact and len(self.contacts.particle) and self.scene is not None:
             k_lin, c_lin = self.contact_linear
             cs = self.slot[self.contacts.particle]
-            ok = cs >= 0
+            # only the faces each particle faces at rest: one particle cannot touch opposite
+            # faces (or bottom and clamp) at once, so counting every candidate would double
+            # the contact spring along each axis and halve the explicit step for nothing
+            ok = (cs >= 0) & self.contacts.facing
             e = self.contacts.local_normal[ok]
             blocks = e[:, :, None] * e[:, None, :]
             r, c_, vk = [], [], []
@@ -465,12 +472,14 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
         empty = np.zeros(0)
         contacts = GripContacts(empty.astype(np.int64), empty.astype(np.int64), np.zeros((0, 3)), empty, empty.astype(str))
         rotor = None
+        guard = None
     else:
         gl = gr = np.zeros(0, dtype=np.int64)
         free = np.arange(lat.n)
         clearance = socket_half_width(spec.width / 2, grips.backlash, cs.radius) - spec.width / 2 - cs.radius
         gap = grips.axial_gap if grips.axial_gap is not None else clearance
         contacts = contact_candidates(lat, depth, grips.backlash, cs.radius, gap)
+        guard = socket_guard(lat, depth, grips.backlash, cs.radius, gap)
         k_g = grips.left_stiffness_ratio * K_sv
         J = grips.left_inertia
         rotor = RotorParameters(J, k_g, grips.left_damping_ratio * 2.0 * np.sqrt(k_g * J))
@@ -504,4 +513,4 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     corner = lat.index(nx - 1, ny - 1, 0)  # right grip, y = +h ("right-hand"), z = -h ("lower")
     return Model(lat, law, pairs, skin, free, gl, gr, contacts, contact, rotor,
                  scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot,
-                 float(bar_start))
+                 float(bar_start), guard)

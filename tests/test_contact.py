@@ -247,3 +247,101 @@ def test_jacobian_matches_central_differences(st_):
         scale = max(np.max(np.abs(exact)), np.max(np.abs(approx)))
         err = np.max(np.abs(exact - approx))
         assert err <= 1e-6 * scale + np.max(floor[key]) + 1e-300, (key, exact, approx, floor[key])
+
+
+# ---------------------------------------------------------------------- sockets (issue 16)
+def _socket_model(*overrides, lattice="16"):
+    from macromol.core import build_model, load_scene
+
+    return build_model(load_scene("reversed-torsion", overrides=list(overrides)), lattice)
+
+
+def test_guard_is_silent_on_the_rest_state_and_on_a_rigidly_turned_bar():
+    m = _socket_model()
+    q, _ = m.initial_state()
+    assert m.guard.breach(q, 0.0, 0.0) is None
+    # the bar turned 2° inside both sockets: held corners press side planes, inside the socket
+    c, s = np.cos(np.radians(2.0)), np.sin(np.radians(2.0))
+    p = q[:-1].reshape(-1, 3).copy()
+    p[:, 1], p[:, 2] = c * p[:, 1] - s * p[:, 2], s * p[:, 1] + c * p[:, 2]
+    assert m.guard.breach(np.append(p.ravel(), 0.0), -3.0 * np.pi / 180, -3.0 * np.pi / 180) is None
+
+
+def test_guard_finds_an_unheld_particle_touching_a_socket_face():
+    m = _socket_model()
+    q, _ = m.initial_state()
+    lat = m.lattice
+    pid = int(lat.layer(1)[0])  # a layer-1 particle: no candidate of the left socket
+    w = m.guard.half_width
+    q = q.copy()
+    q[3 * pid] = 0.3 * lat.spacing  # inside the left socket (mouth at l/2)
+    q[3 * pid + 1] = np.sign(q[3 * pid + 1]) * (w - m.contact.radius - 1e-4)  # not yet touching
+    assert m.guard.breach(q, 0.0, 0.0) is None
+    q[3 * pid + 1] = np.sign(q[3 * pid + 1]) * (w - m.contact.radius + 1e-4)  # 0.1 mm into a side face
+    msg = m.guard.breach(q, 0.0, 0.0)
+    assert msg is not None and f"particle {pid} (layer 1)" in msg and "left socket" in msg
+    assert "no contact candidate" in msg and "grips.depth_layers = 1" in msg and "0.1 mm" in msg
+    # the same place outside the socket (beyond its mouth) is no contact: no wall there
+    q[3 * pid] = 0.6 * lat.spacing
+    assert m.guard.breach(q, 0.0, 0.0) is None
+
+
+def test_guard_finds_a_held_particle_pressing_a_side_plane_beyond_the_mouth():
+    m = _socket_model()
+    q, _ = m.initial_state()
+    lat = m.lattice
+    pid = int(lat.layer(3)[0])  # right end layer
+    q = q.copy()
+    q[3 * pid] = lat.length - 0.6 * lat.spacing  # pulled out past the right socket's mouth
+    assert m.guard.breach(q, 0.0, 0.0) is None  # not touching anything: nothing missed
+    q[3 * pid + 2] = np.sign(q[3 * pid + 2]) * (m.guard.half_width - m.contact.radius + 2e-4)
+    msg = m.guard.breach(q, 0.0, 0.0)
+    assert msg is not None and f"particle {pid} (layer 3)" in msg and "right socket" in msg and "beyond its mouth" in msg
+
+
+def test_a_run_that_breaches_a_socket_stops_with_grip_breach():
+    """The run loop asks the guard at every control instant: a socket made (artificially)
+    zero deep has every held corner beyond its mouth as soon as the grips bite."""
+    import dataclasses
+
+    from macromol.backends import get_backend
+    from macromol.core import build_model, load_scene
+
+    m = build_model(load_scene("one-way-torsion", overrides=["load.angles_deg=[0.5]", "load.time_scale=10"]), "16")
+    shallow = dataclasses.replace(m.guard, mouth=np.array([-1e-3, -1e-3]), half_range=np.zeros(m.lattice.n))
+    r = get_backend("numba-hht")(dataclasses.replace(m, guard=shallow)).run()
+    assert r.status == "grip-breach", r.message
+    assert "beyond its mouth" in r.message and "docs/model.md" in r.message
+    assert get_backend("numba-hht")(m).run().ok  # the real socket holds the same run
+
+
+def test_bar_twisted_far_stays_in_its_sockets():
+    """+90/−60/+30° on 16 (three times the paper's angles on the part): the bar rearranges.
+    Old code: the end layer lifted 3.8 mm off the left bottom, the bar shortened to 25.2 mm
+    and the later peaks grew (5 477, −12 218, 24 624 N·m). Held axially, the end layers stay
+    within the free play plus the clamp's penetration, and the run completes unbreached."""
+    from macromol.backends import get_backend
+
+    m = _socket_model("load.angles_deg=[90,-60,30]")
+    b = get_backend("numba-hht")(m)
+    lat = m.lattice
+    left, right = lat.layer(0), lat.layer(lat.shape[0] - 1)
+    shift = [0.0]
+    measure = b._measure
+
+    def watch(theta, omega):
+        p = b.q[:-1].reshape(-1, 3)
+        shift[0] = max(shift[0], p[left, 0].max(), lat.length - p[right, 0].min())  # pulled into the bar
+        return measure(theta, omega)
+
+    b._measure = watch
+    r = b.run()
+    assert r.ok, r.message
+    from macromol.core.grips import socket_half_width
+
+    h = lat.width / 2
+    gap = socket_half_width(h, m.backlash, m.contact.radius) - h - m.contact.radius  # axial gap = side clearance
+    # free play + at most a few reference penetrations of the clamp (0.1 mm each on 16)
+    assert shift[0] < gap + 3 * m.contact.damping_depth, shift[0]
+    peaks = r.summary()["peak_torque_Nm"]
+    assert abs(peaks["8"]) < abs(peaks["2"])  # re-torsion by 30° needs less than the first 90°

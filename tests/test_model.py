@@ -305,11 +305,56 @@ def test_socket_contact_candidates_are_the_end_particles():
     assert c.count(0) == 4 and c.count(1) == 4
     np.testing.assert_array_equal(np.unique(c.particle[c.grip == 0]), m.lattice.layer(0))
     np.testing.assert_array_equal(np.unique(c.particle[c.grip == 1]), m.lattice.layer(3))
-    # each end particle of the 2×2 section touches two side faces and the bottom
+    # each end particle can reach every face of its socket (issue 16: not only those it
+    # faces at rest); at rest it faces two side faces and the bottom
     for pid in np.unique(c.particle):
         faces = sorted(c.face[c.particle == pid])
-        assert len(faces) == 3 and "bottom" in faces
+        assert faces == sorted(["+y", "-y", "+z", "-z", "bottom", "clamp"])
+        assert sorted(c.face[(c.particle == pid) & c.facing]) in (["+y", "+z", "bottom"], ["+y", "-z", "bottom"],
+                                                                   ["+z", "-y", "bottom"], ["-y", "-z", "bottom"])
     assert m.rotor is not None and m.ndof == 3 * m.lattice.n + 1
+
+
+@pytest.mark.parametrize("lattice,depth", [("160", 1), ("160", 2), ("63", 2)])
+def test_every_held_particle_is_a_candidate_of_every_side_face(lattice, depth):
+    """Inner particles of the held layers too: a rearranged layer can bring any of them to a face."""
+    m = model("reversed-torsion", lattice, (f"grips.depth_layers={depth}",))
+    c, lat = m.contacts, m.lattice
+    nx = lat.shape[0]
+    for grip, layers in ((0, range(depth)), (1, range(nx - depth, nx))):
+        held = np.concatenate([lat.layer(i) for i in layers])
+        for face in ("+y", "-y", "+z", "-z"):
+            rows = (c.grip == grip) & (c.face == face)
+            np.testing.assert_array_equal(np.sort(c.particle[rows]), np.sort(held))
+        end = lat.layer(0 if grip == 0 else nx - 1)
+        for face in ("bottom", "clamp"):
+            np.testing.assert_array_equal(np.sort(c.particle[(c.grip == grip) & (c.face == face)]), np.sort(end))
+
+
+def test_end_layer_is_held_axially_with_the_free_play_each_way():
+    """The bottom stops the end layer going out, the clamp stops it being pulled in (issue
+    16: the end layer lifted off the bottom at large twist); between them it moves freely by
+    ±axial_gap. Measured on the contact energy, which only the grips store."""
+    m = model("reversed-torsion", "16")
+    q0, v0 = m.initial_state()
+    gap = m.contacts.offset[m.contacts.face == "clamp"][0] - m.contact.radius
+    assert gap > 0
+    lat = m.lattice
+    for grip, layer, inward in ((0, lat.layer(0), 1.0), (1, lat.layer(3), -1.0)):
+        for factor, stored in ((0.5, False), (-0.5, False), (2.0, True), (-2.0, True)):
+            q = q0.copy()
+            q[3 * layer] += inward * factor * gap  # factor > 0: pulled into the bar
+            ev = m.evaluate(q, v0, 0.0, 0.0)
+            assert (ev.energy["contact"] > 0.0) == stored, (grip, factor)
+            if stored:
+                # pushed back into the free play: the grip's axial force on the layer opposes the shift
+                c = m.contacts
+                pos = m.positions(q, 0.0)
+                ct = contact_forces(pos[c.particle], np.zeros((len(c.particle), 3)), np.zeros(len(c.particle)),
+                                    np.zeros(len(c.particle)), c.local_normal, c.offset, m.contact)
+                Fx = ct["force"][np.isin(c.particle, layer), 0].sum()
+                assert np.sign(Fx) == -np.sign(inward * factor), (grip, factor, Fx)
+
 
 
 # ------------------------------------------------------------------ energy ledger

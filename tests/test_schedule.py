@@ -243,7 +243,7 @@ def _side_penetrations(m, q, theta_R):
 
     pos = m.positions(q, theta_R)
     c = m.contacts
-    side = c.face != "bottom"
+    side = np.isin(c.face, ["+y", "-y", "+z", "-z"])
     th = np.where(c.grip == 0, m.left_angle(q), theta_R)
     e, _ = face_normals(c.local_normal, th)
     delta = np.einsum("ij,ij->i", e, pos[c.particle]) + m.contact.radius - c.offset

@@ -411,7 +411,8 @@ def agreement(opts: VerifyOptions) -> list[Record]:
 
 
 # ---- 7. extremes ------------------------------------------------------------------------------------
-_DIAGNOSED = {Status.DIVERGED.value, Status.NEWTON_FAILED.value, Status.STEP_TOO_SMALL.value, Status.SCHEDULE_FAILED.value}
+_DIAGNOSED = {Status.DIVERGED.value, Status.NEWTON_FAILED.value, Status.STEP_TOO_SMALL.value, Status.SCHEDULE_FAILED.value,
+              Status.GRIP_BREACH.value}
 
 
 def _outcome(r):
