@@ -396,10 +396,12 @@ def model_warnings(model) -> list[str]:
     out = []
     law = model.law
     if law.nearest_bond_attracts_in_compression:
+        # measured on the reversed scene, 16: p = 1 diverged at t = 2.1 s, p = 3 completed
+        # (its bond is flatter near l, so compressions stay smaller): "can", not "will"
         out.append(f"material.p = {law.p} is odd: the nearest-neighbour bond of eq. (3) attracts when compressed "
-                   f"(φ ~ (ξ−1)^{law.p + 1} keeps one sign across l), so the lattice is unstable in compression and "
-                   f"runs are expected to diverge (p = 1 on 16 reversed: diverged at t = 2.1 s); allowed for a stable "
-                   f"bond: an even p (0, the default, or 2)")
+                   f"(φ ~ (ξ−1)^{law.p + 1} keeps one sign across l), so it is unstable in compression and a run can "
+                   f"collapse and diverge (reversed, 16: p = 1 diverged at t = 2.1 s, p = 3 completed); allowed for a "
+                   f"stable bond: an even p (0, the default, or 2)")
     return out
 
 
