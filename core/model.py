@@ -396,8 +396,8 @@ def model_warnings(model) -> list[str]:
     out = []
     law = model.law
     if law.nearest_bond_attracts_in_compression:
-        # measured on the reversed scene, 16: p = 1 diverged at t = 2.1 s, p = 3 completed
-        # (its bond is flatter near l, so compressions stay smaller): "can", not "will"
+        # measured on the reversed scene, 16: p = 1 diverged at t = 2.1 s, p = 3 completed:
+        # "can", not "will"
         out.append(f"material.p = {law.p} is odd: the nearest-neighbour bond of eq. (3) attracts when compressed "
                    f"(φ ~ (ξ−1)^{law.p + 1} keeps one sign across l), so it is unstable in compression and a run can "
                    f"collapse and diverge (reversed, 16: p = 1 diverged at t = 2.1 s, p = 3 completed); allowed for a "
