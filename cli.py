@@ -105,7 +105,8 @@ def describe_model(model) -> dict:
             "damping_Nm_s_per_rad": model.rotor.damping},
         "load": {"rate_deg_s": math.degrees(ctrl.rate), "control_interval_s": ctrl.control_interval,
                  "contact_torque_Nm": ctrl.contact_torque, "zero_torque_Nm": ctrl.zero_torque,
-                 "start_angle_deg": math.degrees(ctrl.theta_start)},
+                 "start_angle_deg": math.degrees(ctrl.theta_start),
+                 "bar_start_angle_deg": math.degrees(model.initial_rotation)},
         "segments": [{"mode": s.mode, "name": s.name, "direction": s.direction, "end": s.end,
                       **({"angle_deg": math.degrees(s.angle)} if s.end == "angle" else {})} for s in ctrl.segments],
         "ndof": model.ndof,
@@ -159,6 +160,9 @@ def _cmd_show(args) -> int:
     print(f"  critical explicit step: {info['critical_dt_s']:.4g} s (undamped), {info['critical_dt_damped_s']:.4g} s (damped)")
     print(f"  load: {info['load']['rate_deg_s']:.4g} °/s, control every {info['load']['control_interval_s']:.3g} s, "
           f"backlash ±{info['backlash_deg']:.3g}°")
+    if info["load"]["start_angle_deg"]:
+        print(f"    starts in contact: drive at {info['load']['start_angle_deg']:+.4g}°, bar at "
+              f"{info['load']['bar_start_angle_deg']:+.4g}° (twist counts from there)")
     for s in info["segments"]:
         end = f"{s['angle_deg']:.4g}° past its start" if s["end"] == "angle" else s["end"].replace("_", " ")
         print(f"    mode {s['mode']} {s['name']:<18} direction {s['direction']:+d}  until {end}")
