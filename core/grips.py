@@ -8,7 +8,7 @@ free play ``axial_gap`` each way. The inner half-width follows from the backlash
 centred bar turns freely by ±backlash before its corner spheres touch.
 
 Contact candidates (issue 16): every particle of the held layers against all four side
-faces, and every end-layer particle against the bottom and the clamp — each particle that
+faces and the bottom, and every end-layer particle against the clamp — each particle that
 can reach a face of its socket, not only those facing it at rest. The axial hold keeps the
 held layers inside the socket's depth, so the side faces act on them as the planes of the
 contact law; :class:`SocketGuard` checks, while the bar runs, that no other particle
@@ -85,8 +85,8 @@ def contact_candidates(lattice: Lattice, depth_layers: int, backlash: float, rad
     """(particle, face) pairs of both grips: every particle that can reach a face of its socket.
 
     Each particle of the held layers against the four side faces (``facing`` where it is an
-    outer particle on that side at rest); each end-layer particle against the bottom
-    (``facing``) and the clamp. Planes ``e·p = w`` in the grip frame: side faces at the inner
+    outer particle on that side at rest) and the bottom (``facing`` for the end layer); each
+    end-layer particle against the clamp. Planes ``e·p = w`` in the grip frame: side faces at the inner
     half-width :func:`socket_half_width`; the bottom at ``r + axial_gap`` beyond the end
     layer, the clamp at ``r + axial_gap`` on its inner side, so that the end layer moves
     freely by ±axial_gap along the bar before it meets either.
@@ -106,9 +106,12 @@ def contact_candidates(lattice: Lattice, depth_layers: int, backlash: float, rad
                     coord = y if n[1] else z
                     sign = n[1] or n[2]
                     rows.append((pid, grip, n, w_side, name, abs(coord - sign * h) < tol))
-                if i == end_layer:
-                    # e·p = w: bottom e = out x̂, w = out·x_end + r + gap; clamp e = −out x̂
-                    rows.append((pid, grip, (out, 0.0, 0.0), out * x_end + radius + axial_gap, "bottom", True))
+                # e·p = w: bottom e = out x̂, w = out·x_end + r + gap, for every held particle (a
+                # deeper one reaches it only past the end layer, but then it must not pass
+                # through); the clamp e = −out x̂ holds the end layer alone
+                end = i == end_layer
+                rows.append((pid, grip, (out, 0.0, 0.0), out * x_end + radius + axial_gap, "bottom", end))
+                if end:
                     rows.append((pid, grip, (-out, 0.0, 0.0), -out * x_end + radius + axial_gap, "clamp", False))
     particle = np.array([r[0] for r in rows], dtype=np.int64)
     return GripContacts(

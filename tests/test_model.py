@@ -323,12 +323,13 @@ def test_every_held_particle_is_a_candidate_of_every_side_face(lattice, depth):
     nx = lat.shape[0]
     for grip, layers in ((0, range(depth)), (1, range(nx - depth, nx))):
         held = np.concatenate([lat.layer(i) for i in layers])
-        for face in ("+y", "-y", "+z", "-z"):
+        for face in ("+y", "-y", "+z", "-z", "bottom"):
             rows = (c.grip == grip) & (c.face == face)
             np.testing.assert_array_equal(np.sort(c.particle[rows]), np.sort(held))
         end = lat.layer(0 if grip == 0 else nx - 1)
-        for face in ("bottom", "clamp"):
-            np.testing.assert_array_equal(np.sort(c.particle[(c.grip == grip) & (c.face == face)]), np.sort(end))
+        np.testing.assert_array_equal(np.sort(c.particle[(c.grip == grip) & (c.face == "clamp")]), np.sort(end))
+        # at rest only the end layer faces the bottom
+        np.testing.assert_array_equal(np.sort(c.particle[(c.grip == grip) & (c.face == "bottom") & c.facing]), np.sort(end))
 
 
 def test_end_layer_is_held_axially_with_the_free_play_each_way():
