@@ -72,8 +72,8 @@ class GripContacts:
         return int(len(np.unique(self.particle[self.grip == grip])))
 
 
-SIDE_FACES = ("+y", "-y", "+z", "-z")
 _SIDES = {"+y": (0, 1.0, 0), "-y": (0, -1.0, 0), "+z": (0, 0, 1.0), "-z": (0, 0, -1.0)}
+SIDE_FACES = tuple(_SIDES)  # labels of the four side faces in GripContacts.face
 
 
 def _held_layers(nx: int, depth_layers: int):
@@ -184,9 +184,9 @@ class SocketGuard:
             for k, pid in enumerate(odd):
                 layer = int(self.layer[pid])
                 if self.held[g][pid] and side[k] > 0.0:
-                    return (f"particle {pid} (layer {layer}) pressed a side plane of the {name} socket by "
-                            f"{side[k] * 1e3:.3g} mm {(depth[g][pid] - self.mouth[g]) * 1e3:.3g} mm beyond its mouth, "
-                            f"where the socket has no wall")
+                    return (f"particle {pid} (layer {layer}) presses a side plane of the {name} socket by "
+                            f"{side[k] * 1e3:.3g} mm at {(depth[g][pid] - self.mouth[g]) * 1e3:.3g} mm beyond its mouth, "
+                            f"where the socket has no wall; raise grips.depth_layers or lower the twist")
                 if not self.held[g][pid] and max(side[k], bottom[k]) > 0.0:
                     face = "side face" if side[k] >= bottom[k] else "bottom"
                     return (f"particle {pid} (layer {layer}) entered the {name} socket and penetrates its {face} by "

@@ -243,7 +243,9 @@ def _side_penetrations(m, q, theta_R):
 
     pos = m.positions(q, theta_R)
     c = m.contacts
-    side = np.isin(c.face, ["+y", "-y", "+z", "-z"])
+    from macromol.core.grips import SIDE_FACES
+
+    side = np.isin(c.face, SIDE_FACES)
     th = np.where(c.grip == 0, m.left_angle(q), theta_R)
     e, _ = face_normals(c.local_normal, th)
     delta = np.einsum("ij,ij->i", e, pos[c.particle]) + m.contact.radius - c.offset
