@@ -18,11 +18,11 @@ import scipy.sparse as sp
 from .contact import ContactParameters, contact_forces
 from .forcelaw import ForceLaw, StaircaseLaw, lattice_distances, shear_stiffness_factor, staircase_pairs
 from .units import SceneError
-from .grips import GripContacts, contact_candidates, glued_layers, saint_venant_stiffness, socket_half_width
+from .grips import GripContacts, SocketGuard, contact_candidates, glued_layers, saint_venant_stiffness, socket_guard, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
 from .schedule import LoadController, build_segments
 
-__all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "ENERGY_TERMS", "DISSIPATION_TERMS"]
+__all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "model_warnings", "ENERGY_TERMS", "DISSIPATION_TERMS"]
 
 ENERGY_TERMS = ("kinetic", "pair", "contact", "spring", "gravity")
 DISSIPATION_TERMS = ("pair", "contact", "friction", "grip")
@@ -91,6 +91,13 @@ class Model:
         Continuum torsional stiffness of the part with the lattice's C44 [N·m/rad].
     corner_particle : int
         The particle of paper Fig. 10 (lower right-hand corner of the right grip).
+    initial_rotation : float
+        Angle [rad] about x of the bar at t = 0: zero when the schedule starts centred in the
+        sockets; ±backlash when it starts in contact (``load.initial_backlash = false``), the
+        bar then touching the left socket's faces and the drive at ±2·backlash touching it.
+    guard : SocketGuard or None
+        Socket grips: checks during a run that the contact candidates still cover every
+        particle touching a face (the run loop stops with ``grip-breach`` otherwise).
     """
 
     lattice: Lattice
@@ -110,6 +117,8 @@ class Model:
     corner_particle: int
     scene: object = None
     slot: np.ndarray = field(default=None, repr=False)
+    initial_rotation: float = 0.0
+    guard: SocketGuard | None = field(default=None, repr=False)
 
     # ---- layout ----------------------------------------------------------------------------
     @property
@@ -132,8 +141,14 @@ class Model:
         return m
 
     def initial_state(self):
-        """(q0, v0): the undeformed lattice at rest, left grip at zero."""
-        q = self.lattice.positions[self.free].ravel().copy()
+        """(q0, v0): the undeformed lattice at rest, turned by :attr:`initial_rotation`, left grip at zero.
+
+        A rigid rotation leaves every pair distance, hence the equilibrium of eq. (2), unchanged.
+        """
+        rest = self.lattice.positions[self.free]
+        if self.initial_rotation:
+            rest = _rotate_x(rest, self.initial_rotation)
+        q = rest.ravel().copy()
         if self.rotor is not None:
             q = np.append(q, 0.0)
         return q, np.zeros_like(q)
@@ -302,7 +317,10 @@ class Model:
         if include_contact and len(self.contacts.particle) and self.scene is not None:
             k_lin, c_lin = self.contact_linear
             cs = self.slot[self.contacts.particle]
-            ok = cs >= 0
+            # only the faces each particle faces at rest: one particle cannot touch opposite
+            # faces (or bottom and clamp) at once, so counting every candidate would double
+            # the contact spring along each axis and halve the explicit step for nothing
+            ok = (cs >= 0) & self.contacts.facing
             e = self.contacts.local_normal[ok]
             blocks = e[:, :, None] * e[:, None, :]
             r, c_, vk = [], [], []
@@ -367,6 +385,32 @@ class Model:
         p = self.lattice.positions
         x = np.linalg.norm(p[self.pairs[:, 0]] - p[self.pairs[:, 1]], axis=1)
         return int(np.sum(x < self.law.cutoff * (1 - 1e-12)))
+
+
+def model_warnings(model) -> list[str]:
+    """What the model is known to do badly, said before it runs (``show`` and ``run``, issue 16).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    list of str
+        One line each, naming the scene key, its value and what is safe. Warnings, not errors:
+        these models are legitimate experiments (the verification suite's stability and
+        extremes checks build odd p on purpose).
+    """
+    out = []
+    law = model.law
+    if law.nearest_bond_attracts_in_compression:
+        # measured on the reversed scene, 16: p = 1 diverged at t = 2.1 s, p = 3 completed:
+        # "can", not "will"
+        out.append(f"material.p = {law.p} is odd: the nearest-neighbour bond of eq. (3) attracts when compressed "
+                   f"(φ ~ (ξ−1)^{law.p + 1} keeps one sign across l), so it is unstable in compression and a run can "
+                   f"collapse and diverge (reversed, 16: p = 1 diverged at t = 2.1 s, p = 3 completed); allowed for a "
+                   f"stable bond: an even p (0, the default, or 2)")
+    return out
 
 
 def _rotate_x(p, theta):
@@ -451,12 +495,14 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
         empty = np.zeros(0)
         contacts = GripContacts(empty.astype(np.int64), empty.astype(np.int64), np.zeros((0, 3)), empty, empty.astype(str))
         rotor = None
+        guard = None
     else:
         gl = gr = np.zeros(0, dtype=np.int64)
         free = np.arange(lat.n)
         clearance = socket_half_width(spec.width / 2, grips.backlash, cs.radius) - spec.width / 2 - cs.radius
         gap = grips.axial_gap if grips.axial_gap is not None else clearance
         contacts = contact_candidates(lat, depth, grips.backlash, cs.radius, gap)
+        guard = socket_guard(lat, depth, grips.backlash, cs.radius, gap)
         k_g = grips.left_stiffness_ratio * K_sv
         J = grips.left_inertia
         rotor = RotorParameters(J, k_g, grips.left_damping_ratio * 2.0 * np.sqrt(k_g * J))
@@ -466,10 +512,18 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     load = scene.load
     segments = build_segments(load.schedule, load.angles, load.initial_backlash, load.unload, glued)
     rate = load.rate * load.time_scale
-    torque_unit = K_sv * np.radians(1e-3)  # the torque of a 0.001° elastic twist of the part
-    theta_start = 0.0
+    # the torque of a 0.001° elastic twist of the part: K_sv comes from the lattice's own C44
+    # (the scene's A0 when given), so both thresholds follow the material
+    torque_unit = K_sv * np.radians(1e-3)
+    theta_start = bar_start = 0.0
     if not glued and not load.initial_backlash:
-        theta_start = segments[0].direction * grips.backlash  # start at contact onset
+        # start in contact with both grips: the free play is 2·backlash (the bar turns ±backlash
+        # in each socket), so the bar starts turned by one backlash against the left socket's
+        # faces and the drive by two against the bar; torsion then counts from contact, as
+        # after mode 1 of the reversed schedule (issue 16: starting the drive at one backlash
+        # left the other inside the first torsion mode's angle)
+        bar_start = segments[0].direction * grips.backlash
+        theta_start = 2.0 * bar_start
     controller = LoadController(
         segments=segments,
         rate=rate,
@@ -481,4 +535,5 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     nx, ny, nz = lat.shape
     corner = lat.index(nx - 1, ny - 1, 0)  # right grip, y = +h ("right-hand"), z = -h ("lower")
     return Model(lat, law, pairs, skin, free, gl, gr, contacts, contact, rotor,
-                 scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot)
+                 scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot,
+                 float(bar_start), guard)
