@@ -124,3 +124,70 @@ def test_heyoka_refuses_the_staircase_with_the_reason():
     m = build_model(load_scene("reversed-torsion-plastic"))
     with pytest.raises(BackendError, match="heyoka does not run material.law = 'staircase'.*allowed"):
         get_backend("heyoka")(m)
+
+
+def _clamped_run(law, time_scale, backend="numba-hht", **options):
+    from macromol.backends import get_backend
+
+    ov = [f"material.law={law}", "material.eta0_Pa_s=5e5", "material.hardening=0.01", "load.angles_deg=[3]",
+          f"load.time_scale={time_scale}"]
+    m = build_model(load_scene("clamped-torsion", ov))
+    return get_backend(backend)(m, **options).run()
+
+
+def test_a_twist_past_yield_leaves_a_residual_twist_rate_independently():
+    from macromol.core.curves import curve_figures
+
+    # +3° and back on the clamped 16 lattice: the paper's law springs back to zero, the staircase
+    # keeps most of the twist (first yield near 0.9°), at 5 °/s and at 50 °/s alike
+    runs = {ts: _clamped_run("staircase", ts) for ts in (1, 10)}
+    paper = _clamped_run("paper", 10)
+    figs = {ts: curve_figures(r.samples) for ts, r in runs.items()}
+    assert all(r.ok for r in runs.values()) and paper.ok
+    assert abs(curve_figures(paper.samples)["residual_twist_deg"][3]) <= 0.011  # one control step
+    for ts, f in figs.items():
+        assert 1.5 < f["residual_twist_deg"][3] < 3.0, (ts, f)
+        assert runs[ts].energy_residual_rel() < 1e-2
+    r1, r10 = figs[1]["residual_twist_deg"][3], figs[10]["residual_twist_deg"][3]
+    assert abs(r10 - r1) <= 0.05 * r1
+    p1, p10 = figs[1]["peak_torque_Nm"][2], figs[10]["peak_torque_Nm"][2]
+    assert abs(p10 - p1) <= 0.05 * p1
+    # the paper's law at the same twist carries more torque: the staircase yielded
+    assert curve_figures(paper.samples)["peak_torque_Nm"][2] > 2 * p10
+
+
+def test_scipy_and_explicit_run_the_staircase_through_the_kernels():
+    from macromol.core.curves import curve_figures
+
+    hht = curve_figures(_clamped_run("staircase", 10).samples)
+    radau = curve_figures(_clamped_run("staircase", 10, "scipy-radau", rtol=1e-6).samples)
+    assert radau["residual_twist_deg"][3] == pytest.approx(hht["residual_twist_deg"][3], rel=1e-2)
+    assert radau["peak_torque_Nm"][2] == pytest.approx(hht["peak_torque_Nm"][2], rel=1e-2)
+
+
+def test_convergence_record_order_and_richardson_of_a_known_sequence():
+    from macromol.verification.staircase import _convergence_record
+
+    # values v(h) = 40 + 30 h² on h = 10, 5, 10/3 mm: order 2, Richardson limit 40
+    h = [10e-3, 5e-3, 10e-3 / 3]
+    loops = {lat: {"flow_torque_Nm": {2: 40 + 30 * (x * 1e2) ** 2}, "residual_twist_deg": {3: 29 - (x * 1e2) ** 2},
+                   "peak_torque_Nm": {2: 50.0 + i}} for i, (lat, x) in enumerate(zip(("16", "63", "160"), h))}
+    rec = _convergence_record(["16", "63", "160"], loops, h)
+    assert rec.verdict == "pass"
+    assert rec.figures["flow_torque_Nm[2]_observed_order"] == pytest.approx(2.0, rel=1e-9)
+    assert rec.figures["flow_torque_Nm[2]_richardson"] == pytest.approx(40.0, rel=1e-9)
+    assert rec.figures["residual_twist_deg[3]_richardson"] == pytest.approx(29.0, rel=1e-9)
+    # a non-monotone residual fails the check
+    loops["63"]["residual_twist_deg"][3] = 30.0
+    assert _convergence_record(["16", "63", "160"], loops, h).verdict == "fail"
+
+
+def test_loop_figures_of_a_real_short_run():
+    from macromol.verification.staircase import loop_figures
+
+    r = _clamped_run("staircase", 10)
+    f = loop_figures(r.samples)
+    # first yield: the continuum's estimate is 0.86°; the 16 lattice departs from its slope near it
+    assert 0.3 < f["first_yield_twist_deg"] < 2.0
+    assert f["spring_back_deg"][3] == pytest.approx(3.0 - f["residual_twist_deg"][3], abs=0.02)
+    assert f["flow_torque_Nm"][2] <= f["peak_torque_Nm"][2]

@@ -28,7 +28,7 @@ import numpy as np
 from ..core.curves import curve_distance, curve_figures, remove_backlash
 from .records import Record, VerifyOptions
 
-__all__ = ["staircase", "loop_figures", "STAIRCASE_CHECKS"]
+__all__ = ["staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS"]
 
 SCENE = "reversed-torsion-plastic"
 #: samples every 0.01° (the departure from the initial slope is read on them)
@@ -88,10 +88,15 @@ def loop_figures(samples) -> dict:
     return out
 
 
-def _store(opts: VerifyOptions, scene: str):
-    from .plasticity import RunStore
+def _cache_folder(opts: VerifyOptions):
+    cache = getattr(opts, "cache_dir", "runs/verify-cache")
+    return Path(cache) / "staircase" if cache else None
 
-    folder = Path(opts.cache_dir) / "staircase" if getattr(opts, "cache_dir", None) else None
+
+def _store(opts: VerifyOptions, scene: str):
+    from .runstore import RunStore
+
+    folder = _cache_folder(opts)
     return RunStore(folder, max_wall_s=opts.run_wall_s, scene=scene)
 
 
@@ -169,9 +174,31 @@ def _rate_record(store, opts, lattice):
                   "pass" if ok else "fail", note)
 
 
-def _convergence_record(lattices, loops, spacings):
-    from .dynamics import _observed_order
+def richardson(h, v) -> tuple[float, float]:
+    """Observed order p and limit v∞ of ``v = v∞ + C h^p`` through three (h, v) points.
 
+    Any refinement ratios: p solves ``(v0 - v1)/(v1 - v2) = (h0^p - h1^p)/(h1^p - h2^p)``;
+    NaN where the differences change sign (no asymptotic range) or p falls outside (0.05, 12).
+    """
+    from scipy.optimize import brentq
+
+    d0, d1 = v[0] - v[1], v[1] - v[2]
+    if d0 == 0 or d1 == 0 or (d0 > 0) != (d1 > 0):
+        return float("nan"), float("nan")
+    ratio = d0 / d1
+
+    def gap(p):
+        return (h[0] ** p - h[1] ** p) / (h[1] ** p - h[2] ** p) - ratio
+
+    try:
+        p = brentq(gap, 0.05, 12.0)
+    except ValueError:
+        return float("nan"), float("nan")
+    C = d1 / (h[1] ** p - h[2] ** p)
+    return float(p), float(v[2] - C * h[2] ** p)
+
+
+def _convergence_record(lattices, loops, spacings):
     figs = {}
     monotone = True
     for key in ("flow_torque_Nm", "residual_twist_deg", "peak_torque_Nm"):
@@ -186,23 +213,18 @@ def _convergence_record(lattices, loops, spacings):
             if key != "peak_torque_Nm":
                 monotone &= mono
             if len(values) >= 3:
-                h = spacings[-3:]
-                v = values[-3:]
-                e = [abs(v[0] - v[1]), abs(v[1] - v[2])]
-                order = _observed_order([h[0], h[1]], e)[0] if all(x > 0 for x in e) else float("nan")
+                order, limit = richardson(spacings[-3:], values[-3:])
                 figs[f"{key}[{mode}]_observed_order"] = order
-                if math.isfinite(order) and order > 0:
-                    ratio = (h[1] / h[2]) ** order
-                    figs[f"{key}[{mode}]_richardson"] = v[2] + (v[2] - v[1]) / (ratio - 1)
+                figs[f"{key}[{mode}]_richardson"] = limit
     verdict = "pass" if monotone and len(lattices) >= 2 else ("fail" if len(lattices) >= 2 else "unfinished")
     return Record("staircase", {"part": "convergence", "lattices": list(lattices)}, figs, verdict,
                   "flow torques and residuals over the lattices (peaks are reported, not judged: a snap decides them)")
 
 
 def _agreement_record(opts, lattice):
-    from .plasticity import RunStore
+    from .runstore import RunStore
 
-    folder = Path(opts.cache_dir) / "staircase" if getattr(opts, "cache_dir", None) else None
+    folder = _cache_folder(opts)
     name, options = AGREEMENT_REFERENCE
     ref_store = RunStore(folder, max_wall_s=opts.run_wall_s, scene=_scene(opts), backend=name, options=options)
     ref, _ = ref_store.run(lattice, _overrides(opts, *SHORT_OVERRIDES))
