@@ -216,12 +216,12 @@ def _print_summary(s) -> None:
     for mode, tw in s["residual_twist_deg"].items():
         print(f"  residual twist after mode {mode}: {tw:10.4g}°")
     print(f"  hysteresis loop energy {s['loop_energy_J']:.4g} J; energy-ledger residual {s['energy_residual_rel']:.3g} of the driven work")
-    print(f"  outputs: {s['outputs']['samples']}, {s['outputs']['run']}")
+    print(f"  outputs: {s['outputs']['samples']}, {s['outputs']['run']}, {s['outputs']['state']}")
 
 
 def _cmd_verify(args) -> int:
     from .core.scene import bundled_scenes
-    from .verification.checks import CHECKS, VerifyOptions
+    from .verification.checks import CHECKS, OPT_IN, VerifyOptions
 
     # positional words are check names, "all", or one scene (a bundled name or a .toml path)
     names, scene = [], args.scene
@@ -233,8 +233,10 @@ def _cmd_verify(args) -> int:
         else:
             raise ValueError(f"verify: {word!r} is neither a check nor a scene; allowed checks: "
                              f"{', '.join(CHECKS)} or all; scenes: {', '.join(bundled_scenes())} or a .toml file")
-    if not names or "all" in names:
+    if "all" in names:
         names = list(CHECKS)
+    elif not names:
+        names = [n for n in CHECKS if n not in OPT_IN]
     args.scene = scene
     backends = tuple(args.backend.split(",")) if args.backend else ()
     if backends:
@@ -247,6 +249,7 @@ def _cmd_verify(args) -> int:
     if args.max_wall is not None and not args.max_wall > 0:
         raise ValueError(f"verify: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s per run")
     opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides),
+                         cache_dir=None if args.cache == "none" else args.cache,
                          **({"run_wall_s": args.max_wall} if args.max_wall is not None else {}))
     records = [r for n in names for r in CHECKS[n](opts)]
     failed = [r for r in records if r.verdict == "fail"]
@@ -303,7 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_run)
-    s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes")
+    s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes; "
+                       "plasticity when named (onset of irreversible twist, issue 16)")
     s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
     s.add_argument("--backend", help="comma-separated back ends for the run checks, or 'all' (default: numba-hht,numba-explicit)")
     s.add_argument("--scene", default="reversed-torsion")
@@ -311,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
+    s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity keeps its runs for reuse, or 'none' (default: %(default)s)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")

@@ -255,29 +255,48 @@ class Backend(abc.ABC):
             self._prepared = True
         return self.stats.compile_s
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None):
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None):
         """Run the model's load schedule to its end (or to a failure) and return a RunResult.
 
         Parameters
         ----------
         sink : callable, optional
             ``sink(rows, final=False)`` receives new sample rows as they are produced (the
-            writer that keeps finished work on disk).
+            writer that keeps finished work on disk); a sink with a ``state`` method also
+            receives each particle-state snapshot (:mod:`macromol.backends.state`).
         progress : bool
             Show a progress bar (simulated time, mode, steps/s).
         max_wall_s : float, optional
             Stop cleanly (status wall-limit) after this much wall time.
+        start : macromol.backends.state.Snapshot, optional
+            Restart from a saved snapshot (its time, grip angles, particle state and schedule
+            position) instead of the undeformed lattice at rest. The work and dissipation
+            integrals, and the stored energies of the ledger, count from the restart.
         """
         from .results import RunResult
         from .layout import AUX
+        from .state import snapshot_from_backend
 
         model = self.model
         ctrl = model.controller
         self.prepare()
         wall0 = time.perf_counter()
-        cs = ctrl.initial_state()
-        q0, v0 = model.initial_state()
-        self._start(q0, v0, 0.0, cs.theta0)
+        if start is None:
+            cs = ctrl.initial_state()
+            q0, v0 = model.initial_state()
+            t_start = 0.0
+        else:
+            cs, q0, v0, t_start = start.restart_state(model)
+        self._start(q0, v0, t_start, cs.theta0)
+        self.snapshots = []
+
+        def snapshot(kind, mode, state, theta, omega):
+            # the particles' state at a mode end and at the end of the run: what the
+            # plasticity check reads (which bonds changed basin) and what a restart needs
+            snap = snapshot_from_backend(self, kind, mode, state, theta, omega)
+            self.snapshots.append(snap)
+            if sink is not None and hasattr(sink, "state"):
+                sink.state(self.snapshots)
         rows: list[dict] = []
         pending: list[dict] = []
         status, message = Status.COMPLETED, Status.COMPLETED.message()
@@ -334,6 +353,10 @@ class Backend(abc.ABC):
                         max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
                 if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:
                     sample(theta, omega, mode, Q, aux)
+                if new is not cs:
+                    # the mode that just ended, with the controller already at the next one
+                    # (a restart from here continues the schedule)
+                    snapshot("mode_end", mode, new, theta, 0.0 if new.finished else ctrl.drive(new, self.t)[1])
                 cs = new
                 bar.update(self.t, mode, self.stats.steps)
                 if sink is not None and pending and bar.due_checkpoint():
@@ -351,8 +374,11 @@ class Backend(abc.ABC):
             status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
         finally:
             bar.close()
+        theta_end, omega_end = ctrl.drive(cs, self.t)
+        snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
         self.stats.wall_s = time.perf_counter() - wall0
         result = RunResult.from_rows(rows, self, status, message, max_ke_ratio)
+        result.states = self.snapshots
         if sink is not None:
             sink(pending, final=True, result=result)
         return result

@@ -77,6 +77,10 @@ class RunResult:
         Scene (name, hash, values), back end, options, versions.
     max_kinetic_ratio : float
         Largest kinetic/internal energy ratio seen in the torsion modes (quasi-static check).
+    states : list of macromol.backends.state.Snapshot or None
+        The particles' state at the end of every mode and at the end of the run
+        (``state.parquet`` beside ``samples.parquet``); None for a result loaded from a
+        folder without that file.
     """
 
     samples: pd.DataFrame
@@ -85,6 +89,7 @@ class RunResult:
     message: str
     metadata: dict
     max_kinetic_ratio: float = 0.0
+    states: list | None = None
 
     @classmethod
     def from_rows(cls, rows, backend, status, message, max_ke_ratio=0.0) -> "RunResult":
@@ -141,7 +146,11 @@ class RunResult:
         folder = Path(folder)
         meta = json.loads((folder / "run.json").read_text())
         df = pd.read_parquet(folder / "samples.parquet")
-        return cls(df, meta["statistics"], meta["status"], meta["message"], meta["metadata"], meta.get("max_kinetic_ratio", 0.0))
+        from .state import STATE_FILE, read_states
+
+        states = read_states(folder / STATE_FILE) if (folder / STATE_FILE).exists() else None
+        return cls(df, meta["statistics"], meta["status"], meta["message"], meta["metadata"], meta.get("max_kinetic_ratio", 0.0),
+                   states)
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
@@ -157,9 +166,10 @@ def _atomic_write_bytes(path: Path, write) -> None:
 
 
 class RunWriter:
-    """Sink for :meth:`Backend.run`: keeps ``samples.parquet`` + ``run.json`` current in ``folder``.
+    """Sink for :meth:`Backend.run`: keeps ``samples.parquet``, ``run.json`` and
+    ``state.parquet`` (the particles at every mode end and at the end) current in ``folder``.
 
-    Each checkpoint rewrites both files through a temporary file and ``os.replace``, so the
+    Each checkpoint rewrites the files through a temporary file and ``os.replace``, so the
     folder always holds a complete, readable result of the work finished so far.
     """
 
@@ -173,7 +183,16 @@ class RunWriter:
 
     @property
     def outputs(self) -> dict:
-        return {"samples": str(self.folder / "samples.parquet"), "run": str(self.folder / "run.json")}
+        from .state import STATE_FILE
+
+        return {"samples": str(self.folder / "samples.parquet"), "run": str(self.folder / "run.json"),
+                "state": str(self.folder / STATE_FILE)}
+
+    def state(self, snapshots) -> None:
+        """Rewrite ``state.parquet`` with every snapshot so far (called at each mode end and at the end)."""
+        from .state import STATE_FILE, write_states
+
+        write_states(self.folder / STATE_FILE, snapshots, self.backend.model.lattice.shape)
 
     def _write_json(self, payload):
         _atomic_write_bytes(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=_jsonable)))

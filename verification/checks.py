@@ -157,12 +157,19 @@ def continuum(opts: VerifyOptions) -> list[Record]:
 CHECKS = {"equilibrium": equilibrium, "stability": stability, "continuum": continuum}
 
 
-def _register_dynamic():
-    """energy, convergence, agreement, extremes: the checks that need runs (:mod:`.dynamics`)."""
-    from .dynamics import DYNAMIC_CHECKS
+#: checks that run only when named (or with ``all``): ``macromol verify`` alone runs the seven
+#: others in a few minutes; the plasticity map is a measurement campaign of its own
+OPT_IN = ("plasticity",)
 
-    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes")
-    merged = {**CHECKS, **DYNAMIC_CHECKS}
+
+def _register_dynamic():
+    """energy, convergence, agreement, extremes: the checks that need runs (:mod:`.dynamics`);
+    plasticity (:mod:`.plasticity`, opt-in)."""
+    from .dynamics import DYNAMIC_CHECKS
+    from .plasticity import PLASTICITY_CHECKS
+
+    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity")
+    merged = {**CHECKS, **DYNAMIC_CHECKS, **PLASTICITY_CHECKS}
     CHECKS.clear()
     CHECKS.update({k: merged[k] for k in order})
 

@@ -31,6 +31,8 @@ class VerifyOptions:
     overrides: tuple = ()
     #: wall-time cap of one verification run [s]; a run that reaches it is "unfinished"
     run_wall_s: float = 600.0
+    #: where checks that keep their runs on disk (plasticity) cache them; None: no cache
+    cache_dir: str | None = "runs/verify-cache"
 
     def lattice_list(self, extra_full=("160",)):
         lats = list(self.lattices)
