@@ -24,7 +24,7 @@ from .core.schedule import MODE_NAMES  # noqa: E402
 __all__ = [
     "STYLE", "lattice_colour", "backend_colour", "save_figure", "publish", "knob_series", "hysteresis_figure", "raw_torque_figure",
     "corner_acceleration_figure", "acceleration_psd_figure", "energy_ledger_figure", "convergence_figure",
-    "work_precision_figure", "envelope",
+    "work_precision_figure", "envelope", "plasticity_figure",
 ]
 
 STYLE = {
@@ -606,3 +606,114 @@ def _knob_text(row) -> str:
         return setting.split(",")[0].split("=", 1)[1]
     return f"{row['value']:g}"
 
+
+
+def plasticity_figure(records: list, laws: list, yield_twist_deg: float, paper_angle_deg: float = 30.0) -> plt.Figure:
+    """``verify plasticity`` in three panels: onset twist against lattice and (p, s, R); the law
+    φ(ξ) of eq. (3) with its basins; the viscous loop energy against eta0 × rate.
+
+    Parameters
+    ----------
+    records : list of dict
+        ``plasticity`` check records (``Record.as_dict()``); the parts ``onset`` and ``viscous`` are drawn.
+    laws : list of dict
+        :func:`macromol.verification.plasticity.law_curve` outputs; the first one's basins are shaded.
+    yield_twist_deg : float
+        Twist of the part at AlMg6's shear yield strain (a horizontal line).
+    paper_angle_deg : float
+        The paper's modelled first torsion angle.
+    """
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.4), gridspec_kw={"width_ratios": [1.25, 1.2, 1.0]})
+        ax = axes[0]
+        onset = [r for r in records if r["case"].get("part") == "onset"]
+        lattices = sorted({r["case"]["lattice"] for r in onset}, key=lambda s: int(s) if s.isdigit() else 10**6)
+        combos = sorted({(r["case"]["range"], r["case"]["p"], r["case"]["s"]) for r in onset})
+        s_colour = {0.55: "#1b9e77", 0.75: "#d95f02", 0.95: "#7570b3"}
+        for n_c, (R, p, s) in enumerate(combos):
+            xs, ys, open_ = [], [], []
+            for i, lat in enumerate(lattices):
+                rec = next((r for r in onset if r["case"]["lattice"] == lat and (r["case"]["range"], r["case"]["p"], r["case"]["s"]) == (R, p, s)), None)
+                if rec is None:
+                    continue
+                f = rec["figures"]
+                x = i + (n_c - (len(combos) - 1) / 2) * 0.045
+                y = f.get("onset_twist_deg", float("nan"))
+                found = bool(f.get("onset_found")) and np.isfinite(y)
+                xs.append(x)
+                ys.append(y if found else f.get("bracket_lo_deg", np.nan))
+                open_.append(not found)
+            xs, ys, open_ = np.array(xs), np.array(ys), np.array(open_, dtype=bool)
+            colour = s_colour.get(s, "k")
+            marker = "o" if R == 2 else "s"
+            ax.plot(xs[~open_], ys[~open_], marker=marker, ls="none", color=colour, mfc=colour if p == 0 else "white", ms=6)
+            if open_.any():  # no onset below the bracket's top: an arrow up from it
+                ax.plot(xs[open_], ys[open_], marker="^", ls="none", color=colour, ms=7)
+        ax.axhline(paper_angle_deg, color="k", ls="--", lw=0.9)
+        ax.text(len(lattices) - 0.5, paper_angle_deg * 1.05, f"paper: +{paper_angle_deg:g}°", ha="right", va="bottom", fontsize=8)
+        ax.axhline(yield_twist_deg, color="#b2182b", ls=":", lw=1.1)
+        ax.text(len(lattices) - 0.5, yield_twist_deg * 1.08, f"AlMg6 shear yield ≈ {yield_twist_deg:.2g}°", ha="right",
+                va="bottom", fontsize=8, color="#b2182b")
+        ax.set_yscale("log")
+        ax.set_ylim(0.5, 200)
+        ax.set_xticks(range(len(lattices)), [f"{lat}" for lat in lattices])
+        ax.set_xlim(-0.6, len(lattices) - 0.4)
+        ax.set_xlabel("lattice (particles)")
+        ax.set_ylabel("twist of the part at onset of irreversible twist  [deg]")
+        ax.set_title("Onset of irreversible twist (one-way torsion + unloading)")
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], marker="o", ls="none", color="k", label="R = 2"),
+                   Line2D([], [], marker="s", ls="none", color="k", label="R = 3"),
+                   Line2D([], [], marker="o", ls="none", color="k", mfc="white", label="p = 2 (open)"),
+                   Line2D([], [], marker="^", ls="none", color="k", label="no onset below")]
+        handles += [Line2D([], [], marker="o", ls="none", color=c, label=f"s = {s}") for s, c in s_colour.items()]
+        ax.legend(handles=handles, loc="lower left", ncol=2, fontsize=7.5)
+
+        ax = axes[1]
+        for n_l, law in enumerate(laws):
+            xi, phi = np.asarray(law["xi"]), np.asarray(law["phi"])
+            # each basin scaled to its own extremum: the lobes span four decades (l-bond 8e-4,
+            # 2l-bond 6e-6 A0·l²), and what matters here is where they peak and end
+            cuts = np.concatenate([[-np.inf], law["unstable"], [np.inf]])
+            scale = np.ones_like(phi)
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                inside = (xi > a) & (xi <= b) & (xi >= 0.9)
+                if inside.any() and np.max(np.abs(phi[inside])) > 0:
+                    scale[(xi > a) & (xi <= b)] = np.max(np.abs(phi[inside]))
+            ax.plot(xi, phi / scale, lw=1.2 if n_l == 0 else 0.9, ls="-" if n_l == 0 else "--", label=law["label"])
+            if n_l == 0:
+                edges = [0.8, *law["unstable"], xi[-1]]
+                for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+                    ax.axvspan(a, b, color="#deebf7" if k % 2 == 0 else "#fee6ce", alpha=0.6, lw=0)
+                for dk in law["stable"]:
+                    ax.axvline(dk, color="#2171b5", lw=0.7)
+                for u in law["unstable"]:
+                    ax.axvline(u, color="#cb181d", lw=0.7, ls="--")
+                for x, y in law["extrema"]:
+                    ax.plot(x, y / float(np.interp(x, xi, scale)), "kx", ms=5)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylim(-1.5, 1.5)
+        ax.set_xlabel("pair distance x / l")
+        ax.set_ylabel("φ(x/l), each basin scaled to its extremum")
+        ax.set_title("Eq. (3): basins between unstable roots (red); × extrema")
+        ax.legend(loc="lower right", fontsize=7)
+
+        ax = axes[2]
+        visc = [r for r in records if r["case"].get("part") == "viscous"]
+        for rate, mk in ((1.0, "o"), (10.0, "s")):
+            pts = sorted((r["figures"]["kv_product_Pa_s"], r["figures"]["loop_over_elastic_energy"]) for r in visc
+                         if r["case"]["rate_factor"] == rate and np.isfinite(r["figures"]["loop_over_elastic_energy"]))
+            if pts:
+                x, y = zip(*pts)
+                ax.loglog(x, np.maximum(y, 1e-6), marker=mk, ls="-" if rate == 1.0 else "--",
+                          label=f"rate × {rate:g}" + (f" ({visc[0]['case']['lattice']})" if rate == 1.0 else ""))
+        ax.set_xlabel("eta0 × rate factor  [Pa·s]")
+        ax.set_ylabel("loop energy / elastic energy at peak")
+        ax.set_title("Viscous (Kelvin–Voigt) loop: one curve in eta0 × rate")
+        if visc:
+            ax.legend(loc="upper left")
+        else:
+            ax.text(0.5, 0.5, "no viscous-route records", transform=ax.transAxes, ha="center", va="center")
+        fig.tight_layout()
+    return fig

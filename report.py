@@ -184,6 +184,8 @@ def make_plan(scene: str = "reversed-torsion", lattices=None, quick: bool = Fals
             "convergence": VerifyOptions(scene=scene, lattices=coarse, backends=("numba-hht", "numba-explicit"), overrides=overrides),
             "agreement": VerifyOptions(scene=scene, lattices=lats[:2], backends=("numba-hht", "numba-explicit", "scipy-radau"),
                                        overrides=overrides),
+            # issue 16: the onset map on the two coarsest lattices (a few minutes; 160 via `verify plasticity --full`)
+            "plasticity": VerifyOptions(scene=scene, lattices=lats[:2], overrides=overrides),
         }
     # quick: the two back ends the brief names, HHT's tol ladder and Radau's rtol ladder, on
     # the coarsest lattice, against the explicit method at half its step (ledger residual 3e-9
@@ -586,7 +588,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     cache = out / "cache"
     figdir = out / "figures"
     store = RunStore(cache, runs_dir, refresh=refresh, progress=progress)
-    n_parts = len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 1 + 7
+    n_parts = len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 1 + 7 + ("plasticity" in plan.checks)
     bar = _Bar(n_parts, progress)
     try:
         # nine-mode runs
@@ -606,6 +608,8 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         checks, check_info = {}, {}
         for name, opts in plan.checks.items():
             bar.set_description(f"check {name}")
+            if name == "plasticity":  # its runs live in the report's cache, not in ./runs
+                opts = dataclasses.replace(opts, cache_dir=str(cache / "verify"))
             checks[name], check_info[name] = _check_records(name, opts, cache, refresh)
             bar.step()
         # work–precision
@@ -678,6 +682,11 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
                                                       figdir, "work_precision")
         captions["work_precision"] = _caption_wp(wp, wp_source, wp_refs)
         bar.step()
+
+        if "plasticity" in checks:
+            bar.set_description("figure: plasticity")
+            figures["plasticity"], captions["plasticity"] = _plasticity_figure(checks["plasticity"], figdir)
+            bar.step()
     finally:
         bar.close()
 
@@ -839,6 +848,28 @@ def _switch_shift(a_path, b_path) -> float | None:
     return float(np.max(np.abs(ta - tb)))
 
 
+def _plasticity_figure(records: list, figdir: Path):
+    """The plasticity figure and its caption from the check's records (verification/plasticity.py)."""
+    from . import plots
+    from .verification import plasticity as P
+
+    gy = sum(P.almg6_yield_strain()) / 2
+    yield_twist = math.degrees(gy * 0.030 / 0.005)  # γ = hθ/L on the 30 mm part, h = 5 mm
+    laws = [P.law_curve(0, 0.75, 2), P.law_curve(2, 0.55, 2), P.law_curve(0, 0.95, 3)]
+    files = plots.save_figure(plots.plasticity_figure(records, laws, yield_twist, P.PAPER_ANGLE_DEG), figdir, "plasticity")
+    onset = [r for r in records if r["case"].get("part") == "onset"]
+    found = [r["figures"]["onset_twist_deg"] for r in onset if r["figures"].get("onset_found")]
+    text = (f"Left: the smallest twist of the part whose unloading leaves an irreversible twist (> {P.IRREVERSIBLE_DEG:g}°), "
+            f"by bisection on one-way torsion with unloading, per lattice and (p, s, R); ")
+    if found:
+        text += (f"onset between {min(found):.3g}° and {max(found):.3g}° over {len(found)} of {len(onset)} cases, "
+                 f"against the paper's +{P.PAPER_ANGLE_DEG:g}° and AlMg6's shear yield at ≈ {yield_twist:.2g}°. ")
+    text += ("Middle: the law of eq. (3); a bond leaves its basin at the neighbouring unstable root, fixed by the lattice "
+             "geometry for every s, p and A0. Right: the loop a large eta0 opens is a Kelvin–Voigt loop: "
+             "its energy is one function of eta0 × rate, not plasticity.")
+    return files, text
+
+
 def _caption_wp(wp: pd.DataFrame, source: str, refs: dict) -> str:
     parts = []
     if "status" in wp.columns:
@@ -888,6 +919,14 @@ def _tables(plan, store: RunStore, full, checks, check_info, wp, wp_source) -> d
         row["loop energy [J]"] = f["loop_energy_J"]
         rows.append(row)
     t["torque–twist figures"] = pd.DataFrame(rows)
+    onset = [r for r in checks.get("plasticity", []) if r["case"].get("part") == "onset"]
+    if onset:
+        t["plasticity onset"] = pd.DataFrame([{
+            "lattice": r["case"]["lattice"], "p": r["case"]["p"], "s": r["case"]["s"], "range R": r["case"]["range"],
+            "onset twist [deg]": r["figures"].get("onset_twist_deg"), "bracket [deg]": f"{r['figures']['bracket_lo_deg']:.4g}–"
+            f"{r['figures']['bracket_hi_deg']:.4g}", "γ at onset": r["figures"].get("gamma_onset"),
+            "γ / AlMg6 yield": r["figures"].get("gamma_over_almg6_yield"), "outcome": r["figures"]["outcome_at_hi"],
+            "verdict (paper: yields by +30°)": r["verdict"]} for r in onset])
     stab = [r for r in checks.get("stability", []) if r["check"] == "stability"]
     if stab:
         rows = []
@@ -987,6 +1026,7 @@ _FIGURE_TITLES = {
     "energy_ledger": "Energy ledger",
     "convergence": "Convergence in space and in time",
     "work_precision": "Work–precision",
+    "plasticity": "What the law can do plastically: onset of irreversible twist, basins, viscous loop (full report)",
 }
 
 _CSS = """

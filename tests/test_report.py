@@ -132,7 +132,8 @@ def test_every_figure_is_embedded_and_decodes(built):
 
 def test_figure_files_are_written_as_png_and_svg(built):
     _, out = built
-    assert set(out["figures"]) == set(_FIGURE_TITLES)
+    # the quick report leaves out the plasticity map (a full-report figure)
+    assert set(out["figures"]) == set(_FIGURE_TITLES) - {"plasticity"}
     for name, files in out["figures"].items():
         png, svg = open(files["png"], "rb").read(), open(files["svg"], "rb").read()
         assert png[:8] == b"\x89PNG\r\n\x1a\n", name

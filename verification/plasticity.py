@@ -37,17 +37,19 @@ from ..core import build_model, load_scene
 from ..core.forcelaw import ForceLaw, force_roots, lattice_distances
 from .records import Record, VerifyOptions, material_overrides
 
-__all__ = ["plasticity", "onset_bisection", "irreversibility", "mechanism", "law_figures", "rigid_twist_figures",
+__all__ = ["plasticity", "onset_bisection", "irreversibility", "mechanism", "law_figures", "law_curve", "rigid_twist_figures",
            "viscous", "RunStore", "ONSET_OVERRIDES", "GRID", "ALMG6"]
 
 SCENE = "one-way-torsion"
 #: one-way torsion with unloading. The control angle is 5× the scene's (0.05°): the runs'
 #: cost is one HHT step per control instant, and 0.05° still resolves the 0.1° criterion.
+#: Samples at every control instant: the contact and zero-torque crossings are interpolated
+#: between samples (at 0.25° the contact twist of a short run came out 0.2° off).
 #: load.initial_backlash stays false (the scene's): the residual is measured from contact
 #: here (:func:`irreversibility`), not from the curve figures, which count the backlash
 #: free play of that schedule as twist
 ONSET_OVERRIDES = ("load.schedule=one-way", "load.unload=true", "load.initial_backlash=false",
-                   "load.control_angle_deg=0.05", "output.sample_angle_deg=0.25")
+                   "load.control_angle_deg=0.05", "output.sample_angle_deg=0.05")
 #: parameter grid of the onset map (issue 16)
 GRID = {"p": (0, 2), "s": (0.55, 0.75, 0.95), "range": (2, 3)}
 #: the bisection's bracket [deg, scheduled drive angle past the start at contact]: above
@@ -175,7 +177,13 @@ def irreversibility(result: RunResult, model) -> dict:
             out["peak_torque_Nm"] = float(T.max())
     unload = s[s["mode"] == 3]
     if result.ok and len(unload) and math.isfinite(out["contact_twist_deg"]):
-        end = direction * float(unload["twist"].iloc[-1])
+        tw = direction * unload["twist"].to_numpy()
+        T = direction * unload["torque"].to_numpy()
+        end = tw[-1]
+        if len(T) >= 2 and T[-2] > ctrl.zero_torque >= T[-1]:
+            # the controller stops at the first control instant below the threshold: interpolate
+            # back to the crossing, as on loading, so both ends are read at the same torque
+            end = tw[-2] + (ctrl.zero_torque - T[-2]) * (tw[-1] - tw[-2]) / (T[-1] - T[-2])
         out["residual_twist_deg"] = math.degrees(end) - out["contact_twist_deg"]
         out["outcome"] = "irreversible" if out["residual_twist_deg"] > threshold else "elastic"
     else:
@@ -348,6 +356,31 @@ def law_figures(p: int, s: float, R: int) -> dict:
             out[f"{name}_{side}_edge_stretch"] = float((edge - dk) / dk) if side == "tension" or k > 0 else float("nan")
             out[f"{name}_{side}_extremum_force"] = float(law.phi(x_ext))
     return out
+
+
+def law_curve(p: int, s: float, R: int, points: int = 1500) -> dict:
+    """φ(ξ) of eq. (3) on (0.8, R + 0.1) with its stable roots, unstable roots and extrema, for plots.
+
+    Returns
+    -------
+    dict
+        ``xi``, ``phi``, ``stable`` (lattice distances), ``unstable`` (midpoints),
+        ``extrema`` [(ξ, φ)] of the basins, ``label``.
+    """
+    law = ForceLaw(spacing=1.0, A0=1.0, p=p, s=s, interaction_range=R)
+    xi = np.linspace(0.8, R + 0.1, points)
+    d, lo, hi = _basins(law)
+    figs = law_figures(p, s, R)
+    extrema = []
+    for dk in d:
+        name = _class_name(round(dk * dk))
+        for side in ("tension", "compression"):
+            st = figs[f"{name}_{side}_extremum_stretch"]
+            if math.isfinite(st):
+                x = dk * (1 + st)
+                extrema.append((float(x), float(law.phi(x))))
+    return {"xi": xi, "phi": law.phi(xi), "stable": d, "unstable": 0.5 * (d[:-1] + d[1:]), "extrema": extrema,
+            "label": f"p = {p}, s = {s}, R = {R}"}
 
 
 def rigid_twist_figures(model, max_deg: float = 360.0) -> dict:
