@@ -83,12 +83,16 @@ def test_tiny_onset_bisection_on_16():
     store = P.RunStore(None)
     res = P.onset_bisection(store, "16", [], max_deg=90.0, tol_deg=1.0, max_steps=2)
     assert store.computed == len(res["runs"])
-    if not res["found"]:  # elastic up to 90°: one run, reported as such
-        assert len(res["runs"]) == 1 and res["runs"][0][1]["outcome"] == "elastic"
+    angles = [a for a, _ in res["runs"]]
+    ladder = [a for a in (30.0, 60.0, 90.0) if a in angles]
+    assert angles[: len(ladder)] == ladder  # the paper's 30° first, doubling, capped at 90°
+    if not res["found"]:  # elastic up to 90°: reported as such, nothing bisected
+        assert angles == [30.0, 60.0, 90.0] and res["runs"][-1][1]["outcome"] == "elastic"
         return
-    assert len(res["runs"]) == 3  # the run at 90° and two bisection steps
-    assert res["hi_deg"] - res["lo_deg"] == pytest.approx(90.0 / 4)
-    outcomes = {a: irr for a, irr in res["runs"]}
+    assert res["steps"] == 2 and len(angles) == len(ladder) + 2
+    width0 = ladder[-1] - (ladder[-2] if len(ladder) > 1 else 0.0)
+    assert res["hi_deg"] - res["lo_deg"] == pytest.approx(width0 / 4)
+    outcomes = dict(res["runs"])
     assert outcomes[res["hi_deg"]]["outcome"] != "elastic"
     if res["lo_deg"] > 0:
         assert outcomes[res["lo_deg"]]["outcome"] == "elastic"

@@ -195,17 +195,20 @@ def onset_bisection(store: RunStore, lattice: str, material, max_deg: float = ON
                     tol_deg: float = ONSET_TOL_DEG, max_steps: int = 12) -> dict:
     """Smallest scheduled twist (deg) whose unloading leaves an irreversible twist, by bisection.
 
-    The run at ``max_deg`` is made first: elastic there → no onset below it. Otherwise the
-    bracket [0, max_deg] is halved (a run that fails — diverges, loses the bar, hits the
-    wall cap — counts as "not elastic": the bracket's upper end says which) until it is
-    narrower than ``tol_deg`` or ``max_steps`` bisection runs were made. Bisection assumes
-    one onset (elastic below, not above); the runs are all reported so that can be checked.
+    First a ladder — the paper's 30°, then doubling, capped at ``max_deg`` — up to the first
+    run that is not elastic (elastic at ``max_deg`` → no onset below it); the small angles
+    are cheap, and the paper's angle is always one of the runs. Then the bracket is halved
+    (a run that fails — diverges, loses the bar, hits the wall cap — counts as "not
+    elastic": the bracket's upper end says which) until it is narrower than ``tol_deg`` or
+    ``max_steps`` bisection runs were made. Bisection assumes one onset (elastic below, not
+    above); every run is reported so that can be checked.
 
     Returns
     -------
     dict
         ``found``, ``lo_deg``, ``hi_deg`` (scheduled angles), ``runs`` [(angle, irreversibility dict)],
-        ``hi`` (the irreversibility of the run at ``hi_deg``), ``hi_result`` and ``hi_model``.
+        ``steps`` (bisection runs), ``hi`` (the irreversibility of the run at ``hi_deg``),
+        ``hi_result`` and ``hi_model`` (of the last run made when nothing yielded).
     """
     overrides = [*ONSET_OVERRIDES, *material]
     runs = []
@@ -216,10 +219,17 @@ def onset_bisection(store: RunStore, lattice: str, material, max_deg: float = ON
         runs.append((angle, irr))
         return irr, r, m
 
-    irr, r, m = probe(max_deg)
-    if irr["outcome"] == "elastic":
-        return {"found": False, "lo_deg": max_deg, "hi_deg": math.inf, "runs": runs, "hi": irr, "hi_result": None, "hi_model": m}
-    lo, hi, hi_state = 0.0, max_deg, (irr, r, m)
+    lo, angle = 0.0, min(PAPER_ANGLE_DEG, max_deg)
+    while True:
+        irr, r, m = probe(angle)
+        if irr["outcome"] != "elastic":
+            break
+        lo = angle
+        if angle >= max_deg:
+            return {"found": False, "lo_deg": max_deg, "hi_deg": math.inf, "runs": runs, "steps": 0, "hi": irr,
+                    "hi_result": None, "hi_model": m}
+        angle = min(2 * angle, max_deg)
+    hi, hi_state = angle, (irr, r, m)
     steps = 0
     while hi - lo > tol_deg and steps < max_steps:
         mid = 0.5 * (lo + hi)
@@ -229,8 +239,8 @@ def onset_bisection(store: RunStore, lattice: str, material, max_deg: float = ON
             lo = mid
         else:
             hi, hi_state = mid, (irr, r, m)
-    return {"found": True, "lo_deg": lo, "hi_deg": hi, "runs": runs, "hi": hi_state[0], "hi_result": hi_state[1],
-            "hi_model": hi_state[2]}
+    return {"found": True, "lo_deg": lo, "hi_deg": hi, "runs": runs, "steps": steps, "hi": hi_state[0],
+            "hi_result": hi_state[1], "hi_model": hi_state[2]}
 
 
 # ---- mechanism -----------------------------------------------------------------------------------
