@@ -85,7 +85,7 @@ def test_tiny_onset_bisection_on_16():
     assert store.computed == len(res["runs"])
     angles = [a for a, _ in res["runs"]]
     ladder = [a for a in (30.0, 60.0, 90.0) if a in angles]
-    assert angles[: len(ladder)] == ladder  # the paper's 30° first, doubling, capped at 90°
+    assert angles[: len(ladder)] == ladder  # the paper's 30° first, then 60°, 90° (the cap)
     if not res["found"]:  # elastic up to 90°: reported as such, nothing bisected
         assert angles == [30.0, 60.0, 90.0] and res["runs"][-1][1]["outcome"] == "elastic"
         return

@@ -41,21 +41,25 @@ __all__ = ["plasticity", "onset_bisection", "irreversibility", "mechanism", "law
            "viscous", "RunStore", "ONSET_OVERRIDES", "GRID", "ALMG6"]
 
 SCENE = "one-way-torsion"
-#: one-way torsion with unloading. The control angle is 5× the scene's (0.05°): the runs'
-#: cost is one HHT step per control instant, and 0.05° still resolves the 0.1° criterion.
-#: Samples at every control instant: the contact and zero-torque crossings are interpolated
-#: between samples (at 0.25° the contact twist of a short run came out 0.2° off).
+#: one-way torsion with unloading. The control angle is 10× the scene's (0.1°): the runs'
+#: cost is about one HHT step per control instant (the step is capped at the control
+#: interval), and the residual is read by interpolating the torque's crossings between
+#: samples, not at a control instant, so elastic runs still come out at |residual| ≲ 1e-3°
+#: against the 0.1° criterion. Samples at every control instant (at 0.25° sampling the
+#: contact twist of a short run came out 0.2° off).
 #: load.initial_backlash stays false (the scene's): the residual is measured from contact
 #: here (:func:`irreversibility`), not from the curve figures, which count the backlash
 #: free play of that schedule as twist
 ONSET_OVERRIDES = ("load.schedule=one-way", "load.unload=true", "load.initial_backlash=false",
-                   "load.control_angle_deg=0.05", "output.sample_angle_deg=0.05")
+                   "load.control_angle_deg=0.1", "output.sample_angle_deg=0.1")
 #: parameter grid of the onset map (issue 16)
 GRID = {"p": (0, 2), "s": (0.55, 0.75, 0.95), "range": (2, 3)}
 #: the bisection's bracket [deg, scheduled drive angle past the start at contact]: above
 #: ~120° the sockets may lose hold of the bar (end layer off the socket bottom)
 ONSET_MAX_DEG = 120.0
 ONSET_TOL_DEG = 2.0
+#: step of the ladder before the bisection (the paper's angle)
+LADDER_STEP_DEG = 30.0
 #: an unloading leaves an irreversible twist when the residual exceeds this and the control resolution
 IRREVERSIBLE_DEG = 0.1
 #: the paper's modelled angles (+90/−60/+30° on the specimen, a third on the part)
@@ -195,9 +199,10 @@ def onset_bisection(store: RunStore, lattice: str, material, max_deg: float = ON
                     tol_deg: float = ONSET_TOL_DEG, max_steps: int = 12) -> dict:
     """Smallest scheduled twist (deg) whose unloading leaves an irreversible twist, by bisection.
 
-    First a ladder — the paper's 30°, then doubling, capped at ``max_deg`` — up to the first
-    run that is not elastic (elastic at ``max_deg`` → no onset below it); the small angles
-    are cheap, and the paper's angle is always one of the runs. Then the bracket is halved
+    First a ladder — the paper's 30°, 60°, 90°, … in steps of 30°, capped at ``max_deg`` — up
+    to the first run that is not elastic (elastic at ``max_deg`` → no onset below it): the
+    small angles are cheap (a run's cost grows with its angle), and the paper's angle is
+    always one of the runs. Then the bracket is halved
     (a run that fails — diverges, loses the bar, hits the wall cap — counts as "not
     elastic": the bracket's upper end says which) until it is narrower than ``tol_deg`` or
     ``max_steps`` bisection runs were made. Bisection assumes one onset (elastic below, not
@@ -228,7 +233,7 @@ def onset_bisection(store: RunStore, lattice: str, material, max_deg: float = ON
         if angle >= max_deg:
             return {"found": False, "lo_deg": max_deg, "hi_deg": math.inf, "runs": runs, "steps": 0, "hi": irr,
                     "hi_result": None, "hi_model": m}
-        angle = min(2 * angle, max_deg)
+        angle = min(angle + LADDER_STEP_DEG, max_deg)
     hi, hi_state = angle, (irr, r, m)
     steps = 0
     while hi - lo > tol_deg and steps < max_steps:
