@@ -151,3 +151,21 @@ def test_almg6_yield_strain_is_about_a_degree_on_the_part():
     lo, hi = P.almg6_yield_strain()
     theta = [math.degrees(g * 0.030 / 0.005) for g in (lo, hi)]
     assert 0.9 < theta[0] < theta[1] < 1.4
+
+
+def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
+    from macromol import cli
+    from macromol.verification import checks
+
+    called = []
+    for name in list(checks.CHECKS):
+        monkeypatch.setitem(checks.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
+    assert cli.main(["verify", "--json"]) == 0
+    assert [n for n, _ in called] == [n for n in checks.CHECKS if n != "plasticity"]
+    called.clear()
+    assert cli.main(["verify", "plasticity", "--lattice", "16", "--cache", "none", "--json"]) == 0
+    (name, opts), = called
+    assert name == "plasticity" and opts.cache_dir is None and opts.lattice_list() == ["16"]
+    called.clear()
+    assert cli.main(["verify", "all", "--json"]) == 0
+    assert "plasticity" in [n for n, _ in called]
