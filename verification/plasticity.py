@@ -83,7 +83,8 @@ def almg6_yield_strain() -> tuple[float, float]:
 # ---- runs on disk --------------------------------------------------------------------------------
 class RunStore:
     """One folder per run under ``folder`` (``SHAPE-KEY``), reused when scene hash, back end
-    and options match and the run reached a final status.
+    and options match and the run reached a final status (completed or a diagnosed failure).
+    A change of the code is not detected: delete the folder (or ``--cache none``) after one.
 
     Parameters
     ----------
@@ -130,7 +131,9 @@ def _load_matching(folder: Path, ident: dict) -> RunResult | None:
     except (OSError, json.JSONDecodeError):
         return None
     md = meta.get("metadata") or {}
-    if meta.get("status") == "running" or md.get("scene_hash") != ident["scene_hash"] or md.get("backend") != ident["backend"]:
+    # an unfinished run (cut by a wall cap, interrupted, or still being written) is made again
+    if meta.get("status") in ("running", "wall-limit", "interrupted") or md.get("scene_hash") != ident["scene_hash"] \
+            or md.get("backend") != ident["backend"]:
         return None
     if json.loads(json.dumps(md.get("options", {}), default=_jsonable)) != json.loads(json.dumps(ident["options"], default=_jsonable)):
         return None
