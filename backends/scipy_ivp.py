@@ -323,8 +323,9 @@ class _ScipyBackend(Backend):
         self._deadline = getattr(self, "_deadline", None)
         self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None):
-        """:meth:`Backend.run`; the wall limit is also checked between solver steps.
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None):
+        """:meth:`Backend.run` (``start``: restart from a state snapshot); the wall limit is also
+        checked between solver steps.
 
         One stretch between control instants can take many steps (contact onset, or the
         damping switch at the cutoff at tight rtol), so the limit is enforced inside
@@ -332,7 +333,7 @@ class _ScipyBackend(Backend):
         """
         self._deadline = (time.perf_counter() + max_wall_s) if max_wall_s is not None else None
         self._max_wall = max_wall_s
-        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s)
+        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start)
 
     # ---- evaluations ---------------------------------------------------------------------------
     def _rhs(self, t, y):
