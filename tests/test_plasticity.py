@@ -169,3 +169,34 @@ def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
     called.clear()
     assert cli.main(["verify", "all", "--json"]) == 0
     assert "plasticity" in [n for n, _ in called]
+
+
+def test_check_records_and_figure_for_a_tiny_grid(tmp_path):
+    from macromol import report
+    from macromol.verification.records import VerifyOptions
+
+    opts = VerifyOptions(lattices=("16",), cache_dir=str(tmp_path))
+    grid = {"p": (0,), "s": (0.75,), "range": (2,)}
+    recs = P.plasticity(opts, grid=grid, max_deg=60.0, tol_deg=30.0, viscous_route=False, progress=False)
+    parts = [r.case["part"] for r in recs]
+    assert parts.count("law") == 1 and parts.count("onset") == 1 and parts.count("law-twist") == 1
+    onset = next(r for r in recs if r.case["part"] == "onset")
+    probes = onset.figures["probes"]
+    assert probes.startswith("30°: ")  # the paper's angle is always run
+    if onset.figures["onset_found"]:
+        assert onset.verdict in ("claim-true", "claim-false") and parts.count("mechanism") == 2
+    else:  # the 16 lattice stays elastic to 60° at the defaults (measured onset ≈ 63°)
+        assert onset.verdict == "claim-false" and "no onset below 60°" in onset.note
+    # records and runs were written as they went, and a second call reuses every run
+    assert (tmp_path / "plasticity" / "records.json").exists()
+    again = P.plasticity(opts, grid=grid, max_deg=60.0, tol_deg=30.0, viscous_route=False, progress=False)
+    import json
+
+    def text(rs):  # NaN figures (no extremum in a basin) compare equal as text
+        return json.dumps([r.as_dict() for r in rs], default=str)
+
+    assert text(again) == text(recs)
+    files, caption = report._plasticity_figure([r.as_dict() for r in recs], tmp_path / "fig")
+    assert files["png"].stat().st_size > 10_000 and "Kelvin–Voigt" in caption
+    assert "plasticity" in report.make_plan("reversed-torsion", "16,63").checks
+    assert "plasticity" not in report.make_plan("reversed-torsion", "16", quick=True).checks

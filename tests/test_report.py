@@ -31,6 +31,10 @@ RANGES = {"numba-hht": (1e-3, 1e-5), "scipy-radau": (1e-6,)}
 REFERENCE = (("numba-hht", {"dt": 5e-6}), ("numba-hht", {"dt": 1e-5}))
 
 
+#: the quick report leaves out the plasticity map (issue 16: a full-report figure, minutes of runs)
+QUICK_FIGURES = [k for k in _FIGURE_TITLES if k != "plasticity"]
+
+
 def _plan():
     plan = make_plan("reversed-torsion", "16", quick=True)
     # the convergence check's lattice runs take only the short case's angles; the small
@@ -114,8 +118,8 @@ def test_every_figure_is_embedded_and_decodes(built):
 
     _, out = built
     page = _page(out)
-    assert [k for k in _FIGURE_TITLES if k in page.figure_ids] == list(_FIGURE_TITLES), "a figure section is missing"
-    assert len(page.images) == len(_FIGURE_TITLES)
+    assert [k for k in _FIGURE_TITLES if k in page.figure_ids] == QUICK_FIGURES, "a figure section is missing"
+    assert len(page.images) == len(QUICK_FIGURES)
     for src in page.images:
         assert src.startswith("data:image/png;base64,")
         img = Image.open(io.BytesIO(base64.b64decode(src.split(",", 1)[1], validate=True)))
@@ -124,7 +128,7 @@ def test_every_figure_is_embedded_and_decodes(built):
         px = np.asarray(img.convert("L"), dtype=float)
         # a drawn figure has ink: many distinct grey levels and a real share of non-white pixels
         assert len(np.unique(px)) > 20 and np.mean(px < 200) > 0.01
-    assert len(page.svgs) == len(_FIGURE_TITLES)
+    assert len(page.svgs) == len(QUICK_FIGURES)
     for href in page.svgs:
         root = ET.fromstring(base64.b64decode(href.split(",", 1)[1], validate=True))
         assert root.tag.endswith("svg") and len(list(root.iter())) > 50
@@ -132,8 +136,7 @@ def test_every_figure_is_embedded_and_decodes(built):
 
 def test_figure_files_are_written_as_png_and_svg(built):
     _, out = built
-    # the quick report leaves out the plasticity map (a full-report figure)
-    assert set(out["figures"]) == set(_FIGURE_TITLES) - {"plasticity"}
+    assert set(out["figures"]) == set(QUICK_FIGURES)
     for name, files in out["figures"].items():
         png, svg = open(files["png"], "rb").read(), open(files["svg"], "rb").read()
         assert png[:8] == b"\x89PNG\r\n\x1a\n", name
