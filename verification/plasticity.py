@@ -7,7 +7,7 @@ four parts, each ``case["part"]``:
   unloading leaves an irreversible twist, by bisection, per lattice and (p, s, R); beside
   it the surface shear strain γ = rθ/L at onset and its ratio to AlMg6's yield strain.
   Verdict ``claim-true`` / ``claim-false`` for the paper's Fig. 11 (a residual twist after
-  unloading from the modelled +30°), ``info`` where no bracket could be formed;
+  unloading from the modelled +30°: the onset's bar twist is at most 30°);
 - ``mechanism``: in the run just above onset, which bonds left their root's basin (by
   lattice distance class and by layer gap: next to a grip or inside), at the peak and after
   unloading, and the layer-rotation slips;
@@ -549,8 +549,11 @@ def plasticity(opts: VerifyOptions, grid: dict | None = None, max_deg: float = O
                     figs.update({"onset_twist_deg": tw, "residual_at_onset_deg": res["hi"]["residual_twist_deg"],
                                  "gamma_onset": gamma, "gamma_over_almg6_yield": gamma / gy,
                                  "onset_over_paper_angle": tw / PAPER_ANGLE_DEG})
-                    claim = res["lo_deg"] < PAPER_ANGLE_DEG and res["hi_deg"] <= PAPER_ANGLE_DEG
-                    verdict = "claim-true" if claim else "claim-false"
+                    lo_runs = [irr for a, irr in res["runs"] if a == res["lo_deg"]]
+                    figs["elastic_up_to_twist_deg"] = lo_runs[0]["peak_twist_deg"] if lo_runs else 0.0
+                    # the paper's +30° is the bar's twist past contact at both grips; the scheduled
+                    # angle also counts the left grip's free play taken up first (≈ 3° here)
+                    verdict = "claim-true" if tw <= PAPER_ANGLE_DEG else "claim-false"
                     note = (f"irreversible twist from {res['hi_deg']:.4g}° scheduled; elastic at {res['lo_deg']:.4g}°"
                             if res["hi"]["outcome"] == "irreversible" else
                             f"the run at {res['hi_deg']:.4g}° ended {res['hi']['outcome']} (a recorded outcome, not a yield)")
