@@ -34,7 +34,7 @@ from scipy.optimize import brentq
 from ..backends import get_backend
 from ..backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable
 from ..core import build_model, load_scene
-from ..core.forcelaw import ForceLaw, force_roots, lattice_distances
+from ..core.forcelaw import ForceLaw, lattice_distances
 from .records import Record, VerifyOptions, material_overrides
 
 __all__ = ["plasticity", "onset_bisection", "irreversibility", "mechanism", "law_figures", "law_curve", "rigid_twist_figures",
