@@ -69,8 +69,7 @@ class RunStore:
         self.computed += 1
         return result, model
 
-    @staticmethod
-    def _load_matching(folder: Path, ident: dict) -> RunResult | None:
+    def _load_matching(self, folder: Path, ident: dict) -> RunResult | None:
         try:
             meta = json.loads((folder / "run.json").read_text())
         except (OSError, json.JSONDecodeError):

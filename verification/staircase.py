@@ -260,8 +260,6 @@ def _agreement_record(opts, lattice):
 
 def staircase(opts: VerifyOptions) -> list[Record]:
     """The staircase law's loops, rate-(in)dependence, convergence over lattices and agreement."""
-    from ..core import build_model, load_scene
-
     scene = _scene(opts)
     store = _store(opts, scene)
     lattices = opts.lattice_list()
