@@ -456,23 +456,22 @@ class StaircaseLaw(ForceLaw):
     # ``plastic`` (bool or array broadcast against ξ) says which pairs are staircase bonds: a
     # pair whose rest vector lies in one cross-section layer (no x component) keeps the paper's
     # law (:func:`staircase_pairs`, docs/model.md); True by default (the law on its own).
+    def _replace_in_basins(self, xi, paper, which, plastic):
+        # the paper's value outside the staircase basins (and for in-layer pairs), the staircase's inside
+        xi = np.asarray(xi, dtype=float)
+        out = np.asarray(paper(xi), dtype=float)
+        for c in self.plastic_classes:
+            value = self._class_force(c, xi)[which]
+            out = np.where((xi > c.lower) & (xi < c.upper) & plastic, value, out)
+        return out
+
     def phi(self, xi, plastic=True):
         """φ(ξ): eq. (3) outside the shear-carrying basins, the staircase inside them."""
-        xi = np.asarray(xi, dtype=float)
-        out = np.asarray(super().phi(xi), dtype=float)
-        for c in self.plastic_classes:
-            f, _ = self._class_force(c, xi)
-            out = np.where((xi > c.lower) & (xi < c.upper) & plastic, f, out)
-        return out
+        return self._replace_in_basins(xi, super().phi, 0, plastic)
 
     def dphi(self, xi, plastic=True):
         """dφ/dξ."""
-        xi = np.asarray(xi, dtype=float)
-        out = np.asarray(super().dphi(xi), dtype=float)
-        for c in self.plastic_classes:
-            _, df = self._class_force(c, xi)
-            out = np.where((xi > c.lower) & (xi < c.upper) & plastic, df, out)
-        return out
+        return self._replace_in_basins(xi, super().dphi, 1, plastic)
 
     def positional_force(self, x, plastic=True):
         return self.force_scale * self.phi(np.asarray(x, dtype=float) / self.spacing, plastic)

@@ -74,9 +74,10 @@ def test_residual_is_measured_from_contact_not_from_the_schedule_start(short_run
     irr = P.irreversibility(result, model)
     assert irr["outcome"] == "elastic"
     assert abs(irr["residual_twist_deg"]) < irr["threshold_deg"]
-    # contact needs the backlash taken up at both grips: about twice the 0.2° free play
-    assert 0.2 < irr["contact_twist_deg"] < 0.5
-    assert irr["peak_twist_deg"] == pytest.approx(0.5 - (irr["contact_twist_deg"] - 0.2), abs=0.02)
+    # the one-way schedule without initial backlash starts in contact at both grips: the drive
+    # stands at twice the 0.2° free play, and the bar takes the whole 0.5° past it
+    assert irr["contact_twist_deg"] == pytest.approx(0.4, abs=0.02)
+    assert irr["peak_twist_deg"] == pytest.approx(0.5, abs=0.03)
 
 
 def test_tiny_onset_bisection_on_16():
@@ -161,7 +162,7 @@ def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
     for name in list(checks.CHECKS):
         monkeypatch.setitem(checks.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
     assert cli.main(["verify", "--json"]) == 0
-    assert [n for n, _ in called] == [n for n in checks.CHECKS if n != "plasticity"]
+    assert [n for n, _ in called] == [n for n in checks.CHECKS if n not in checks.OPT_IN]
     called.clear()
     assert cli.main(["verify", "plasticity", "--lattice", "16", "--cache", "none", "--json"]) == 0
     (name, opts), = called

@@ -191,3 +191,9 @@ def test_loop_figures_of_a_real_short_run():
     assert 0.3 < f["first_yield_twist_deg"] < 2.0
     assert f["spring_back_deg"][3] == pytest.approx(3.0 - f["residual_twist_deg"][3], abs=0.02)
     assert f["flow_torque_Nm"][2] <= f["peak_torque_Nm"][2]
+
+
+def test_verify_staircase_is_registered_opt_in():
+    from macromol.verification.checks import CHECKS, OPT_IN
+
+    assert "staircase" in CHECKS and "staircase" in OPT_IN
