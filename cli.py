@@ -58,11 +58,6 @@ def _load(args):
     return scene, build_model(scene)
 
 
-#: τ_max = T/(α a³) and T = β G a⁴ θ/L for a square a×a bar (Saint-Venant): surface shear
-#: strain at the mid-face γ = (β/α) a θ / L
-SQUARE_SHEAR_FACTOR = 0.1406 / 0.208
-
-
 def describe_law(model) -> dict:
     """The pair law in words and figures: the paper's, or the staircase and where it yields."""
     law = model.law
@@ -78,7 +73,9 @@ def describe_law(model) -> dict:
                         "teeth_in_basin": (c.upper - c.lower) / c.period} for c in classes]}
     if spec is not None:
         # the twist at which the continuum's surface (mid-face) reaches the yield strain
-        out["first_yield_twist_deg_continuum"] = math.degrees(gamma * spec.length / (SQUARE_SHEAR_FACTOR * spec.width))
+        from .core.grips import first_yield_twist
+
+        out["first_yield_twist_deg_continuum"] = math.degrees(first_yield_twist(gamma, spec.width, spec.length))
     return out
 
 

@@ -362,11 +362,17 @@ def _fill_state(q, v, theta_R, omega_R, m):
 # pair force law, paper eq. (3)
 # =============================================================================================
 @njit(**_KERNEL, inline="always")
+def _step(x, x0, h0, x1, h1):
+    """Adams STEP(x, x0, h0, x1, h1) and its derivative (core.step)."""
+    w = x1 - x0
+    d = min(max((x - x0) / w, 0.0), 1.0)
+    return h0 + (h1 - h0) * d * d * (3.0 - 2.0 * d), (h1 - h0) * 6.0 * d * (1.0 - d) / w
+
+
+@njit(**_KERNEL, inline="always")
 def _envelope(xi, xi_s, xi_R):
     """STEP(ξ, R s, 1, R, 0) and its derivative (Adams STEP, cubic; 1 below R s, 0 above R)."""
-    w = xi_R - xi_s
-    d = min(max((xi - xi_s) / w, 0.0), 1.0)
-    return 1.0 - d * d * (3.0 - 2.0 * d), -6.0 * d * (1.0 - d) / w
+    return _step(xi, xi_s, 1.0, xi_R, 0.0)
 
 
 @njit(**_KERNEL, inline="always")
@@ -379,14 +385,6 @@ def _sawtooth(z, a, eps):
     p = a * (4.0 * t * t * t - 6.0 * t * t + 1.0) + eps * (2.0 * t * t * t - 3.0 * t * t + t)
     dp = (a * (12.0 * t * t - 12.0 * t) + eps * (6.0 * t * t - 6.0 * t + 1.0)) / eps
     return p, dp
-
-
-@njit(**_KERNEL, inline="always")
-def _step(x, x0, h0, x1, h1):
-    """Adams STEP(x, x0, h0, x1, h1) and its derivative (core.step)."""
-    w = x1 - x0
-    d = min(max((x - x0) / w, 0.0), 1.0)
-    return h0 + (h1 - h0) * d * d * (3.0 - 2.0 * d), (h1 - h0) * 6.0 * d * (1.0 - d) / w
 
 
 @njit(**_KERNEL)

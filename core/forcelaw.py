@@ -357,7 +357,6 @@ class StaircaseLaw(ForceLaw):
         ):
             if not ok or not math.isfinite(value):
                 raise ValueError(f"force law {name} = {value!r} is not allowed: {allowed}")
-        base = ForceLaw(spacing=1.0, A0=1.0, p=self.p, s=self.s, interaction_range=self.interaction_range)
         gamma = self.yield_strain
         for c in self.plastic_classes:
             teeth = (c.upper - c.ramp_upper) / c.period
@@ -367,7 +366,6 @@ class StaircaseLaw(ForceLaw):
                     f"force law yield_shear = {self.yield_shear / 1e6:g} MPa is too large for the staircase: "
                     f"the yield strain {gamma:.3g} leaves fewer than two teeth in the l·{c.distance:.4g} basin; "
                     f"allowed: yield_shear < {limit / 1e6:.3g} MPa (or a larger shear modulus)")
-        del base
 
     # ---- the staircase's constants -------------------------------------------------------
     @property
@@ -387,6 +385,8 @@ class StaircaseLaw(ForceLaw):
         d = lattice_distances(R)
         roots = force_roots(R)
         base = ForceLaw(spacing=1.0, A0=1.0, p=self.p, s=self.s, interaction_range=R)
+        # = yield_strain, computed on the paper's law: yield_strain asks this law's own elastic
+        # constants, whose stiffness needs these classes
         gamma = self.yield_shear / (self.A0 * shear_stiffness_factor(R, self.p, self.s))
         a = self.rise_half_width
         rng = np.arange(-R, R + 1)

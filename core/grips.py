@@ -39,6 +39,18 @@ def socket_half_width(half_width: float, backlash: float, radius: float) -> floa
     return half_width * (np.sin(backlash) + np.cos(backlash)) + radius
 
 
+#: Saint-Venant's τ_max = T/(α a³) for a square a×a bar (at the mid-face)
+SAINT_VENANT_ALPHA = 0.208
+
+
+def first_yield_twist(yield_strain: float, width: float, length: float) -> float:
+    """Twist [rad] at which the mid-face of a square a×a bar reaches the shear strain γ_y.
+
+    Saint-Venant: ``T = β G a⁴ θ / L`` and ``τ_max = T/(α a³)``, so ``γ_max = (β/α) a θ / L``.
+    """
+    return yield_strain * length / (SAINT_VENANT_BETA / SAINT_VENANT_ALPHA * width)
+
+
 def saint_venant_stiffness(shear_modulus: float, width: float, length: float) -> float:
     """Continuum torsional stiffness T/θ = β G a⁴ / L of a square a×a bar (β ≈ 0.1406)."""
     return SAINT_VENANT_BETA * shear_modulus * width**4 / length

@@ -11,6 +11,7 @@ then the left grip's angle when the grips are sockets.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -172,8 +173,10 @@ class Model:
             vel[self.glued_right] = omega_R * np.stack([np.zeros(len(p)), -p[:, 2], p[:, 1]], axis=1)
         return vel
 
+    @cached_property
     def _staircase_kw(self) -> dict:
-        # the staircase law needs to know which pairs are its bonds (rest vector with an x component)
+        # the staircase law needs to know which pairs are its bonds (rest vector with an x
+        # component); the pairs are fixed, so once per model
         if not isinstance(self.law, StaircaseLaw):
             return {}
         return {"plastic": staircase_pairs(self.lattice.positions, self.pairs, self.lattice.spacing)}
@@ -201,7 +204,7 @@ class Model:
         w = vel[j] - vel[k]
         xdot = np.einsum("ij,ij->i", u, w)
         inside = x < law.cutoff
-        staircase = self._staircase_kw()
+        staircase = self._staircase_kw
         Fpos = law.positional_force(x, **staircase)
         fcoef = np.where(inside, law.f, 0.0)
         F = Fpos + fcoef * xdot
@@ -266,7 +269,7 @@ class Model:
         rows_C, cols_C, vals_C = [], [], []
         I3 = np.eye(3)
         # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
-        kpos = law.stiffness(x, **self._staircase_kw())
+        kpos = law.stiffness(x, **self._staircase_kw)
         Pu = I3[None] - u[:, :, None] * u[:, None, :]
         wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
         Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)

@@ -114,9 +114,9 @@ def _loop_record(result, model, lattice, case):
     figs = loop_figures(result.samples)
     law = model.law
     spec = model.scene.specimen
-    from ..cli import SQUARE_SHEAR_FACTOR
+    from ..core.grips import first_yield_twist
 
-    continuum = math.degrees(law.yield_strain * spec.length / (SQUARE_SHEAR_FACTOR * spec.width))
+    continuum = math.degrees(first_yield_twist(law.yield_strain, spec.width, spec.length))
     ledger = result.energy_residual_rel()
     flat = {"first_yield_twist_deg": figs.get("first_yield_twist_deg", float("nan")),
             "first_yield_twist_continuum_deg": continuum,
