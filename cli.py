@@ -295,10 +295,26 @@ def _cmd_verify(args) -> int:
         for b in backends:
             if b != "all":
                 get_backend(b)  # unknown name: an error that lists the registered ones
-    lattices = tuple(args.lattice.split(",")) if args.lattice else ("16", "63")
+    if args.lattice:
+        lattices = tuple(args.lattice.split(","))
+    elif names == ["claims"]:
+        from .verification.claims import LATTICES as lattices  # the paper's three (Fig. 11)
+    else:
+        lattices = ("16", "63")
     if args.max_wall is not None and not args.max_wall > 0:
         raise ValueError(f"verify: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s per run")
+    claim_numbers = ()
+    if args.claim:
+        from .verification.claims import CLAIMS
+
+        try:
+            claim_numbers = tuple(int(x) for x in args.claim.split(","))
+        except ValueError:
+            claim_numbers = (0,)
+        if not all(1 <= n <= len(CLAIMS) for n in claim_numbers):
+            raise ValueError(f"verify: --claim = {args.claim!r} is not allowed: comma-separated claim numbers 1–{len(CLAIMS)}")
     opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides),
+                         claims=claim_numbers,
                          cache_dir=None if args.cache == "none" else args.cache,
                          **({"run_wall_s": args.max_wall} if args.max_wall is not None else {}))
     records = [r for n in names for r in CHECKS[n](opts)]
@@ -306,7 +322,14 @@ def _cmd_verify(args) -> int:
     if args.json:
         _print_json([r.as_dict() for r in records])
     else:
+        claim_records = [r for r in records if r.check == "claims"]
+        if claim_records:
+            from .verification.claims import format_claims
+
+            print(format_claims(claim_records))
         for r in records:
+            if r.check == "claims":
+                continue
             case = ", ".join(f"{k}={v}" for k, v in r.case.items())
             figs = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.figures.items())
             print(f"{r.check:<15} {r.verdict:<12} {case:<40} {figs}")
@@ -357,15 +380,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_run)
     s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes; "
-                       "plasticity when named (onset of irreversible twist, issue 16)")
+                       "plasticity, staircase and claims when named (claims: the paper's claims, one verdict each)")
     s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
     s.add_argument("--backend", help="comma-separated back ends for the run checks, or 'all' (default: numba-hht,numba-explicit)")
     s.add_argument("--scene", default="reversed-torsion")
-    s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
+    s.add_argument("--lattice", help="comma-separated lattices (default: 16,63; claims alone: 16,63,160)")
     s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
-    s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity keeps its runs for reuse, or 'none' (default: %(default)s)")
+    s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity, staircase and claims keep their runs for reuse, or 'none' (default: %(default)s)")
+    s.add_argument("--claim", metavar="N[,N…]", help="claims check only: evaluate these claim numbers (1–13; default all)")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")

@@ -27,7 +27,9 @@ import numpy as np
 import pandas as pd
 
 from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
-from .core.curves import curve_figures
+from .core.curves import curve_figures, observed_order_nonuniform
+from .core.spectra import corner_psd, free_bar_frequencies
+from .verification.cases import WindowSpec, window_overrides
 
 __all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_arguments", "run_command", "RunStore", "corner_psd",
            "free_bar_frequencies", "observed_order_nonuniform", "window_overrides", "DEFAULT_OUT"]
@@ -46,46 +48,6 @@ QUICK_LATTICES = ("16", "63")
 #: statuses of a finished run (reusable from disk); "running", "interrupted" and "wall-limit"
 #: are work in progress or cut short by the machine, not answers of the method
 _FINAL = {"completed", "diverged", "newton-failed", "step-too-small", "schedule-failed", "grip-breach"}
-
-
-@dataclass(frozen=True)
-class WindowSpec:
-    """The high-rate window run behind the spectrum (paper Fig. 10).
-
-    The nine-mode run is sampled every ``output.sample_angle`` of drive (0.05° = 10 ms at
-    5 °/s, i.e. 100 Hz), while the free bar's lowest natural frequency is ≈ 52 kHz: a
-    spectrum of those samples is all aliasing. The window run is the same scene with its
-    schedule shrunk so that all nine modes fit in a few tens of milliseconds, at the same
-    drive rate (so the same impact speed at contact), a fixed HHT step small enough that
-    the method's numerical damping is weak below a few hundred kHz, and a sample at every
-    ``sample_s``.
-
-    Attributes
-    ----------
-    first_angle_deg : float
-        Magnitude of the first torsion angle; the scene's other angles keep their ratios.
-    backlash_deg : float
-        Backlash of the window scene (free rotation each way), when the scene has one.
-    sample_s : float
-        Sample (and control) interval [s].
-    dt : float
-        Fixed HHT step [s].
-    """
-
-    first_angle_deg: float = 0.05
-    backlash_deg: float = 0.02
-    sample_s: float = 2e-6
-    dt: float = 5e-7
-
-    def __post_init__(self):
-        for key in ("first_angle_deg", "sample_s", "dt"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"window.{key} = {v!r} is not allowed: a number > 0")
-        if not (math.isfinite(self.backlash_deg) and self.backlash_deg >= 0):
-            raise ValueError(f"window.backlash_deg = {self.backlash_deg!r} is not allowed: a number ≥ 0")
-        if self.dt > self.sample_s:
-            raise ValueError(f"window.dt = {self.dt!r} is not allowed: at most window.sample_s = {self.sample_s!r}")
 
 
 @dataclass(frozen=True)
@@ -391,92 +353,6 @@ def _check_records(name: str, opts, cache_dir: Path, refresh: bool) -> tuple[lis
     return records, {**info, "source": "computed"}
 
 
-# ---- spectra ----------------------------------------------------------------------------------------
-def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
-    """Welch PSD of the corner particle's acceleration (sum of the x, y and z spectra).
-
-    The run's samples sit at control instants, with extra samples where a mode changes, so
-    the series is first put on a uniform grid at the median sample interval (linear
-    interpolation). Hann window, 50 % overlap, ``segments`` segments about, constant detrend.
-
-    Returns
-    -------
-    dict
-        ``f`` [Hz], ``psd`` [(m/s²)²/Hz], ``fs`` [Hz], ``nperseg``, ``rms`` [m/s²].
-    """
-    from scipy.signal import welch
-
-    t = samples["t"].to_numpy(dtype=float)
-    if len(t) < 16:
-        raise ValueError(f"samples = {len(t)} rows is not allowed for a spectrum: at least 16")
-    dt = float(np.median(np.diff(t)))
-    grid = np.arange(t[0], t[-1], dt)
-    fs = 1.0 / dt
-    nperseg = int(2 ** math.floor(math.log2(max(len(grid) * 2 // (segments + 1), 8))))
-    total = None
-    rms2 = 0.0
-    for comp in ("corner_ax", "corner_ay", "corner_az"):
-        a = np.interp(grid, t, samples[comp].to_numpy(dtype=float))
-        f, P = welch(a, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2, detrend="constant")
-        total = P if total is None else total + P
-        rms2 += float(np.var(a))
-    return {"f": f, "psd": total, "fs": fs, "nperseg": nperseg, "rms": math.sqrt(rms2)}
-
-
-def free_bar_frequencies(model) -> np.ndarray:
-    """Natural frequencies [Hz] of the free bar at rest (pairs only, the six rigid-body modes dropped)."""
-    K, _ = model.rest_matrices(include_contact=False)
-    n3 = 3 * model.n_free
-    K = K[:n3, :n3].toarray()
-    minv = 1.0 / np.sqrt(model.mass_vector[:n3])
-    lam = np.sort(np.linalg.eigvalsh(0.5 * (K + K.T) * minv[:, None] * minv[None, :]))
-    lam = lam[lam > 1e-9 * np.max(np.abs(lam))]
-    return np.sqrt(lam) / (2 * math.pi)
-
-
-def window_overrides(scene: str, overrides, spec: WindowSpec) -> tuple:
-    """Scene overrides of the high-rate window run (see :class:`WindowSpec`)."""
-    from .core import load_scene
-
-    sc = load_scene(scene, overrides=list(overrides))
-    angles = [math.degrees(a) for a in sc.load.angles]
-    k = spec.first_angle_deg / abs(angles[0])
-    rate = sc.load.rate * sc.load.time_scale  # the drive rate the controller uses [rad/s]
-    step_deg = math.degrees(rate * spec.sample_s)
-    out = [*overrides, "load.angles_deg=[" + ",".join(f"{a * k:.6g}" for a in angles) + "]",
-           f"load.control_angle_deg={step_deg:.6g}", f"output.sample_angle_deg={step_deg:.6g}"]
-    if sc.grips.backlash > 0:
-        out.append(f"grips.backlash_deg={min(spec.backlash_deg, math.degrees(sc.grips.backlash)):.6g}")
-    return tuple(out)
-
-
-def observed_order_nonuniform(h, f) -> float:
-    """Observed order p of ``f(h) = f0 + c·h^p`` from the last three (h, f) points, any refinement ratios.
-
-    Solves (f1 − f2)/(f2 − f3) = (h1^p − h2^p)/(h2^p − h3^p) for p (h1 > h2 > h3); NaN when
-    the differences change sign (no asymptotic range) or no root lies in [0.05, 12].
-    """
-    from scipy.optimize import brentq
-
-    h = np.asarray(h, dtype=float)
-    f = np.asarray(f, dtype=float)
-    if len(h) < 3 or not np.all(np.isfinite(f[-3:])):
-        return math.nan
-    (h1, h2, h3), (f1, f2, f3) = h[-3:], f[-3:]
-    d1, d2 = f1 - f2, f2 - f3
-    if d2 == 0 or d1 / d2 <= 0:
-        return math.nan
-    target = d1 / d2
-
-    def g(p):
-        return (h1 ** p - h2 ** p) / (h2 ** p - h3 ** p) - target
-
-    try:
-        return float(brentq(g, 0.05, 12.0))
-    except ValueError:
-        return math.nan
-
-
 # ---- work–precision ---------------------------------------------------------------------------------
 _WP_COLUMNS = ("backend", "knob", "value", "error", "wall_s")
 
@@ -590,7 +466,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     cache = out / "cache"
     figdir = out / "figures"
     store = RunStore(cache, runs_dir, refresh=refresh, progress=progress)
-    n_parts = 2 * len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 1 + 7 + ("plasticity" in plan.checks)
+    n_parts = 2 * len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 2 + 7 + ("plasticity" in plan.checks)
     bar = _Bar(n_parts, progress)
     try:
         # nine-mode runs
@@ -631,6 +507,12 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
                          f"table {table_path})")
         wp = _read_bench_table(table_path)
         wp_refs = _bench_references(table_path)
+        bar.step()
+
+        # the paper's claims (verification/claims.py), from the runs above; what they add
+        # (damping off, the explicit slice on the finest lattice) is kept in the cache
+        bar.set_description("the paper's claims")
+        claim_records, claims_wall = _claims(plan, full, windows, wp, wp_refs, wp_source, checks, cache)
         bar.step()
 
         figures, captions = {}, {}
@@ -699,7 +581,9 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     finally:
         bar.close()
 
-    tables = _tables(plan, store, full, checks, check_info, wp, wp_source)
+    from .verification.claims import claim_table
+
+    tables = {"the paper's claims": claim_table(claim_records), **_tables(plan, store, full, checks, check_info, wp, wp_source)}
     wall = time.perf_counter() - t_start
     meta = _reproducibility(plan, full, wall, check_info, wp_source)
     tables["reproducibility"] = meta["table"]
@@ -713,7 +597,24 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
             "tables": list(tables), "wall_s": wall,
             "runs": [{"label": r.label, "folder": str(r.folder), "source": r.source, "status": r.result.status} for r in store.runs],
             "checks": {k: {"source": v["source"], "wall_s": v["wall_s"]} for k, v in check_info.items()},
-            "work_precision_source": wp_source}
+            "work_precision_source": wp_source, "claims_wall_s": claims_wall}
+
+
+def _claims(plan: ReportPlan, full, windows, wp: pd.DataFrame, wp_refs: dict, wp_source: str, checks, cache: Path) -> tuple[list[dict], float]:
+    """Records of the claims check from the report's own runs, tables and check records, and its wall time [s]."""
+    from .verification.claims import ClaimData, claims
+    from .verification.records import VerifyOptions
+
+    t0 = time.perf_counter()
+    wl = windows.get(plan.lattices[0]) if windows else None
+    data = ClaimData(plan.scene, tuple(plan.overrides), tuple(plan.lattices),
+                     nine_mode={lat: r.result for lat, r in full.items()}, window=wl.result if wl is not None else None,
+                     work_precision=wp.to_dict(orient="records"), wp_source=wp_source, plasticity=checks.get("plasticity"),
+                     wp_floor={lat: r["distance"] for lat, r in wp_refs.items() if r.get("distance") is not None})
+    opts = VerifyOptions(scene=plan.scene, lattices=tuple(plan.lattices), overrides=tuple(plan.overrides),
+                         cache_dir=str(cache / "verify"))
+    records = json.loads(json.dumps([r.as_dict() for r in claims(opts, data, progress=False)], default=_jsonable))
+    return records, time.perf_counter() - t0
 
 
 def _run_label(r: StoredRun | None) -> str:
@@ -1088,8 +989,16 @@ def _html(plan: ReportPlan, figures, captions, tables, meta) -> str:
              f"<p class='meta'>scene <b>{html.escape(sc.name)}</b> ({html.escape(sc.description)}), lattices "
              f"{html.escape(', '.join(plan.lattices))}{' — quick report' if plan.quick else ''}; created {html.escape(meta['created'])}."
              f" Every figure is embedded below as PNG; the SVG link beside each holds the vector version.</p>",
-             "<h2>Contents</h2><ol>" + "".join(f"<li><a href='#{k}'>{html.escape(_FIGURE_TITLES[k])}</a></li>" for k in figures)
+             "<h2>Contents</h2><ol><li><a href='#claims'>The paper's claims, checked</a></li>"
+             + "".join(f"<li><a href='#{k}'>{html.escape(_FIGURE_TITLES[k])}</a></li>" for k in figures)
              + "<li><a href='#tables'>Tables</a></li></ol>"]
+    claims_df = tables.get("the paper's claims")
+    if claims_df is not None:
+        parts.append("<h2 id='claims'>The paper's claims, checked</h2><p class='meta'>One row per claim of the paper: its "
+                     "words and line, what this harness measured, the verdict and the command that reproduces the row "
+                     "(verification/claims.py; recomputed with every report).</p>")
+        parts.append(_table_html("the paper's claims", claims_df))
+        tables = {k: v for k, v in tables.items() if k != "the paper's claims"}
     for k, files in figures.items():
         png = base64.b64encode(Path(files["png"]).read_bytes()).decode("ascii")
         svg = base64.b64encode(Path(files["svg"]).read_bytes()).decode("ascii")

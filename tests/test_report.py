@@ -165,6 +165,35 @@ def test_tables_carry_numbers(built):
     assert repro["version numpy"] == np.__version__
 
 
+def test_the_page_opens_with_the_claims_table(built):
+    from macromol.verification.claims import CLAIMS, VERDICTS
+
+    _, out = built
+    page = _page(out)
+    assert list(page.tables)[0] == "the paper's claims"
+    html_text = open(out["html"], encoding="utf-8").read()
+    assert html_text.index("id='claims'") < html_text.index("id='hysteresis'")
+    rows = page.tables["the paper's claims"]
+    cols = [text for _, text in rows[0]]
+    body = {int(r[cols.index("#")][1]): r for r in rows[1:]}
+    assert sorted(body) == [c.number for c in CLAIMS]
+    verdict = {n: r[cols.index("verdict")][1] for n, r in body.items()}
+    assert set(verdict.values()) <= set(VERDICTS)
+    assert verdict[1] == "confirmed" and verdict[4] == "confirmed"
+    # the tiny schedule is elastic: every residual twist is the control resolution
+    assert verdict[11] == "not reproduced"
+    assert verdict[13] == "not testable here"
+    assert all(r[cols.index("measured")][1] for r in body.values())
+    recs = json.loads((out_dir_of(out) / "tables.json").read_text())["the paper's claims"]
+    assert len(recs) == len(CLAIMS)
+
+
+def out_dir_of(out):
+    from pathlib import Path
+
+    return Path(out["html"]).parent
+
+
 def test_rebuild_reuses_every_run_and_check(built, tmp_path):
     from macromol.verification import dynamics
 

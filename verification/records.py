@@ -33,6 +33,8 @@ class VerifyOptions:
     run_wall_s: float = 600.0
     #: where checks that keep their runs on disk (plasticity) cache them; None: no cache
     cache_dir: str | None = "runs/verify-cache"
+    #: claim numbers the claims check evaluates (empty: all of them)
+    claims: tuple = ()
 
     def lattice_list(self, extra_full=("160",)):
         lats = list(self.lattices)
