@@ -624,7 +624,7 @@ def claim_8(data: ClaimData) -> Record:
 
 def _excess_variation(x: np.ndarray) -> float:
     """Total variation beyond the net change: 0 for a monotone series, grows with every wiggle."""
-    return float(np.sum(np.abs(np.diff(x))) - abs(x[-1] - x[0])) if len(x) > 1 else 0.0
+    return max(float(np.sum(np.abs(np.diff(x))) - abs(x[-1] - x[0])), 0.0) if len(x) > 1 else 0.0
 
 
 def claim_9(data: ClaimData) -> Record:
