@@ -194,6 +194,36 @@ def hysteresis_figure(curves: dict, plastic: dict | None = None) -> plt.Figure:
     return fig
 
 
+def damping_claim_figure(damped: pd.DataFrame, undamped: pd.DataFrame, label: str, f_label: str) -> plt.Figure:
+    """The paper's "practically impossible unless damping" (claim 6) against a run without it.
+
+    (a) torque–twist of the same nine modes with the scene's pair damping and with f = 0
+    (backlash removed); (b) the torque difference between the two over time, log scale, with
+    the modes shaded: what the pair damping changes in the curve.
+    """
+    a, b = remove_backlash(damped), remove_backlash(undamped)
+    with plt.rc_context(STYLE):
+        fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.5, 4.3), gridspec_kw={"width_ratios": [1.0, 1.25]})
+        ax0.plot(np.degrees(a["twist_nb"]), a["torque"], color="#1f77b4", lw=2.4, alpha=0.5, label=f"pair damping {f_label}")
+        ax0.plot(np.degrees(b["twist_nb"]), b["torque"], color="k", lw=0.8, ls="--", label="no pair damping (f = 0)")
+        ax0.axhline(0.0, color="k", lw=0.5)
+        ax0.set_xlabel("twist, backlash removed  [deg]")
+        ax0.set_ylabel("torque at the left grip  [N·m]")
+        ax0.set_title(f"(a) nine modes, {label}")
+        ax0.legend(loc="upper left")
+        t = damped["t"].to_numpy()
+        other = np.interp(t, undamped["t"].to_numpy(), undamped["torque"].to_numpy())
+        diff = np.abs(damped["torque"].to_numpy() - other)
+        peak = float(np.max(np.abs(damped["torque"]))) or 1.0
+        shade_modes(ax1, t, damped["mode"].to_numpy())
+        ax1.semilogy(t, np.maximum(diff / peak, 1e-16), color="k", lw=0.8)
+        ax1.set_xlabel("time  [s]")
+        ax1.set_ylabel("|T(f) − T(f = 0)| / peak torque")
+        ax1.set_title("(b) what the pair damping changes", pad=14)  # above the mode numbers
+        fig.tight_layout()
+    return fig
+
+
 def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
     """Raw torque against the driven-grip angle coloured by mode, and both against time with the modes shaded."""
     with plt.rc_context(STYLE):

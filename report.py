@@ -466,7 +466,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     cache = out / "cache"
     figdir = out / "figures"
     store = RunStore(cache, runs_dir, refresh=refresh, progress=progress)
-    n_parts = 2 * len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 2 + 7 + ("plasticity" in plan.checks)
+    n_parts = 2 * len(plan.lattices) + len(plan.window_lattices) + len(plan.checks) + 2 + 8 + ("plasticity" in plan.checks)
     bar = _Bar(n_parts, progress)
     try:
         # nine-mode runs
@@ -512,7 +512,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         # the paper's claims (verification/claims.py), from the runs above; what they add
         # (damping off, the explicit slice on the finest lattice) is kept in the cache
         bar.set_description("the paper's claims")
-        claim_records, claims_wall = _claims(plan, full, windows, wp, wp_refs, wp_source, checks, cache)
+        claim_records, claims_wall, claim_data = _claims(plan, full, windows, wp, wp_refs, wp_source, checks, cache)
         bar.step()
 
         figures, captions = {}, {}
@@ -574,6 +574,18 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         captions["work_precision"] = _caption_wp(wp, wp_source, wp_refs)
         bar.step()
 
+        bar.set_description("figure: damping claim")
+        label, (damped, undamped) = next(iter(claim_data.undamped.items()))
+        eta0 = load_scene(plan.scene, overrides=list(plan.overrides)).material.eta0
+        fig = plots.damping_claim_figure(damped.samples, undamped.samples, f"{label.split(',')[0]}, {_run_label(full[plan.lattices[0]])}",
+                                         f"η0 = {eta0:g} Pa·s")
+        figures["damping_claim"] = plots.save_figure(fig, figdir, "damping_claim")
+        c6 = next(r for r in claim_records if r["case"]["claim"] == 6)
+        captions["damping_claim"] = (f"The paper (l. 106): 'integration of the equations (2) is practically impossible unless "
+                                     f"damping is taken into account'. Measured: {c6['figures']['measured']}. Verdict: "
+                                     f"{c6['verdict']}. {c6['note']}")
+        bar.step()
+
         if "plasticity" in checks:
             bar.set_description("figure: plasticity")
             figures["plasticity"], captions["plasticity"] = _plasticity_figure(checks["plasticity"], figdir)
@@ -600,8 +612,9 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
             "work_precision_source": wp_source, "claims_wall_s": claims_wall}
 
 
-def _claims(plan: ReportPlan, full, windows, wp: pd.DataFrame, wp_refs: dict, wp_source: str, checks, cache: Path) -> tuple[list[dict], float]:
-    """Records of the claims check from the report's own runs, tables and check records, and its wall time [s]."""
+def _claims(plan: ReportPlan, full, windows, wp: pd.DataFrame, wp_refs: dict, wp_source: str, checks, cache: Path):
+    """Records of the claims check from the report's own runs, tables and check records; its
+    wall time [s]; and the filled :class:`~macromol.verification.claims.ClaimData`."""
     from .verification.claims import ClaimData, claims
     from .verification.records import VerifyOptions
 
@@ -614,7 +627,7 @@ def _claims(plan: ReportPlan, full, windows, wp: pd.DataFrame, wp_refs: dict, wp
     opts = VerifyOptions(scene=plan.scene, lattices=tuple(plan.lattices), overrides=tuple(plan.overrides),
                          cache_dir=str(cache / "verify"))
     records = json.loads(json.dumps([r.as_dict() for r in claims(opts, data, progress=False)], default=_jsonable))
-    return records, time.perf_counter() - t0
+    return records, time.perf_counter() - t0, data
 
 
 def _run_label(r: StoredRun | None) -> str:
@@ -945,6 +958,7 @@ _FIGURE_TITLES = {
     "convergence": "Convergence in space and in time",
     "work_precision": "Work–precision",
     "plasticity": "What the law can do plastically: onset of irreversible twist, basins, viscous loop (full report)",
+    "damping_claim": "Integration without the pair damping (the paper's claim 6, refuted)",
 }
 
 _CSS = """
