@@ -1205,7 +1205,9 @@ def add_arguments(p) -> None:
                                        "(default: a LocalCluster when one run takes 2 s or more, else serial)")
     p.add_argument("--max-wall", type=float, help="wall-time cap of one model run [s]")
     p.add_argument("--skip-unit-check", action="store_true", help="accept data whose initial slope looks like the wrong units")
-    p.add_argument("--out", help="output folder (default: runs/calibrate-SCENE-LATTICE)")
+    p.add_argument("--out", help="output folder (default: runs/calibrate-SCENE-LATTICE-KEY, KEY a hash of the scene, "
+                                 "the data and the options)")
+    p.add_argument("--overwrite", action="store_true", help="replace the calibration in an occupied output folder")
     p.add_argument("--no-plot", action="store_true", help="no overlay plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true")
@@ -1224,8 +1226,6 @@ def _bounds_arg(text: str | None, name: str, unit_factor: float):
 
 def run_command(args, print_json) -> int:
     """``macromol calibrate``: read, fit, report; exit 0 converged, 1 stopped or failed."""
-    import sys
-
     from .core import load_scene
 
     overrides = list(args.overrides)
@@ -1250,7 +1250,40 @@ def run_command(args, print_json) -> int:
         b = _bounds_arg(text, name, factor)
         if b is not None:
             bounds[name] = b
-    out = Path(args.out) if args.out else Path("runs") / f"calibrate-{scene.name}-{'x'.join(map(str, scene.lattice))}"
+    out = args.out if args.out is not None else Path("runs") / _default_folder_name(scene, args, options)
+    from .outputs import claim_folder
+
+    # before any model run: a bad or occupied folder, or one another process writes (issue 21)
+    lock = claim_folder(out, overwrite=args.overwrite, results=CALIBRATION_FILES)
+    out = Path(out)
+    try:
+        return _calibrate_into(args, scene, exp, options, start, bounds, out, print_json)
+    finally:
+        lock.release()
+
+
+#: the files of one calibration (what ``--overwrite`` replaces)
+CALIBRATION_FILES = ("evaluations.jsonl", "calibration.json", "fitted_curve.csv", "overlay.png")
+
+
+def _default_folder_name(scene, args, options) -> str:
+    """``calibrate-SCENE-LATTICE-KEY``, KEY a short hash of what the fit depends on."""
+    import hashlib
+
+    try:
+        data = hashlib.sha256(Path(args.experiment).read_bytes()).hexdigest()
+    except OSError:
+        data = str(args.experiment)
+    ident = {"scene_hash": scene.hash(), "experiment": data, "backend": args.backend, "options": options,
+             **{k: getattr(args, k, None) for k in ("backlash", "twist_factor", "start_A0", "start_eta0", "damping_ratio",
+                                                     "fix", "A0_bounds", "eta0_bounds", "points", "max_evals", "fd_step")}}
+    key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=_jsonable).encode()).hexdigest()[:12]
+    return f"calibrate-{scene.name}-{'x'.join(map(str, scene.lattice))}-{key}"
+
+
+def _calibrate_into(args, scene, exp, options, start, bounds, out, print_json) -> int:
+    import sys
+
     rep = calibrate(scene, exp, backend=args.backend, backend_options=options, start=start, fix=args.fix, bounds=bounds,
                     damping_ratio=args.damping_ratio, points=args.points, max_evals=args.max_evals, fd_step=args.fd_step,
                     scheduler=args.scheduler, out=out, progress=not (args.json or args.no_progress), plot=not args.no_plot,

@@ -204,16 +204,17 @@ def _cmd_show(args) -> int:
 def _cmd_run(args) -> int:
     from .backends import get_backend
     from .backends.base import parse_key_values
-    from .backends.results import RunWriter
+    from .backends.results import RUN_FILES
+    from .core import load_scene
+    from .core.memory import check_memory
+    from .outputs import claim_folder, run_folder_name
 
+    # what the command line says is checked before the scene is built (issue 21: -1 was accepted)
+    if args.max_wall is not None and not (args.max_wall > 0 and math.isfinite(args.max_wall)):
+        raise ValueError(f"run: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s")
     if args.time_scale is not None:
         args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
-    scene, model = _load(args)
-    from .core.model import model_warnings
-
-    # before the run, not after a blow-up: the model's known trouble (odd p, ...)
-    warnings = model_warnings(model)
-    _warn(warnings)
+    scene = load_scene(args.scene, overrides=args.overrides, lattice=args.lattice)
     cls = get_backend(args.backend)
     options = parse_key_values(args.option)
     if args.dt is not None:
@@ -222,6 +223,31 @@ def _cmd_run(args) -> int:
         options["rtol" if cls.capabilities.knob == "rtol" else "tol"] = args.tol
     if args.unsafe_dt:
         options["unsafe_dt"] = True
+    cls._validate(options)  # a bad option is an error before the folder is touched
+    check_memory(scene, cls.name)
+    # the default folder is distinct per resolved scene, lattice, back end and options; an
+    # occupied folder needs --overwrite; the lock keeps a second run out while this one runs
+    out = args.out if args.out is not None else Path("runs") / run_folder_name(scene, cls, options)
+    lock = claim_folder(out, overwrite=args.overwrite, results=RUN_FILES)
+    out = Path(out)
+    try:
+        return _run_in(args, scene, cls, options, out)
+    finally:
+        lock.release()
+
+
+def _run_in(args, scene, cls, options, out) -> int:
+    """The run of ``macromol run`` into the folder ``out`` it has claimed."""
+    from .backends.base import RunInterrupted
+    from .backends.results import RunWriter
+    from .core import build_model
+    from .core.model import model_warnings
+
+    model = build_model(scene)
+
+    # before the run, not after a blow-up: the model's known trouble (odd p, ...)
+    warnings = model_warnings(model)
+    _warn(warnings)
     backend = cls(model, **options)
     rtol = backend.opts.get("rtol")
     if rtol is not None and rtol >= 1e-4 and model.controller.segments and any(
@@ -229,9 +255,14 @@ def _cmd_run(args) -> int:
         print(f"macromol: warning: {cls.name} at rtol = {rtol:g} with contact: on the reversed-torsion scene rtol 1e-4 "
               f"stalled (Radau) or switched modes on noise (BDF, LSODA: curves 10–14 % off); use 1e-6 or tighter",
               file=sys.stderr)
-    out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{'x'.join(map(str, model.lattice.shape))}-{cls.name}"
     writer = RunWriter(out, backend)
-    result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
+    try:
+        result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
+    except RunInterrupted as exc:  # SIGINT / SIGTERM: the files are final, status "interrupted"
+        t = float(exc.result.samples["t"].iloc[-1]) if exc.result is not None and len(exc.result.samples) else 0.0
+        print(f"macromol: interrupted by {exc.result.stop_signal if exc.result else exc} at t = {t:.6g} s; the results so "
+              f"far are in '{out}' (run.json status: interrupted)", file=sys.stderr)
+        return exc.exit_code
     summary = result.summary()
     summary["outputs"] = writer.outputs
     before = len(warnings)  # the model's warnings were printed already
@@ -351,7 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--time-scale", type=float, help="run the schedule K times faster (quasi-static acceleration)")
     s.add_argument("--unsafe-dt", action="store_true", help="explicit: allow a dt above the critical step")
     s.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
-    s.add_argument("--out", help="output folder (default: runs/SCENE-LATTICE-BACKEND)")
+    s.add_argument("--out", help="output folder (default: runs/SCENE-LATTICE-BACKEND-KEY, KEY a hash of the scene and options)")
+    s.add_argument("--overwrite", action="store_true", help="replace the result in an occupied output folder")
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true")
@@ -399,6 +431,9 @@ def main(argv=None) -> int:
     except (SceneError, BackendError, ValueError) as exc:
         print(f"macromol: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C outside a run, or a run's RunInterrupted passed on
+        print(f"macromol: {exc or 'interrupted'}; stopped", file=sys.stderr)
+        return getattr(exc, "exit_code", 130)
     except BrokenPipeError:  # output piped into `head` and the like
         sys.stderr.close()
         return 0

@@ -33,6 +33,8 @@ __all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_argumen
            "free_bar_frequencies", "observed_order_nonuniform", "window_overrides", "DEFAULT_OUT"]
 
 DEFAULT_OUT = "report"
+#: the files of a finished report (what ``macromol report --overwrite`` replaces; ``cache`` stays)
+REPORT_FILES = ("report.html", "tables.json", "figures")
 #: where a work–precision table is looked for when --bench is not given: the default output
 #: folder of ``macromol bench work-precision``
 DEFAULT_BENCH = "runs/bench/work-precision"
@@ -253,7 +255,8 @@ class RunStore:
 
     A run on disk matches when its ``run.json`` says it finished, and its scene hash, back
     end and validated options equal the ones asked for; it is looked for in the folder
-    ``macromol run`` would have written (``runs_dir/SCENE-SHAPE-BACKEND``) and in the
+    ``macromol run`` would have written (``runs_dir/SCENE-SHAPE-BACKEND-KEY``, and the older
+    ``runs_dir/SCENE-SHAPE-BACKEND``) and in the
     report's cache. New runs go to the cache only: a user's run folders are never
     overwritten.
 
@@ -289,7 +292,11 @@ class RunStore:
         cached = self.cache_dir / "runs" / f"{sc.name}-{shape}-{cls.name}-{_key(wanted)}"
         candidates = [cached]
         if self.runs_dir is not None:
-            candidates.insert(0, self.runs_dir / f"{sc.name}-{shape}-{cls.name}")
+            from .outputs import run_folder_name
+
+            # macromol run's default folder (per scene, options and back end), then the name it
+            # had before issue 21 (one folder per scene, lattice and back end)
+            candidates[:0] = [self.runs_dir / run_folder_name(sc, cls, options), self.runs_dir / f"{sc.name}-{shape}-{cls.name}"]
         if not self.refresh:
             for folder in candidates:
                 result = _matching_run(folder, wanted)
@@ -1117,6 +1124,8 @@ def add_arguments(p) -> None:
     p.add_argument("--bench", help=f"work–precision CSV, or a folder holding one (default: {DEFAULT_BENCH} when it holds one); "
                    "without one the report runs a small `bench work-precision` sweep of its own")
     p.add_argument("--refresh", action="store_true", help="recompute runs and checks even when they are cached")
+    p.add_argument("--overwrite", action="store_true", help="replace the report in an occupied output folder (its cache is "
+                   "reused; --refresh recomputes)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
 
@@ -1127,8 +1136,16 @@ def run_command(args, print_json) -> int:
     bench = args.bench if args.bench is not None else (DEFAULT_BENCH if Path(DEFAULT_BENCH).exists() else None)
     if args.bench is not None and _find_bench_table(args.bench) is None:
         raise ValueError(f"--bench = {args.bench!r} is not allowed: a CSV file or a folder holding a *work*precision*.csv")
-    out = build_report(plan, args.out, runs_dir=args.runs, bench=bench, refresh=args.refresh,
-                       progress=not (args.no_progress or args.json))
+    from .outputs import claim_folder
+
+    # before any run: a bad or occupied folder, or one another report writes (issue 21); the
+    # cache alone (an unfinished report) is continued from, not refused
+    lock = claim_folder(args.out, overwrite=args.overwrite, results=REPORT_FILES, resumable=("cache",))
+    try:
+        out = build_report(plan, args.out, runs_dir=args.runs, bench=bench, refresh=args.refresh,
+                           progress=not (args.no_progress or args.json))
+    finally:
+        lock.release()
     if args.json:
         print_json(out)
     else:

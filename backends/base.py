@@ -37,7 +37,7 @@ from ..core.schedule import MODE_NAMES, ScheduleError
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
-    "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS",
+    "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
 ]
 
 WORK_TERMS = ("W_driven", "D_pair", "D_contact", "D_friction", "D_grip")
@@ -46,6 +46,89 @@ SAMPLE_COLUMNS = (
     "contact_torque_right", "mode", "KE", "U_pair", "U_contact", "U_spring", "U_gravity",
     *WORK_TERMS, "residual", "corner_ax", "corner_ay", "corner_az",
 )
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM, raised after its files are final.
+
+    :meth:`Backend.run` turns the signal into a flag polled at each control instant (never
+    an exception inside compiled code), ends the run with status ``interrupted``, writes
+    the result, restores the handlers it found, and raises this when those were the
+    defaults, so that a caller looping over runs (``verify``, ``report``, ``calibrate``)
+    stops too. ``result`` is the interrupted run's result; ``signum`` the signal.
+    """
+
+    def __init__(self, signum: int, result=None):
+        self.signum, self.result = signum, result
+        super().__init__(f"interrupted by {_signal_name(signum)}")
+
+    @property
+    def exit_code(self) -> int:
+        """The shell's convention: 128 + the signal number (130 SIGINT, 143 SIGTERM)."""
+        return 128 + int(self.signum)
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM set a flag for the lifetime of a run (issue 21).
+
+    Python runs a signal handler between bytecodes of the main thread, so while a compiled
+    loop runs the flag is set as soon as it returns, and the run loop stops at the next
+    control instant. The default SIGINT handler raised ``KeyboardInterrupt`` there instead,
+    inside numba's dispatcher: ``SystemError: CPUDispatcher(...) returned a result with an
+    exception set`` and a ``run.json`` left ``running``. Nothing is installed outside the
+    main thread (signal.signal refuses there) nor for a signal the process ignores.
+    """
+
+    SIGNALS = ("SIGINT", "SIGTERM")
+
+    def __init__(self):
+        self.signum = None
+        self.previous = {}
+
+    def _handler(self, signum, frame):
+        self.signum = signum
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in self.SIGNALS:
+                sig = getattr(signal, name)
+                prev = signal.getsignal(sig)
+                if prev is signal.SIG_IGN or prev is None:
+                    continue
+                self.previous[sig] = prev
+                signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, prev in self.previous.items():
+            signal.signal(sig, prev)
+        return False
+
+    def redeliver(self, result) -> None:
+        """After the run: pass the signal on to the handler that was there before it."""
+        import signal
+
+        if self.signum is None:
+            return
+        prev = self.previous.get(self.signum)
+        if prev in (signal.default_int_handler, signal.SIG_DFL):
+            raise RunInterrupted(self.signum, result)
+        if callable(prev):
+            prev(self.signum, None)
 
 
 class BackendError(ValueError):
@@ -82,7 +165,7 @@ class Status(enum.Enum):
     WALL_LIMIT = "wall-limit"
     GRIP_BREACH = "grip-breach"
 
-    def message(self, t: float = 0.0, quantity: str = "", detail: str = "") -> str:
+    def message(self, t: float = 0.0, quantity: str = "", detail: str = "", hint: str | None = None) -> str:
         hints = {
             Status.COMPLETED: "all modes of the schedule completed",
             Status.DIVERGED: "try a smaller dt (explicit: stay below the critical step), a tighter tol, "
@@ -99,7 +182,8 @@ class Status(enum.Enum):
             return hints[self]
         what = f"{quantity} " if quantity else ""
         extra = f" ({detail})" if detail else ""
-        return f"{self.value} at t = {t:.6g} s: {what}{extra}; {hints[self]}".replace("  ", " ").replace(" ;", ";")
+        advice = hints[self] if hint is None else hint
+        return f"{self.value} at t = {t:.6g} s: {what}{extra}; {advice}".replace("  ", " ").replace(" ;", ";")
 
 
 @dataclass(frozen=True)
@@ -275,7 +359,21 @@ class Backend(abc.ABC):
             Restart from a saved snapshot (its time, grip angles, particle state and schedule
             position) instead of the undeformed lattice at rest. The work and dissipation
             integrals, and the stored energies of the ledger, count from the restart.
+
+        Raises
+        ------
+        RunInterrupted
+            After SIGINT or SIGTERM (when their handlers were Python's defaults): the run
+            stopped at the next control instant, its result (status ``interrupted``) went to
+            ``sink``, and the exception carries it.
         """
+        stop = _StopSignals()
+        with stop:
+            result = self._run(stop, sink, progress, max_wall_s, start)
+        stop.redeliver(result)
+        return result
+
+    def _run(self, stop, sink, progress, max_wall_s, start):
         from .results import RunResult
         from .layout import AUX
         from .state import snapshot_from_backend
@@ -335,8 +433,13 @@ class Backend(abc.ABC):
         Q, aux = self._measure(theta, omega)
         sample(theta, omega, ctrl.mode(cs), Q, aux)
         sample_angle = model.scene.output.sample_angle if model.scene is not None else math.radians(0.05)
+        last_good = (self.t, self.q.copy(), theta)  # (t, q, θ_R) of the last state that passed the checks
         try:
             while not cs.finished:
+                if stop.signum is not None:  # polled between compiled chunks, at a control instant
+                    status = Status.INTERRUPTED
+                    message = status.message(self.t, _signal_name(stop.signum))
+                    break
                 t_next = ctrl.next_control_time(cs, self.t)
                 theta_a, omega = ctrl.drive(cs, self.t)
                 self.segment = ctrl.segment(cs)
@@ -345,6 +448,7 @@ class Backend(abc.ABC):
                 theta, _ = ctrl.drive(cs, self.t)
                 Q, aux = self._measure(theta, omega)
                 self._check(Q, aux, e_guard)
+                last_good = (self.t, self.q.copy(), theta)
                 if model.guard is not None:
                     # nothing passes through a socket face unseen (issue 16): every control instant
                     breach = model.guard.breach(self.q, model.left_angle(self.q), theta)
@@ -376,6 +480,12 @@ class Backend(abc.ABC):
                     break
         except Divergence as exc:
             status, message = exc.status, str(exc)
+            if exc.status is Status.DIVERGED and last_good is not None:
+                # name the cause the state shows before blaming the step (issue 21: a bar
+                # out of its socket "diverged — try a smaller dt")
+                cause = divergence_cause(model, *last_good)
+                if cause is not None:
+                    message = exc.status.message(exc.t, exc.quantity, exc.detail, hint=cause)
         except ScheduleError as exc:
             status, message = Status.SCHEDULE_FAILED, f"schedule-failed: {exc}"
         except KeyboardInterrupt:
@@ -387,6 +497,8 @@ class Backend(abc.ABC):
         self.stats.wall_s = time.perf_counter() - wall0
         result = RunResult.from_rows(rows, self, status, message, max_ke_ratio)
         result.states = self.snapshots
+        if status is Status.INTERRUPTED and stop.signum is not None:
+            result.stop_signal = _signal_name(stop.signum)
         if sink is not None:
             sink(pending, final=True, result=result)
         return result
@@ -403,6 +515,65 @@ class Backend(abc.ABC):
         if ke > 10.0 * (abs(w) + e_guard) + 1e3 * e_guard:
             raise Divergence(Status.DIVERGED, self.t, "kinetic energy",
                              f"KE = {ke:.3g} J exceeds the driven work {w:.3g} J: energy created by the integrator")
+
+
+def divergence_cause(model, t: float, q, theta_R: float) -> str | None:
+    """What a state shows about why a run went on to diverge, as advice; None when nothing.
+
+    Looked at in the last state that passed the checks: a held particle whose centre is
+    beyond a side face of its socket (the bar left the socket: contact lost), or a particle
+    more than half a spacing from its place in the rigidly turned lattice (the lattice tore).
+
+    Parameters
+    ----------
+    model : macromol.core.Model
+    t : float
+        Time of the state [s].
+    q : ndarray
+        Its generalised coordinates.
+    theta_R : float
+        Driven grip angle [rad].
+    """
+    guard = model.guard
+    if guard is not None and np.all(np.isfinite(q)):
+        n = guard.held.shape[1]
+        pos = np.asarray(q[: 3 * n]).reshape(-1, 3)
+        for g, theta in ((0, model.left_angle(q)), (1, theta_R)):
+            idx = np.flatnonzero(guard.held[g])
+            c, s_ = math.cos(theta), math.sin(theta)
+            y, z = pos[idx, 1], pos[idx, 2]
+            reach = np.maximum(np.abs(c * y + s_ * z), np.abs(-s_ * y + c * z)) - guard.half_width
+            k = int(np.argmax(reach))
+            if reach[k] > 0.0:
+                return (f"at t = {t:.6g} s particle {int(idx[k])} was {reach[k] * 1e3:.3g} mm beyond a side face of the "
+                        f"{('left', 'right')[g]} socket: the bar left its socket and lost contact; check "
+                        f"grips.backlash_deg, grips.depth_layers and the twist (load.angles_deg), not the step")
+    if np.all(np.isfinite(q)) and model.n_free:
+        pos = np.asarray(q[: 3 * model.n_free]).reshape(-1, 3)
+        rest = model.lattice.positions[model.free]
+        left, right = model.left_angle(q), theta_R
+        # the rest lattice turned rigidly by the bar's mean angle (least squares about x):
+        # what a twisted bar stays near, within half its twist times the half-diagonal
+        y0, z0 = rest[:, 1] - rest[:, 1].mean(), rest[:, 2] - rest[:, 2].mean()
+        y, z = pos[:, 1] - rest[:, 1].mean(), pos[:, 2] - rest[:, 2].mean()
+        mean_angle = math.atan2(float(np.sum(y0 * z - z0 * y)), float(np.sum(y0 * y + z0 * z)))
+        turned = _turn_x(rest - [0.0, rest[:, 1].mean(), rest[:, 2].mean()], mean_angle) + [0.0, rest[:, 1].mean(), rest[:, 2].mean()]
+        d = np.linalg.norm(pos - turned, axis=1)
+        k = int(np.argmax(d))
+        twist_reach = abs(right - left) * 0.5 * math.hypot(model.lattice.width, model.lattice.width) + 0.5 * model.lattice.spacing
+        if d[k] > twist_reach:
+            return (f"at t = {t:.6g} s particle {int(model.free[k])} was {d[k] * 1e3:.3g} mm from its place in the turned "
+                    f"lattice (spacing {model.lattice.spacing * 1e3:.3g} mm): the lattice tore; check the material "
+                    f"(material.*), the contact (contact.*) and the twist before the step")
+    return None
+
+
+def _turn_x(p, angle):
+    c, s_ = math.cos(angle), math.sin(angle)
+    out = p.copy()
+    out[:, 1] = c * p[:, 1] - s_ * p[:, 2]
+    out[:, 2] = s_ * p[:, 1] + c * p[:, 2]
+    return out
 
 
 class _Progress:

@@ -19,7 +19,10 @@ import pandas as pd
 
 from ..core.curves import curve_figures
 
-__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST"]
+__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "RUN_FILES"]
+
+#: the files of one run's result (what ``macromol run --overwrite`` replaces)
+RUN_FILES = ("samples.parquet", "run.json", "state.parquet")
 
 #: largest energy-ledger residual (:meth:`RunResult.energy_residual_rel`) of a run whose
 #: integration is trusted: above it ``macromol run`` warns, the work–precision diagrams ring
@@ -81,6 +84,8 @@ class RunResult:
         The particles' state at the end of every mode and at the end of the run
         (``state.parquet`` beside ``samples.parquet``); None for a result loaded from a
         folder without that file.
+    stop_signal : str or None
+        "SIGINT" or "SIGTERM" when a signal stopped the run (status ``interrupted``).
     """
 
     samples: pd.DataFrame
@@ -90,6 +95,8 @@ class RunResult:
     metadata: dict
     max_kinetic_ratio: float = 0.0
     states: list | None = None
+    #: name of the signal that stopped the run ("SIGINT", "SIGTERM"), else None
+    stop_signal: str | None = None
 
     @classmethod
     def from_rows(cls, rows, backend, status, message, max_ke_ratio=0.0) -> "RunResult":
@@ -150,7 +157,22 @@ class RunResult:
 
         states = read_states(folder / STATE_FILE) if (folder / STATE_FILE).exists() else None
         return cls(df, meta["statistics"], meta["status"], meta["message"], meta["metadata"], meta.get("max_kinetic_ratio", 0.0),
-                   states)
+                   states, meta.get("signal"))
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the kernel says it (Linux ≥ 4.7):
+    ``os.umask`` can only be read by setting it, which races with other threads' files."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
@@ -159,6 +181,9 @@ def _atomic_write_bytes(path: Path, write) -> None:
     os.close(fd)
     try:
         write(tmp)
+        # mkstemp makes the file 0600 whatever the umask; the result gets the permissions
+        # a plain open() would have given it (issue 21: results were -rw------- for everyone)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -174,10 +199,24 @@ class RunWriter:
     """
 
     def __init__(self, folder, backend):
+        from ..outputs import FolderLock
+        from .state import STATE_FILE
+
         self.folder = Path(folder)
         self.backend = backend
         self.rows: list[dict] = []
         self.folder.mkdir(parents=True, exist_ok=True)
+        # one writer per folder at a time (issue 21: two runs into one folder left only the
+        # last); re-entrant, so a folder the CLI claimed already is simply kept
+        self.lock = FolderLock(self.folder).acquire()
+        self.started = time.time()
+        # a new run in this folder: the files of the one before it must not pass for its own
+        # (the callers decided that the folder may be reused: --overwrite, or a cache rerun)
+        for name in ("samples.parquet", STATE_FILE):
+            try:
+                (self.folder / name).unlink()
+            except FileNotFoundError:
+                pass
         self._write_json({"status": "running", "message": "running", "metadata": make_metadata(backend),
                           "statistics": backend.stats.as_dict()})
 
@@ -195,7 +234,16 @@ class RunWriter:
         write_states(self.folder / STATE_FILE, snapshots, self.backend.model.lattice.shape)
 
     def _write_json(self, payload):
+        # who writes and when it last did (issue 21): a reader tells a run killed with SIGKILL,
+        # whose status stays "running", from a live one (macromol.outputs.run_is_alive)
+        now = time.time()
+        payload = {**payload, "pid": os.getpid(), "host": platform.node(),
+                   "started": _iso(self.started), "heartbeat": _iso(now), "heartbeat_unix": now}
         _atomic_write_bytes(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=_jsonable)))
+
+    def close(self) -> None:
+        """Release the folder's lock (done by the final call; idempotent)."""
+        self.lock.release()
 
     def __call__(self, rows, final=False, result: RunResult | None = None):
         from .base import SAMPLE_COLUMNS
@@ -207,10 +255,18 @@ class RunWriter:
             payload = {"status": result.status, "message": result.message, "metadata": result.metadata,
                        "statistics": result.statistics, "max_kinetic_ratio": result.max_kinetic_ratio,
                        "summary": result.summary()}
+            if result.stop_signal is not None:
+                payload["signal"] = result.stop_signal
         else:
             payload = {"status": "running", "message": f"running: t = {self.rows[-1]['t']:.6g} s",
                        "metadata": make_metadata(self.backend), "statistics": self.backend.stats.as_dict()}
         self._write_json(payload)
+        if final:
+            self.close()
+
+
+def _iso(t: float) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(t)) + f".{int(1000 * (t % 1)):03d}" + time.strftime("%z", time.localtime(t))
 
 
 def _jsonable(o):

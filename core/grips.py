@@ -24,7 +24,7 @@ import numpy as np
 
 from .lattice import Lattice
 
-__all__ = ["socket_half_width", "GripContacts", "contact_candidates", "SocketGuard", "socket_guard", "glued_layers",
+__all__ = ["socket_half_width", "MAX_BACKLASH", "GripContacts", "contact_candidates", "SocketGuard", "socket_guard", "glued_layers",
            "saint_venant_stiffness", "SAINT_VENANT_BETA", "SIDE_FACES"]
 
 SAINT_VENANT_BETA = 0.1406  # square section: T/θ = β G a⁴ / L
@@ -37,6 +37,15 @@ def socket_half_width(half_width: float, backlash: float, radius: float) -> floa
     with its corners; with sphere radius r, contact starts exactly at φ = φb.
     """
     return half_width * (np.sin(backlash) + np.cos(backlash)) + radius
+
+
+#: Largest backlash a square socket can have [rad], exclusive: the reach ``h (sin φ + cos φ)``
+#: of a turned square grows only up to φ = 45°, where its corners point at the faces (h√2).
+#: The socket of φb = 45° is the bar's circumscribed square: the bar turns freely for ever
+#: (no contact, the schedule never reaches it); the socket of any φb > 45° is the one of
+#: 90° − φb, so such an angle names no socket (issue 21: 90° and 360° ran identically, 180°
+#: "diverged", 1e6° "completed" with a negative loop energy).
+MAX_BACKLASH = np.pi / 4
 
 
 #: Saint-Venant's τ_max = T/(α a³) for a square a×a bar (at the mid-face)

@@ -469,6 +469,9 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     if lattice is not None:
         shape = tuple(lattice) if not isinstance(lattice, str) else parse_lattice(lattice, spec.length, spec.width)
         scene = scene.replace(lattice=shape)  # re-validates (grip depth against nx, ...)
+    from .memory import check_memory
+
+    check_memory(scene)  # before the first large array: a one-line refusal, not a MemoryError
     lat = build_lattice(scene.lattice, spec.length, spec.width, spec.density)
     mat = scene.material
     A0 = mat.A0 if mat.A0 is not None else mat.shear_modulus / shear_stiffness_factor(mat.interaction_range, mat.p, mat.s)

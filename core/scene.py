@@ -22,6 +22,7 @@ try:
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib  # type: ignore[no-redef]
 
+from .grips import MAX_BACKLASH
 from .units import SceneError, UNITS, format_value, from_si, is_number, to_si
 
 __all__ = ["SceneError", "Scene", "SpecimenSpec", "MaterialSpec", "ContactSpec", "GripSpec",
@@ -60,6 +61,15 @@ def _one_of(*values) -> _Check:
 _ANY = _Check("", lambda v: True, "{t}")
 _NONEMPTY = _Check("non-empty", lambda v: bool(v.strip()), "a non-empty string",
                    "is empty; allowed")
+# the name becomes a folder name under runs/ (issue 21: "../../escape" wrote outside it)
+_NAME_RE = re.compile(r"^[A-Za-z0-9_+=,@-][A-Za-z0-9_.+=,@ -]*$")
+_NAME = _Check("a non-empty name of letters, digits, spaces and _ . + = , @ - (no '/', '\\' or leading '.')",
+               lambda v: bool(_NAME_RE.match(v)) and len(v) <= 100, "a string: {text}", "is not allowed")
+# the bound of a square socket's free play (core.grips.MAX_BACKLASH): angle values reach
+# the check in SI (rad), the text names the key's unit
+_BACKLASH = _Check(f"0 ≤ backlash < {math.degrees(MAX_BACKLASH):g} deg (a square bar in a square socket turns at most "
+                   f"{math.degrees(MAX_BACKLASH):g}° before its corners point at the faces; core/grips.py)",
+                   lambda v: 0.0 <= v < MAX_BACKLASH)
 _LATTICE = _Check("16, 63, 160 or NXxNYxNZ", lambda v: True, "{t}: {text}")
 
 
@@ -76,7 +86,7 @@ class Field(NamedTuple):
 
 _F = Field
 FIELDS: tuple[Field, ...] = (
-    _F("scene.name", "name", "str", None, None, _NONEMPTY),  # default: the file stem
+    _F("scene.name", "name", "str", None, None, _NAME),  # default: the file stem
     _F("scene.description", "description", "str", None, "", _ANY),
     _F("lattice.size", "lattice", "lattice", None, "16", _LATTICE),
     _F("specimen.length_mm", "specimen.length", "length", "mm", 30.0, _bound(">", 0)),
@@ -104,7 +114,7 @@ FIELDS: tuple[Field, ...] = (
     _F("contact.stiction_velocity_mm_s", "contact.stiction_velocity", "velocity", "mm/s", 1.0,
        _bound(">", 0)),
     _F("grips.kind", "grips.kind", "str", None, "socket", _one_of("socket", "glued")),
-    _F("grips.backlash_deg", "grips.backlash", "angle", "deg", 3.0, _bound("≥", 0)),
+    _F("grips.backlash_deg", "grips.backlash", "angle", "deg", 3.0, _BACKLASH),
     _F("grips.depth_layers", "grips.depth_layers", "int", None, 1, _bound("≥", 1)),
     _F("grips.axial_gap_mm", "grips.axial_gap", "length", "mm", None, _bound("≥", 0)),
     _F("grips.left_stiffness_ratio", "grips.left_stiffness_ratio", "float", None, 100.0,
