@@ -90,7 +90,7 @@ BAD = [
     ("p-non-integer", '[material]\np = "two"', ["material.p = 'two'", "an integer ≥ 0"]),
     ("range-4", "[material]\nrange = 4", ["material.range = 4", "2 or 3"]),
     ("backlash-negative", "[grips]\nbacklash_deg = -1.0",
-     ["grips.backlash_deg = -1.0", "allowed range: ≥ 0"]),
+     ["grips.backlash_deg = -1.0", "allowed range: 0 ≤ backlash < 45 deg"]),
     ("friction-negative", "[contact]\nfriction = -0.1",
      ["contact.friction = -0.1", "allowed range: [0, 2]"]),
     ("friction-2.5", "[contact]\nfriction = 2.5",
