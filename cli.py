@@ -431,6 +431,10 @@ def main(argv=None) -> int:
     except (SceneError, BackendError, ValueError) as exc:
         print(f"macromol: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:  # past the estimate of core.memory: still one line, not a traceback
+        print("macromol: error: out of memory; allowed: a smaller lattice (the estimate before the build passed: "
+              "docs/outputs.md)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as exc:  # Ctrl-C outside a run, or a run's RunInterrupted passed on
         print(f"macromol: {exc or 'interrupted'}; stopped", file=sys.stderr)
         return getattr(exc, "exit_code", 130)
