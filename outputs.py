@@ -69,7 +69,7 @@ def check_writable(path, what: str = "--out") -> Path:
         process cannot create a folder or a file.
     """
     if path is None or not str(path).strip():
-        raise OutputError(f"{what} = {str(path)!r} is not allowed: an empty path; give a folder, or leave {what} out "
+        raise OutputError(f"{what} = {str(path)!r} is not allowed: an empty path; give a folder, or omit {what} "
                           f"for the default")
     p = Path(path)
     for parent in (p, *p.parents):
