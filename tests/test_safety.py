@@ -204,6 +204,32 @@ def test_divergence_hint_names_a_bar_out_of_its_socket():
     assert "the lattice tore" in divergence_cause(model, 2.0, q3, 0.0)
 
 
+def test_a_divergence_after_the_bar_left_its_socket_says_so_not_smaller_dt():
+    from macromol.backends import get_backend
+    from macromol.backends.base import Divergence, Status
+    from macromol.core import build_model, load_scene
+
+    model = build_model(load_scene("reversed-torsion"))
+    backend = get_backend("numba-hht")(model)
+    calls = {"n": 0}
+    advance = backend._advance
+    held = int(next(i for i in range(model.lattice.n) if model.guard.held[1][i]))
+
+    def advance_then_fail(*a):
+        calls["n"] += 1
+        if calls["n"] == 4:  # the chunk after: it blows up
+            raise Divergence(Status.DIVERGED, backend.t, "position became NaN or infinite")
+        advance(*a)
+        if calls["n"] == 3:  # a held particle pushed out of the right socket, as a too-wide socket lets it
+            backend.q[3 * held + 1] *= 2.0
+
+    backend._advance = advance_then_fail
+    result = backend.run()
+    assert result.status == "diverged"
+    assert f"particle {held}" in result.message and "right socket" in result.message
+    assert "try a smaller dt" not in result.message
+
+
 # ---- 6. command-line values -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("argv,needle", [
     (["run", "--max-wall", "-1"], "run: --max-wall = -1.0 is not allowed: a wall time > 0 s"),
@@ -216,7 +242,7 @@ def test_command_line_values_are_one_line_errors(capsys, tmp_path, monkeypatch, 
     monkeypatch.chdir(tmp_path)
     code, _, err = run_cli(capsys, *argv, "--no-progress") if argv[0] == "run" else run_cli(capsys, *argv)
     assert code == 2 and needle in one_error_line(err)
-    assert not any(tmp_path.parent.glob("escape"))
+    assert not any(tmp_path.parent.glob("escape*"))  # runs/../../escape from tmp_path
     assert not (tmp_path / "runs").exists()  # nothing written
 
 
