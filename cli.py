@@ -210,7 +210,7 @@ def _cmd_run(args) -> int:
     from .outputs import claim_folder, run_folder_name
 
     # what the command line says is checked before the scene is built (issue 21: -1 was accepted)
-    if args.max_wall is not None and not (args.max_wall > 0 and math.isfinite(args.max_wall)):
+    if args.max_wall is not None and not args.max_wall > 0:  # as verify: NaN and ≤ 0 refused
         raise ValueError(f"run: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s")
     if args.time_scale is not None:
         args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
@@ -244,7 +244,6 @@ def _run_in(args, scene, cls, options, out) -> int:
     from .core.model import model_warnings
 
     model = build_model(scene)
-
     # before the run, not after a blow-up: the model's known trouble (odd p, ...)
     warnings = model_warnings(model)
     _warn(warnings)
