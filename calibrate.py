@@ -44,6 +44,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .core.columns import COL
+
 __all__ = ["CSV_REQUIRED", "CSV_OPTIONAL", "Branch", "Experiment", "read_experiment", "check_units",
            "branch_of_mode", "model_branches", "Objective", "precalibrate", "evaluate", "calibrate",
            "plot_overlay", "synthesize_experiment", "PARAMETERS"]
@@ -446,9 +448,9 @@ def model_branches(samples) -> dict:
 
     nb = remove_backlash(samples)
     out = {}
-    branch = nb["mode"].map(_BRANCH).to_numpy()
-    tw = np.degrees(nb["twist_nb"].to_numpy())
-    T = nb["torque"].to_numpy()
+    branch = nb[COL.mode].map(_BRANCH).to_numpy()
+    tw = np.degrees(nb[COL.twist_nb].to_numpy())
+    T = nb[COL.torque].to_numpy()
     for b in np.unique(branch):
         sel = branch == b
         if sel.sum() >= 2:
@@ -1165,14 +1167,14 @@ def synthesize_experiment(scene, A0: float, eta0: float, path, *, noise_rel: flo
 
     model = build_model(_with_material(scene, A0, eta0))
     res = get_backend(backend)(model, **(backend_options or {})).run()
-    s = res.samples.sort_values("t", kind="stable")
-    T = s["torque"].to_numpy()
+    s = res.samples.sort_values(COL.t, kind="stable")
+    T = s[COL.torque].to_numpy()
     peak = float(np.max(np.abs(T)))
     rng = np.random.default_rng(seed)
     Tn = T + rng.normal(0.0, noise_rel * peak, size=len(T)) if noise_rel > 0 else T
-    tw = np.degrees(s["twist"].to_numpy())
+    tw = np.degrees(s[COL.twist].to_numpy())
     lines = ["specimen,mode,twist_deg,torque_Nm"]
-    lines += [f"{specimen},{int(m)},{a:.10g},{t:.10g}" for m, a, t in zip(s["mode"].to_numpy(), tw, Tn)]
+    lines += [f"{specimen},{int(m)},{a:.10g},{t:.10g}" for m, a, t in zip(s[COL.mode].to_numpy(), tw, Tn)]
     Path(path).write_text("\n".join(lines) + "\n")
     return {"path": str(path), "rows": len(T), "peak_torque_Nm": peak, "noise_Nm": noise_rel * peak,
             "status": res.status, "wall_s": time.perf_counter() - t0}

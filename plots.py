@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from .core.curves import BACKLASH_MODES, TORSION_MODES, remove_backlash  # noqa: E402
+from .core.columns import COL  # noqa: E402
 from .core.schedule import MODE_NAMES  # noqa: E402
 
 __all__ = [
@@ -180,8 +181,8 @@ def hysteresis_figure(curves: dict, plastic: dict | None = None) -> plt.Figure:
                 nb = remove_backlash(samples)
                 # one line per mode: the backlash travel removed leaves gaps between the modes
                 first = True
-                for _, seg in nb.groupby((nb["mode"] != nb["mode"].shift()).cumsum()):
-                    ax.plot(np.degrees(seg["twist_nb"]), seg["torque"], color=lattice_colour(particles),
+                for _, seg in nb.groupby((nb[COL.mode] != nb[COL.mode].shift()).cumsum()):
+                    ax.plot(np.degrees(seg[COL.twist_nb]), seg[COL.torque], color=lattice_colour(particles),
                             lw=0.9, label=label if first else None)
                     first = False
             ax.axhline(0.0, color="k", lw=0.6)
@@ -198,9 +199,9 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
     """Raw torque against the driven-grip angle coloured by mode, and both against time with the modes shaded."""
     with plt.rc_context(STYLE):
         fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.3), gridspec_kw={"width_ratios": [1.0, 1.25]})
-        th = np.degrees(samples["theta_R"].to_numpy())
-        T = samples["torque"].to_numpy()
-        mode = samples["mode"].to_numpy()
+        th = np.degrees(samples[COL.theta_R].to_numpy())
+        T = samples[COL.torque].to_numpy()
+        mode = samples[COL.mode].to_numpy()
         # draw each contiguous stretch with its mode's colour; join stretches at their first sample
         idx = np.arange(len(mode))
         bounds = np.flatnonzero(np.diff(mode)) + 1
@@ -218,7 +219,7 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
         ax0.set_ylabel("torque at the left grip  [N·m]")
         ax0.set_title(f"Raw torque vs driven-grip angle, {label}")
         ax0.legend(title="mode", ncol=1, loc="best")
-        t = samples["t"].to_numpy()
+        t = samples[COL.t].to_numpy()
         shade_modes(ax1, t, mode)
         ax1.plot(t, T, color="k", lw=1.2, label="torque [N·m]")
         ax1.set_xlabel("time  [s]")
@@ -239,8 +240,8 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
 
 # ---- Fig. 10 form ----------------------------------------------------------------------------------
 def _plot_acceleration(ax, samples, time_unit, title):
-    t = samples["t"].to_numpy()
-    shade_modes(ax, t, samples["mode"].to_numpy(), time_unit=time_unit)
+    t = samples[COL.t].to_numpy()
+    shade_modes(ax, t, samples[COL.mode].to_numpy(), time_unit=time_unit)
     for comp, colour in (("x", "#1b9e77"), ("y", "#d95f02"), ("z", "#7570b3")):
         x, y = envelope(t / time_unit, samples[f"corner_a{comp}"].to_numpy())
         ax.plot(x, y, color=colour, lw=0.6, label=f"a_{comp}")
@@ -259,12 +260,12 @@ def corner_acceleration_figure(full: pd.DataFrame, full_label: str, window: pd.D
     with plt.rc_context(STYLE):
         rows = 2 if window is not None else 1
         fig, axes = plt.subplots(rows, 1, figsize=(10.0, 3.3 * rows), squeeze=False)
-        dt = float(np.median(np.diff(full["t"].to_numpy())))
+        dt = float(np.median(np.diff(full[COL.t].to_numpy())))
         _plot_acceleration(axes[0, 0], full, 1.0,
                            f"(a) {full_label}: samples every {dt * 1e3:.3g} ms ({1 / dt:.3g} Hz)")
         axes[0, 0].set_xlabel("time  [s]")
         if window is not None:
-            dtw = float(np.median(np.diff(window["t"].to_numpy())))
+            dtw = float(np.median(np.diff(window[COL.t].to_numpy())))
             _plot_acceleration(axes[1, 0], window, 1e-3,
                                f"(b) {window_label}: samples every {dtw * 1e6:.3g} µs ({1e-3 / dtw:.3g} kHz)")
             axes[1, 0].set_xlabel("time  [ms]")
@@ -322,7 +323,7 @@ def ledger_terms(samples: pd.DataFrame) -> dict:
     """The ledger's terms over time [J]: stored energies relative to the first sample, dissipations as they are."""
     out = {}
     for key, _, _ in _LEDGER_TERMS:
-        v = samples[key].to_numpy(dtype=float)
+        v = samples[getattr(COL, key)].to_numpy(dtype=float)
         out[key] = v - v[0] if key in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity") else v
     return out
 
@@ -341,9 +342,9 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
     with plt.rc_context(STYLE):
         fig, (ax0, axd, ax1) = plt.subplots(3, 1, figsize=(10.0, 8.6), sharex=False,
                                             gridspec_kw={"height_ratios": [2.2, 1.2, 1.0]})
-        t = samples["t"].to_numpy()
+        t = samples[COL.t].to_numpy()
         terms = ledger_terms(samples)
-        shade_modes(ax0, t, samples["mode"].to_numpy())
+        shade_modes(ax0, t, samples[COL.mode].to_numpy())
         ys, labels, colours = [], [], []
         for key, name, colour in _LEDGER_TERMS:
             v = terms[key]
@@ -353,7 +354,7 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
             labels.append(f"{name}: max {np.max(v):.3g} J")
             colours.append(colour)
         ax0.stackplot(t, *ys, labels=labels, colors=colours, alpha=0.9, lw=0)
-        ax0.plot(t, samples["W_driven"], color="k", lw=1.3, label=f"W_driven: max {samples['W_driven'].max():.3g} J")
+        ax0.plot(t, samples[COL.W_driven], color="k", lw=1.3, label=f"W_driven: max {samples[COL.W_driven].max():.3g} J")
         ax0.set_ylabel("energy  [J]")
         ax0.set_xlabel("time  [s]")
         ax0.set_title(f"Energy ledger, {label}: W_driven = ΔKE + ΔU + D + residual (stacked)", pad=14)
@@ -364,7 +365,7 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
             v = terms[key]
             if np.max(v) > 0:
                 axd.semilogy(t, np.where(v > 0, v, np.nan), color=colour, lw=1.4, label=f"{name}: end {v[-1]:.3g} J")
-        r = np.abs(samples["residual"].to_numpy())
+        r = np.abs(samples[COL.residual].to_numpy())
         axd.semilogy(t, np.where(r > 0, r, np.nan), color="k", ls="--", lw=1.0, label=f"|residual|: end {r[-1]:.3g} J")
         top = max([float(np.max(terms[k])) for k, _, _ in _LEDGER_TERMS[5:]] + [float(np.max(r))])
         if top > 0:
@@ -374,9 +375,9 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
         axd.set_title(f"Dissipated energy and |residual|, {label} (log scale)")
         axd.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
         for rlabel, (particles, s) in residuals.items():
-            w = float(np.max(np.abs(s["W_driven"].to_numpy())))
-            ax1.plot(s["t"], s["residual"] / w, color=lattice_colour(particles),
-                     label=f"{rlabel}: end {s['residual'].iloc[-1]:.3g} J = {s['residual'].iloc[-1] / w:.2%} of max W_driven")
+            w = float(np.max(np.abs(s[COL.W_driven].to_numpy())))
+            ax1.plot(s[COL.t], s[COL.residual] / w, color=lattice_colour(particles),
+                     label=f"{rlabel}: end {s[COL.residual].iloc[-1]:.3g} J = {s[COL.residual].iloc[-1] / w:.2%} of max W_driven")
         ax1.axhline(0.0, color="k", lw=0.6)
         ax1.set_xlabel("time  [s]")
         ax1.set_ylabel("residual / max W_driven  [–]")

@@ -28,6 +28,7 @@ import pandas as pd
 
 from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
 from .core.curves import curve_figures
+from .core.columns import COL, read_samples
 
 __all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_arguments", "run_command", "RunStore", "corner_psd",
            "free_bar_frequencies", "observed_order_nonuniform", "window_overrides", "DEFAULT_OUT"]
@@ -328,11 +329,11 @@ class _ProgressSink:
     def __call__(self, rows, final=False, result=None):
         self.writer(rows, final=final, result=result)
         if rows:
-            t = float(rows[-1]["t"])
+            t = float(rows[-1][COL.t])
             if t > self.bar.total:  # the duration is an estimate: the state-condition modes may last longer
                 self.bar.total = 1.25 * t
             self.bar.n = t
-            self.bar.set_postfix_str(f"mode {int(rows[-1]['mode'])}", refresh=False)
+            self.bar.set_postfix_str(f"mode {int(rows[-1][COL.mode])}", refresh=False)
             self.bar.refresh()
 
     def close(self):
@@ -406,7 +407,7 @@ def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
     """
     from scipy.signal import welch
 
-    t = samples["t"].to_numpy(dtype=float)
+    t = samples[COL.t].to_numpy(dtype=float)
     if len(t) < 16:
         raise ValueError(f"samples = {len(t)} rows is not allowed for a spectrum: at least 16")
     dt = float(np.median(np.diff(t)))
@@ -415,7 +416,7 @@ def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
     nperseg = int(2 ** math.floor(math.log2(max(len(grid) * 2 // (segments + 1), 8))))
     total = None
     rms2 = 0.0
-    for comp in ("corner_ax", "corner_ay", "corner_az"):
+    for comp in (COL.corner_ax, COL.corner_ay, COL.corner_az):
         a = np.interp(grid, t, samples[comp].to_numpy(dtype=float))
         f, P = welch(a, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2, detrend="constant")
         total = P if total is None else total + P
@@ -749,7 +750,7 @@ def _caption_hysteresis(full, plastic=None) -> str:
 
 def _caption_raw(r: StoredRun) -> str:
     s = r.result.samples
-    spans = s.groupby("mode")["theta_R"].agg(["min", "max"])
+    spans = s.groupby(COL.mode)[COL.theta_R].agg(["min", "max"])
     bl = [f"mode {m}: {math.degrees(spans.loc[m, 'max'] - spans.loc[m, 'min']):.3g}°" for m in (1, 4, 7) if m in spans.index]
     return (f"Raw torque against the driven-grip angle θ_R for {_run_label(r)} (left), coloured by mode, and torque and θ_R "
             f"against time with the nine modes shaded (right). The torque is zero while the drive crosses the backlash "
@@ -757,8 +758,8 @@ def _caption_raw(r: StoredRun) -> str:
 
 
 def _burst(s: pd.DataFrame) -> pd.Series:
-    a = np.sqrt(s["corner_ax"] ** 2 + s["corner_ay"] ** 2 + s["corner_az"] ** 2)
-    return a.groupby(s["mode"]).max()
+    a = np.sqrt(s[COL.corner_ax] ** 2 + s[COL.corner_ay] ** 2 + s[COL.corner_az] ** 2)
+    return a.groupby(s[COL.mode]).max()
 
 
 def _caption_acceleration(full: StoredRun, window: StoredRun | None, plan: ReportPlan) -> str:
@@ -800,11 +801,11 @@ def _caption_energy(full, finest: StoredRun) -> str:
     res = []
     for r in full.values():
         ss = r.result.samples
-        res.append(f"{_run_label(r)}: {_fmt(ss['residual'].iloc[-1])} J ({100 * r.result.energy_residual_rel():.3g} % of max W_driven)")
+        res.append(f"{_run_label(r)}: {_fmt(ss[COL.residual].iloc[-1])} J ({100 * r.result.energy_residual_rel():.3g} % of max W_driven)")
     return (f"Energy ledger of {_run_label(finest)} over time: changes of kinetic and stored energies and the dissipated "
-            f"energies stacked, W_driven on top (max {_fmt(s['W_driven'].max())} J; at the end D_friction "
-            f"{_fmt(last['D_friction'])} J, D_grip {_fmt(last['D_grip'])} J, D_pair {_fmt(last['D_pair'])} J, D_contact "
-            f"{_fmt(last['D_contact'])} J). Below: the residual relative to the largest driven work — " + "; ".join(res) + ".")
+            f"energies stacked, W_driven on top (max {_fmt(s[COL.W_driven].max())} J; at the end D_friction "
+            f"{_fmt(last[COL.D_friction])} J, D_grip {_fmt(last[COL.D_grip])} J, D_pair {_fmt(last[COL.D_pair])} J, D_contact "
+            f"{_fmt(last[COL.D_contact])} J). Below: the residual relative to the largest driven work — " + "; ".join(res) + ".")
 
 
 def _convergence_data(records: list[dict]):
@@ -855,11 +856,11 @@ def _switch_shift(a_path, b_path) -> float | None:
     of such a pair says more about that than about either run's accuracy.
     """
     try:
-        a, b = pd.read_parquet(a_path, columns=["t", "mode"]), pd.read_parquet(b_path, columns=["t", "mode"])
+        a, b = read_samples(a_path, columns=[COL.t, COL.mode]), read_samples(b_path, columns=[COL.t, COL.mode])
     except (OSError, ValueError, TypeError):
         return None
-    ta = a["t"].to_numpy()[np.flatnonzero(np.diff(a["mode"].to_numpy())) + 1]
-    tb = b["t"].to_numpy()[np.flatnonzero(np.diff(b["mode"].to_numpy())) + 1]
+    ta = a[COL.t].to_numpy()[np.flatnonzero(np.diff(a[COL.mode].to_numpy())) + 1]
+    tb = b[COL.t].to_numpy()[np.flatnonzero(np.diff(b[COL.mode].to_numpy())) + 1]
     if len(ta) != len(tb) or not len(ta):
         return None
     return float(np.max(np.abs(ta - tb)))
@@ -920,7 +921,7 @@ def _tables(plan, store: RunStore, full, checks, check_info, wp, wp_source) -> d
         st, res = r.result.statistics, r.result
         opts = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.options.items()) or "defaults"
         rows.append({"run": r.label, "lattice": r.shape, "particles": r.particles, "backend": r.backend, "options": opts,
-                     "status": res.status, "simulated_s": float(res.samples["t"].iloc[-1]), "samples": len(res.samples),
+                     "status": res.status, "simulated_s": float(res.samples[COL.t].iloc[-1]), "samples": len(res.samples),
                      "steps": st["steps"], "rejected": st["rejected_steps"], "force_evals": st["force_evaluations"],
                      "jacobians": st["jacobian_evaluations"], "newton_iters": st["newton_iterations"],
                      "compile_s": st["compile_s"], "wall_s": st["wall_s"],

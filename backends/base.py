@@ -40,12 +40,9 @@ __all__ = [
     "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS",
 ]
 
-WORK_TERMS = ("W_driven", "D_pair", "D_contact", "D_friction", "D_grip")
-SAMPLE_COLUMNS = (
-    "t", "theta_R", "theta_L", "twist", "torque", "drive_torque", "contact_torque_left",
-    "contact_torque_right", "mode", "KE", "U_pair", "U_contact", "U_spring", "U_gravity",
-    *WORK_TERMS, "residual", "corner_ax", "corner_ay", "corner_az",
-)
+# the samples' column names live in one place (core/columns.py, unit-suffixed); these
+# two names stay for the readers that import them from here
+from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as WORK_TERMS  # noqa: E402
 
 
 class BackendError(ValueError):
@@ -309,24 +306,31 @@ class Backend(abc.ABC):
         last_sample_theta = None
         max_ke_ratio = 0.0
 
+        # stored energies are written as changes since the first sample (the rest lattice, or
+        # the restart state): the pair energy is a binding energy (~ -2.4e4 J on the default
+        # scene) whose absolute value says nothing to a reader
+        e0: dict = {}
+
         def sample(theta, omega, mode, Q, aux):
             nonlocal last_sample_theta
             th_L = model.left_angle(self.q)
-            row = {"t": self.t, "theta_R": theta, "theta_L": th_L, "twist": theta - th_L,
-                   "torque": aux[AUX["torque"]], "drive_torque": aux[AUX["drive_torque"]],
-                   "contact_torque_left": aux[AUX["contact_torque_left"]],
-                   "contact_torque_right": aux[AUX["contact_torque_right"]], "mode": mode,
-                   "KE": aux[AUX["KE"]], "U_pair": aux[AUX["U_pair"]], "U_contact": aux[AUX["U_contact"]],
-                   "U_spring": aux[AUX["U_spring"]], "U_gravity": aux[AUX["U_gravity"]]}
+            stored = {COL.KE: aux[AUX["KE"]], COL.U_pair: aux[AUX["U_pair"]], COL.U_contact: aux[AUX["U_contact"]],
+                      COL.U_spring: aux[AUX["U_spring"]], COL.U_gravity: aux[AUX["U_gravity"]]}
+            if not e0:
+                e0.update(stored)
+            row = {COL.t: self.t, COL.theta_R: theta, COL.theta_L: th_L, COL.twist: theta - th_L,
+                   COL.torque: aux[AUX["torque"]], COL.drive_torque: aux[AUX["drive_torque"]],
+                   COL.contact_torque_left: aux[AUX["contact_torque_left"]],
+                   COL.contact_torque_right: aux[AUX["contact_torque_right"]], COL.mode: mode,
+                   **{k: float(v - e0[k]) for k, v in stored.items()}}
             for name, value in zip(WORK_TERMS, self.work):
                 row[name] = float(value)
-            stored = sum(row[k] - (rows[0][k] if rows else row[k]) for k in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity"))
-            row["residual"] = row["W_driven"] - stored - sum(row[k] for k in WORK_TERMS[1:])
+            row[COL.residual] = row[COL.W_driven] - sum(row[k] for k in STORED_COLUMNS) - sum(row[k] for k in WORK_TERMS[1:])
             if corner_slot >= 0:
                 acc = Q[3 * corner_slot: 3 * corner_slot + 3] / model.lattice.masses[model.corner_particle]
             else:
                 acc = np.zeros(3)
-            row["corner_ax"], row["corner_ay"], row["corner_az"] = (float(a) for a in acc)
+            row[COL.corner_ax], row[COL.corner_ay], row[COL.corner_az] = (float(a) for a in acc)
             rows.append(row)
             pending.append(row)
             last_sample_theta = theta
@@ -356,7 +360,7 @@ class Backend(abc.ABC):
                 if seg.end == "angle" and abs(theta - cs.theta0) >= 0.1 * seg.angle:
                     # past the start-up transient of the torsion mode (first 10 % of its angle)
                     # stored elastic energy relative to the rest lattice (U_pair is a binding energy < 0)
-                    internal = (aux[AUX["U_pair"]] - rows[0]["U_pair"]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
+                    internal = (aux[AUX["U_pair"]] - e0[COL.U_pair]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
                     if internal > e_guard:
                         max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
                 if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:

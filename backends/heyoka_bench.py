@@ -31,6 +31,7 @@ import numpy as np
 import heyoka as hy
 
 from ..core import build_model, load_scene
+from ..core.columns import COL
 from ..core.curves import curve_distance
 from . import get_backend
 
@@ -89,7 +90,7 @@ def cmd_run(args):
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             st = r.statistics
             _emit({"lattice": lat, "switches": sw, "tol": args.tol, "status": r.status,
-                   "t_sim": float(r.samples["t"].iloc[-1]), "steps": st["steps"], "events": st["events"],
+                   "t_sim": float(r.samples[COL.t].iloc[-1]), "steps": st["steps"], "events": st["events"],
                    "cpu_us_per_step": cpu / max(st["steps"], 1) * 1e6, "cpu_s": cpu, "wall_s": wall,
                    "compile_s": st["compile_s"], "max_step_s": st["max_step_s"], "missed": st["missed_switches"],
                    "residual": r.energy_residual_rel()}, args.json)
@@ -97,9 +98,9 @@ def cmd_run(args):
 
 def _compare(r, ref, q, q_ref, l):
     a, b = r.samples, ref.samples
-    common = a.merge(b, on="t", suffixes=("", "_ref"))
-    peak = float(np.max(np.abs(b["torque"])))
-    dT = float(np.max(np.abs(common["torque"] - common["torque_ref"]))) / peak if len(common) else math.nan
+    common = a.merge(b, on=COL.t, suffixes=("", "_ref"))
+    peak = float(np.max(np.abs(b[COL.torque])))
+    dT = float(np.max(np.abs(common[COL.torque] - common[COL.torque + "_ref"]))) / peak if len(common) else math.nan
     return {"curve_distance": curve_distance(a, ref.samples), "max_dT_rel": dT, "common_samples": len(common),
             "final_dq_l": float(np.max(np.abs(q[:-1] - q_ref[:-1]))) / l if len(q) > 1 else math.nan}
 

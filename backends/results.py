@@ -1,6 +1,7 @@
 """Run results and their files: one :class:`RunResult` for every back end, written as it goes.
 
-Contract: samples are a pandas DataFrame with :data:`~macromol.backends.base.SAMPLE_COLUMNS`;
+Contract: samples are a pandas DataFrame with :data:`~macromol.core.columns.SAMPLE_COLUMNS`
+(unit-suffixed names, :data:`~macromol.core.columns.COL`; units in the Parquet schema);
 :class:`RunWriter` keeps ``samples.parquet`` and ``run.json`` in an output folder up to date
 during the run, each replaced atomically, so an interrupted run keeps what it finished.
 """
@@ -18,8 +19,9 @@ import numpy as np
 import pandas as pd
 
 from ..core.curves import curve_figures
+from ..core.columns import COL, SAMPLE_COLUMNS, read_samples, write_samples
 
-__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST"]
+__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "COL", "SAMPLE_COLUMNS", "read_samples"]
 
 #: largest energy-ledger residual (:meth:`RunResult.energy_residual_rel`) of a run whose
 #: integration is trusted: above it ``macromol run`` warns, the work–precision diagrams ring
@@ -93,10 +95,8 @@ class RunResult:
 
     @classmethod
     def from_rows(cls, rows, backend, status, message, max_ke_ratio=0.0) -> "RunResult":
-        from .base import SAMPLE_COLUMNS
-
         df = pd.DataFrame(rows, columns=list(SAMPLE_COLUMNS))
-        df["mode"] = df["mode"].astype("int8")
+        df[COL.mode] = df[COL.mode].astype("int8")
         return cls(df, backend.stats.as_dict(), status.value, message, make_metadata(backend), float(max_ke_ratio))
 
     @property
@@ -104,7 +104,7 @@ class RunResult:
         return self.status == "completed"
 
     def modes_seen(self) -> list[int]:
-        return sorted(int(m) for m in self.samples["mode"].unique())
+        return sorted(int(m) for m in self.samples[COL.mode].unique())
 
     def energy_residual_rel(self) -> float:
         """|ledger residual| at the end relative to the largest driven work of the run.
@@ -114,9 +114,9 @@ class RunResult:
         """
         s = self.samples
         last = s.iloc[-1]
-        dissipated = sum(float(last[k]) for k in ("D_pair", "D_contact", "D_friction", "D_grip"))
-        scale = max(float(np.max(np.abs(s["W_driven"].to_numpy()))), dissipated, 1e-300)
-        return float(abs(last["residual"]) / scale)
+        dissipated = sum(float(last[k]) for k in (COL.D_pair, COL.D_contact, COL.D_friction, COL.D_grip))
+        scale = max(float(np.max(np.abs(s[COL.W_driven].to_numpy()))), dissipated, 1e-300)
+        return float(abs(last[COL.residual]) / scale)
 
     def summary(self) -> dict:
         """The figures ``macromol run --json`` prints."""
@@ -132,7 +132,7 @@ class RunResult:
             "compile_s": st["compile_s"],
             "steps": st["steps"],
             "statistics": st,
-            "simulated_s": float(self.samples["t"].iloc[-1]),
+            "simulated_s": float(self.samples[COL.t].iloc[-1]),
             "modes_seen": self.modes_seen(),
             "peak_torque_Nm": {str(k): v for k, v in figs["peak_torque_Nm"].items()},
             "residual_twist_deg": {str(k): v for k, v in figs["residual_twist_deg"].items()},
@@ -145,7 +145,7 @@ class RunResult:
     def load(cls, folder) -> "RunResult":
         folder = Path(folder)
         meta = json.loads((folder / "run.json").read_text())
-        df = pd.read_parquet(folder / "samples.parquet")
+        df = read_samples(folder / "samples.parquet")  # files from before the unit suffixes too
         from .state import STATE_FILE, read_states
 
         states = read_states(folder / STATE_FILE) if (folder / STATE_FILE).exists() else None
@@ -198,17 +198,15 @@ class RunWriter:
         _atomic_write_bytes(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=_jsonable)))
 
     def __call__(self, rows, final=False, result: RunResult | None = None):
-        from .base import SAMPLE_COLUMNS
-
         self.rows.extend(rows)
         df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
-        _atomic_write_bytes(self.folder / "samples.parquet", lambda p: df.to_parquet(p, index=False))
+        _atomic_write_bytes(self.folder / "samples.parquet", lambda p: write_samples(df, p))
         if result is not None:
             payload = {"status": result.status, "message": result.message, "metadata": result.metadata,
                        "statistics": result.statistics, "max_kinetic_ratio": result.max_kinetic_ratio,
                        "summary": result.summary()}
         else:
-            payload = {"status": "running", "message": f"running: t = {self.rows[-1]['t']:.6g} s",
+            payload = {"status": "running", "message": f"running: t = {self.rows[-1][COL.t]:.6g} s",
                        "metadata": make_metadata(self.backend), "statistics": self.backend.stats.as_dict()}
         self._write_json(payload)
 

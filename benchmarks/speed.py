@@ -14,6 +14,8 @@ import time
 
 import numpy as np
 
+from macromol.core.columns import COL
+
 __all__ = ["pair_force_ns", "explicit_step_us", "hht_step_us", "hht_factor_ms", "run_wall_s", "main"]
 
 
@@ -108,7 +110,7 @@ def run_wall_s(lattice: str, backend: str, scene: str = "reversed-torsion", time
     r = b.run()
     return {"lattice": lattice, "backend": backend, "time_scale": time_scale, "status": r.status,
             "wall_s": r.statistics["wall_s"], "compile_s": r.statistics["compile_s"], "steps": r.statistics["steps"],
-            "simulated_s": float(r.samples["t"].iloc[-1]), "modes_seen": r.modes_seen()}
+            "simulated_s": float(r.samples[COL.t].iloc[-1]), "modes_seen": r.modes_seen()}
 
 
 def main(argv=None) -> int:

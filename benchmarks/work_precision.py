@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from macromol.backends.results import LEDGER_TRUST
+from macromol.core.columns import COL, read_samples, write_samples
 
 __all__ = [
     "SWEEP_OVERRIDES", "KNOB_RANGES", "REFERENCE", "CHECK_REFERENCE", "CSV_COLUMNS", "PointSpec",
@@ -210,7 +211,7 @@ def measure_point(spec: PointSpec) -> dict:
             cpu.append(time.process_time() - c0)
             runs.append(r.statistics["wall_s"])
             spent += r.statistics["wall_s"]
-            reproducible &= bool(r.ok and r.samples["torque"].iloc[-1] == result.samples["torque"].iloc[-1]
+            reproducible &= bool(r.ok and r.samples[COL.torque].iloc[-1] == result.samples[COL.torque].iloc[-1]
                                  and len(r.samples) == len(result.samples))
             if spent >= spec.timing_budget_s:
                 break
@@ -227,14 +228,14 @@ def measure_point(spec: PointSpec) -> dict:
         "wall_s_all": ";".join(f"{w:.4g}" for w in runs),
         "timed_runs": len(runs), "compile_s": float(compile_s), "steps": int(st["steps"]),
         "force_evaluations": int(st["force_evaluations"]),
-        "simulated_s": float(result.samples["t"].iloc[-1]), "reproducible": reproducible,
+        "simulated_s": float(result.samples[COL.t].iloc[-1]), "reproducible": reproducible,
         "message": result.message, "options": {k: v for k, v in opts.items()}, "key": spec.key(),
         "max_wall_s": spec.max_wall_s,
     }
     samples_path = spec.path(".parquet")
     from macromol.backends.results import _atomic_write_bytes
 
-    _atomic_write_bytes(samples_path, lambda p: result.samples.to_parquet(p, index=False))
+    _atomic_write_bytes(samples_path, lambda p: write_samples(result.samples, p))
     record["samples"] = str(samples_path)
     if spec.reference is not None and result.ok:
         record.update(errors_against(result.samples, spec.reference))
@@ -259,7 +260,7 @@ def _load_cached(spec: PointSpec) -> dict | None:
     if spec.reference is not None and record["status"] == "completed":
         import pandas as pd
 
-        record.update(errors_against(pd.read_parquet(record["samples"]), spec.reference))
+        record.update(errors_against(read_samples(record["samples"]), spec.reference))
     return record
 
 
@@ -274,7 +275,7 @@ def errors_against(samples, reference_path: str) -> dict:
 
     from macromol.core.curves import curve_distance, curve_figures
 
-    ref = pd.read_parquet(reference_path)
+    ref = read_samples(reference_path)
     out = {"error": float(curve_distance(samples, ref))}
     fr, fs = curve_figures(ref)["residual_twist_deg"], curve_figures(samples)["residual_twist_deg"]
     last = max(set(fr) & set(fs), default=None)
@@ -439,7 +440,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         primary, check = ref_records[2 * i], ref_records[2 * i + 1]
         if primary["status"] != "completed":
             raise ValueError(f"reference {ref_name} {primary['setting']} on lattice {lat} did not complete: {primary['message']}")
-        agree = errors_against(__import__("pandas").read_parquet(check["samples"]), primary["samples"]) \
+        agree = errors_against(read_samples(check["samples"]), primary["samples"]) \
             if check["status"] == "completed" else {"error": math.nan, "residual_twist_error_deg": math.nan}
         references[str(lat)] = {
             "reference": {k: primary[k] for k in ("backend", "setting", "wall_s", "steps", "energy_residual_rel", "samples")},

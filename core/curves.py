@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .columns import COL
+
 __all__ = ["BACKLASH_MODES", "TORSION_MODES", "UNLOADING_MODES", "remove_backlash", "curve_figures", "curve_distance"]
 
 BACKLASH_MODES = (1, 4, 7)
@@ -25,12 +27,12 @@ def remove_backlash(samples: pd.DataFrame) -> pd.DataFrame:
     schedule that starts in contact (``load.initial_backlash = false``: the twist then starts
     at the free play, twice the backlash, which is no deformation of the bar).
     """
-    df = samples.sort_values("t", kind="stable")
-    in_backlash = df["mode"].isin(BACKLASH_MODES).to_numpy()
-    dtw = np.diff(df["twist"].to_numpy(), prepend=df["twist"].to_numpy()[:1])
+    df = samples.sort_values(COL.t, kind="stable")
+    in_backlash = df[COL.mode].isin(BACKLASH_MODES).to_numpy()
+    dtw = np.diff(df[COL.twist].to_numpy(), prepend=df[COL.twist].to_numpy()[:1])
     # travel during a backlash mode: increments whose END sample is in backlash
-    offset = np.cumsum(np.where(in_backlash, dtw, 0.0)) + df["twist"].to_numpy()[0]
-    out = df.assign(twist_nb=df["twist"].to_numpy() - offset)
+    offset = np.cumsum(np.where(in_backlash, dtw, 0.0)) + df[COL.twist].to_numpy()[0]
+    out = df.assign(**{COL.twist_nb: df[COL.twist].to_numpy() - offset})
     return out[~in_backlash].reset_index(drop=True)
 
 
@@ -45,16 +47,16 @@ def curve_figures(samples: pd.DataFrame) -> dict:
     nb = remove_backlash(samples)
     peaks, residual = {}, {}
     for mode in TORSION_MODES:
-        seg = nb[nb["mode"] == mode]
+        seg = nb[nb[COL.mode] == mode]
         if len(seg):
-            i = int(np.argmax(np.abs(seg["torque"].to_numpy())))
-            peaks[mode] = float(seg["torque"].to_numpy()[i])
+            i = int(np.argmax(np.abs(seg[COL.torque].to_numpy())))
+            peaks[mode] = float(seg[COL.torque].to_numpy()[i])
     for mode in UNLOADING_MODES:
-        seg = nb[nb["mode"] == mode]
+        seg = nb[nb[COL.mode] == mode]
         if len(seg):
-            residual[mode] = float(np.degrees(seg["twist_nb"].to_numpy()[-1]))
-    tw = nb["twist_nb"].to_numpy()
-    T = nb["torque"].to_numpy()
+            residual[mode] = float(np.degrees(seg[COL.twist_nb].to_numpy()[-1]))
+    tw = nb[COL.twist_nb].to_numpy()
+    T = nb[COL.torque].to_numpy()
     loop = float(np.sum(0.5 * (T[1:] + T[:-1]) * np.diff(tw))) if len(tw) > 1 else 0.0
     return {"peak_torque_Nm": peaks, "residual_twist_deg": residual, "loop_energy_J": loop}
 
@@ -68,12 +70,12 @@ def curve_distance(a: pd.DataFrame, b: pd.DataFrame, points: int = 400) -> float
     """
     na, nb = remove_backlash(a), remove_backlash(b)
     errs, npts = 0.0, 0
-    for mode in sorted(set(na["mode"]) & set(nb["mode"])):
-        sa, sb = na[na["mode"] == mode], nb[nb["mode"] == mode]
+    for mode in sorted(set(na[COL.mode]) & set(nb[COL.mode])):
+        sa, sb = na[na[COL.mode] == mode], nb[nb[COL.mode] == mode]
         if len(sa) < 2 or len(sb) < 2:
             continue
-        lo = max(sa["twist_nb"].min(), sb["twist_nb"].min())
-        hi = min(sa["twist_nb"].max(), sb["twist_nb"].max())
+        lo = max(sa[COL.twist_nb].min(), sb[COL.twist_nb].min())
+        hi = min(sa[COL.twist_nb].max(), sb[COL.twist_nb].max())
         if hi <= lo:
             continue
         grid = np.linspace(lo, hi, points)
@@ -83,12 +85,12 @@ def curve_distance(a: pd.DataFrame, b: pd.DataFrame, points: int = 400) -> float
         npts += points
     if npts == 0:
         raise ValueError("the two curves share no torsion or unloading mode with overlapping twist")
-    scale = float(np.max(np.abs(na["torque"].to_numpy())))
+    scale = float(np.max(np.abs(na[COL.torque].to_numpy())))
     return float(np.sqrt(errs / npts) / scale)
 
 
 def _interp_monotone(seg: pd.DataFrame, grid: np.ndarray) -> np.ndarray:
-    tw = seg["twist_nb"].to_numpy()
-    T = seg["torque"].to_numpy()
+    tw = seg[COL.twist_nb].to_numpy()
+    T = seg[COL.torque].to_numpy()
     order = np.argsort(tw, kind="stable")
     return np.interp(grid, tw[order], T[order])

@@ -12,6 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from macromol.core.columns import COL
+
 from macromol.backends import BACKENDS, BackendError, get_backend
 from macromol.backends.base import SAMPLE_COLUMNS, Capabilities
 from macromol.backends.results import RunResult, RunWriter
@@ -82,7 +84,7 @@ def test_run_completes_with_every_column(which, hht_run, explicit_run):
     assert r.ok, r.message
     assert list(r.samples.columns) == list(SAMPLE_COLUMNS)
     assert r.modes_seen() == [2, 3]
-    assert np.all(np.isfinite(r.samples.drop(columns=["mode"]).to_numpy()))
+    assert np.all(np.isfinite(r.samples.drop(columns=[COL.mode]).to_numpy()))
     st = r.statistics
     assert st["steps"] > 0 and st["force_evaluations"] >= st["steps"] and st["wall_s"] > 0
 
@@ -110,8 +112,8 @@ def test_static_stiffness_matches_a_linear_solve(hht_run, clamped16):
     u = spla.spsolve(K.tocsc(), Q)
     T = m.evaluate(q0 + u, v0, theta, 0.0).torque
     s = hht_run.samples
-    early = s[(s["mode"] == 2) & (s["theta_R"] > 0) & (s["theta_R"] < math.radians(0.2))]
-    slope = np.polyfit(early["theta_R"], early["torque"], 1)[0]
+    early = s[(s[COL.mode] == 2) & (s[COL.theta_R] > 0) & (s[COL.theta_R] < math.radians(0.2))]
+    slope = np.polyfit(early[COL.theta_R], early[COL.torque], 1)[0]
     assert slope == pytest.approx(T / theta, rel=2e-3)
 
 
@@ -145,7 +147,7 @@ def test_explicit_energy_residual_falls_as_dt_falls():
         for dt in (1e-7, 5e-8, 2.5e-8):
             r = get_backend("numba-explicit")(m, dt=dt, damping_velocity=rule).run()
             assert r.ok, r.message
-            assert r.samples["D_friction"].iloc[-1] > 0.01 * r.samples["W_driven"].max()
+            assert r.samples[COL.D_friction].iloc[-1] > 0.01 * r.samples[COL.W_driven].max()
             res[rule].append(r.energy_residual_rel())
     lag = res["lagged"]
     assert lag[0] > 1.5 * lag[1] > 2.25 * lag[2], lag
@@ -157,7 +159,7 @@ def test_compiled_and_reference_evaluators_give_the_same_run():
     m = small_model(angle=0.5, time_scale=50.0)
     a = get_backend("numba-hht")(m, dt=5e-5).run()
     b = get_backend("numba-hht")(m, dt=5e-5, evaluator="reference").run()
-    np.testing.assert_allclose(a.samples["torque"], b.samples["torque"], rtol=1e-9, atol=1e-9 * a.samples["torque"].abs().max())
+    np.testing.assert_allclose(a.samples[COL.torque], b.samples[COL.torque], rtol=1e-9, atol=1e-9 * a.samples[COL.torque].abs().max())
 
 
 def test_unsafe_dt_diverges_with_time_quantity_and_hint(tmp_path):
@@ -193,10 +195,10 @@ def test_explicit_friction_matches_hht_in_socket_contact():
     h = get_backend("numba-hht")(m, tol=1e-6).run()
     e = get_backend("numba-explicit")(m).run()
     assert h.ok and e.ok, (h.message, e.message)
-    assert h.samples["D_friction"].iloc[-1] > 0 and e.samples["D_friction"].iloc[-1] > 0
+    assert h.samples[COL.D_friction].iloc[-1] > 0 and e.samples[COL.D_friction].iloc[-1] > 0
     assert curve_distance(h.samples, e.samples) < 2e-3
     assert e.summary()["residual_twist_deg"]["3"] == pytest.approx(h.summary()["residual_twist_deg"]["3"], abs=2e-3)
-    assert e.samples["D_friction"].iloc[-1] == pytest.approx(h.samples["D_friction"].iloc[-1], rel=0.05)
+    assert e.samples[COL.D_friction].iloc[-1] == pytest.approx(h.samples[COL.D_friction].iloc[-1], rel=0.05)
 
 
 def test_progress_bar_survives_a_run_longer_than_its_estimate(monkeypatch, capsys):

@@ -5,6 +5,8 @@ import math
 
 import pytest
 
+from macromol.core.columns import COL
+
 from macromol.verification import dynamics
 from macromol.verification.checks import CHECKS, VerifyOptions
 
@@ -115,7 +117,7 @@ def test_extreme_outcomes_are_classified():
             import pandas as pd
 
             self.status, self.message = status, message
-            self.samples = pd.DataFrame({"t": [0.0, 1.0], "torque": [0.0, value]})
+            self.samples = pd.DataFrame({COL.t: [0.0, 1.0], COL.torque: [0.0, value]})
 
         @property
         def ok(self):

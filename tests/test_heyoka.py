@@ -13,6 +13,8 @@ import math
 import numpy as np
 import pytest
 
+from macromol.core.columns import COL
+
 import heyoka as hy  # a test dependency (the `test` extra): no skip, CI runs it
 
 from macromol.backends import BACKENDS, get_backend  # noqa: E402
@@ -159,7 +161,7 @@ def test_socket_run_locates_contact_switches(socket_run):
     st = r.statistics
     assert st["events"] > 0 and st["missed_switches"] == 0
     s = r.samples
-    assert s["D_friction"].iloc[-1] > 0 and s["D_contact"].iloc[-1] > 0 and s["D_grip"].iloc[-1] > 0
+    assert s[COL.D_friction].iloc[-1] > 0 and s[COL.D_contact].iloc[-1] > 0 and s[COL.D_grip].iloc[-1] > 0
     assert abs(r.summary()["peak_torque_Nm"]["2"]) > 0
     assert r.energy_residual_rel() < 1e-6
 

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+
+from macromol.core.columns import COL
 import scipy.linalg as sla
 
 from macromol.backends import get_backend
@@ -30,7 +32,7 @@ def socket16(time_scale=50):
 
 def end_of_mode_2(result):
     s = result.samples
-    return float(s[s["mode"] == 2]["torque"].iloc[-1])
+    return float(s[s[COL.mode] == 2][COL.torque].iloc[-1])
 
 
 def test_dense_and_sparse_tangents_give_the_same_run(monkeypatch):
@@ -40,7 +42,7 @@ def test_dense_and_sparse_tangents_give_the_same_run(monkeypatch):
     sparse = HHT(m).run()
     assert dense.ok and sparse.ok, (dense.message, sparse.message)
     assert dense.statistics["steps"] == sparse.statistics["steps"]
-    a, b = dense.samples["torque"].to_numpy(), sparse.samples["torque"].to_numpy()
+    a, b = dense.samples[COL.torque].to_numpy(), sparse.samples[COL.torque].to_numpy()
     np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-9 * np.abs(a).max())
 
 
@@ -134,7 +136,7 @@ def test_secant_friction_tangent_gives_the_exact_tangents_curve():
     secant = HHT(m, tol=1e-5).run()
     exact = HHT(m, tol=1e-5, friction_tangent="exact").run()
     assert secant.ok and exact.ok, (secant.message, exact.message)
-    assert secant.samples["D_friction"].iloc[-1] > 0  # friction did work: the case means something
+    assert secant.samples[COL.D_friction].iloc[-1] > 0  # friction did work: the case means something
     assert curve_distance(secant.samples, exact.samples) < 1e-4
 
 

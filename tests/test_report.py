@@ -19,6 +19,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from macromol.core.columns import COL
+
 from macromol.report import (WindowSpec, _FIGURE_TITLES, _matching_run, build_report, corner_psd, make_plan,
                              observed_order_nonuniform, window_overrides)
 
@@ -209,8 +211,8 @@ def test_window_run_samples_densely_and_keeps_the_schedule_shape():
 def test_welch_psd_finds_a_known_tone():
     fs, f0 = 200e3, 31e3
     t = np.arange(0, 0.05, 1 / fs)
-    s = pd.DataFrame({"t": t, "corner_ax": 3.0 * np.sin(2 * np.pi * f0 * t), "corner_ay": np.zeros_like(t),
-                      "corner_az": np.zeros_like(t)})
+    s = pd.DataFrame({COL.t: t, COL.corner_ax: 3.0 * np.sin(2 * np.pi * f0 * t), COL.corner_ay: np.zeros_like(t),
+                      COL.corner_az: np.zeros_like(t)})
     spec = corner_psd(s)
     assert spec["fs"] == pytest.approx(fs)
     assert spec["f"][np.argmax(spec["psd"])] == pytest.approx(f0, abs=2 * fs / spec["nperseg"])

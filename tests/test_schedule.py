@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from macromol.core.columns import COL
+
 from macromol.core import build_model, load_scene
 from macromol.core.schedule import LoadController, ScheduleError, build_segments
 
@@ -274,10 +276,10 @@ def test_curve_twist_counts_from_contact_when_the_run_starts_in_contact():
 
     b2 = 6 * DEG  # the free play at t = 0: twist starts there, in contact
     tw = b2 + np.array([0.0, 10.0, 20.0, 30.0, 15.0, 0.5]) * DEG
-    df = pd.DataFrame({"t": np.arange(6.0), "theta_R": tw, "theta_L": 0.0, "twist": tw,
-                       "torque": [0.0, 1.0, 2.0, 3.0, 1.0, 0.0], "mode": [2, 2, 2, 2, 3, 3]})
+    df = pd.DataFrame({COL.t: np.arange(6.0), COL.theta_R: tw, COL.theta_L: 0.0, COL.twist: tw,
+                       COL.torque: [0.0, 1.0, 2.0, 3.0, 1.0, 0.0], COL.mode: [2, 2, 2, 2, 3, 3]})
     nb = remove_backlash(df)
-    np.testing.assert_allclose(np.degrees(nb["twist_nb"]), [0.0, 10.0, 20.0, 30.0, 15.0, 0.5], atol=1e-12)
+    np.testing.assert_allclose(np.degrees(nb[COL.twist_nb]), [0.0, 10.0, 20.0, 30.0, 15.0, 0.5], atol=1e-12)
     assert curve_figures(df)["residual_twist_deg"][3] == pytest.approx(0.5, abs=1e-12)
 
 

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+
+from macromol.core.columns import COL
 import scipy.linalg as sla
 
 from macromol.backends import BACKENDS, BackendError, get_backend
@@ -212,13 +214,13 @@ def test_zero_torque_is_located_between_control_instants(clamped, radau8):
     """With events the unloading ends where the torque crosses the threshold, not at the next control instant."""
     ctrl = clamped.controller
     s = radau8.samples
-    t_end, torque_end = float(s["t"].iloc[-1]), float(s["torque"].iloc[-1])
+    t_end, torque_end = float(s[COL.t].iloc[-1]), float(s[COL.torque].iloc[-1])
     assert torque_end == pytest.approx(ctrl.zero_torque, rel=1e-6)
     t_angle = ctrl.segments[0].angle / ctrl.rate
     phase = ((t_end - t_angle) / ctrl.control_interval) % 1.0
     assert 1e-6 < phase < 1 - 1e-6  # off the control grid
     sampled = get_backend(RADAU)(clamped, rtol=TIGHT, events=False).run()
-    ts, torque_s = float(sampled.samples["t"].iloc[-1]), float(sampled.samples["torque"].iloc[-1])
+    ts, torque_s = float(sampled.samples[COL.t].iloc[-1]), float(sampled.samples[COL.torque].iloc[-1])
     assert ts > t_end and ts - t_end < ctrl.control_interval * (1 + 1e-9)
     assert torque_s < ctrl.zero_torque * (1 - 1e-3)  # sampled at a control instant, past the threshold
     assert ((ts - t_angle) / ctrl.control_interval) % 1.0 == pytest.approx(0.0, abs=1e-6) or \
@@ -229,7 +231,7 @@ def test_restart_at_every_control_instant_is_the_same_curve_at_a_higher_cost(cla
     kept, r1 = run(clamped, rtol=1e-6)
     naive, r2 = run(clamped, rtol=1e-6, restart="control")
     assert r1.ok and r2.ok
-    intervals = int(round(float(r1.samples["t"].iloc[-1]) / clamped.controller.control_interval))
+    intervals = int(round(float(r1.samples[COL.t].iloc[-1]) / clamped.controller.control_interval))
     assert kept.n_solvers == 2 and naive.n_solvers >= intervals - 2
     assert curve_distance(r1.samples, r2.samples) < 1e-5
     assert r2.statistics["jacobian_evaluations"] > 10 * r1.statistics["jacobian_evaluations"]
@@ -302,11 +304,11 @@ def test_nine_modes_on_16(name):
     s = r.samples
     ctrl = m.controller
     for mode in (1, 4, 7):  # contact located on the dense output: the switch sample sits on the threshold
-        last = s[s["mode"] == mode].iloc[-1]  # of the torque through the bar (core/schedule.py)
-        assert abs(last["torque"]) == pytest.approx(ctrl.contact_torque, rel=1e-4)
+        last = s[s[COL.mode] == mode].iloc[-1]  # of the torque through the bar (core/schedule.py)
+        assert abs(last[COL.torque]) == pytest.approx(ctrl.contact_torque, rel=1e-4)
     for mode in (3, 6, 9):
-        last = s[s["mode"] == mode].iloc[-1]
-        assert abs(last["torque"]) == pytest.approx(ctrl.zero_torque, rel=1e-4)
+        last = s[s[COL.mode] == mode].iloc[-1]
+        assert abs(last[COL.torque]) == pytest.approx(ctrl.zero_torque, rel=1e-4)
 
 
 @pytest.mark.slow
@@ -355,5 +357,5 @@ def test_dop853_past_its_stability_limit_rejects_overflowing_trial_stages_quietl
         b, r = run(model, "scipy-dop853", rtol=1e-3, events=False)
     assert r.ok, r.message
     assert r.statistics["nonfinite_trial_evaluations"] > 0
-    assert np.isfinite(r.samples.drop(columns=["mode"]).to_numpy(float)).all()
+    assert np.isfinite(r.samples.drop(columns=[COL.mode]).to_numpy(float)).all()
     assert r.energy_residual_rel() > 0.1

@@ -43,6 +43,7 @@ import numpy as np
 
 from ..backends import BACKENDS, get_backend
 from ..backends.base import Status
+from ..core.columns import COL
 from ..core.curves import curve_distance
 from .records import Record, VerifyOptions, _model, material_overrides
 
@@ -202,8 +203,8 @@ def energy(opts: VerifyOptions) -> list[Record]:
             note = ""
             if name == "numba-hht":
                 r = _CACHE.run(scene, lattice, overrides, name, **{key: values[-1]}, **_on_control_instants(name))
-                w = float(r.samples["W_driven"].abs().max())
-                figures["ledger_residual_J"] = float(r.samples["residual"].iloc[-1])
+                w = float(r.samples[COL.W_driven].abs().max())
+                figures["ledger_residual_J"] = float(r.samples[COL.residual].iloc[-1])
                 figures["driven_work_J"] = w
                 note = ("HHT α = −0.3 dissipates by design: the residual is its numerical dissipation "
                         "(plus the trapezoidal work quadrature)")
@@ -487,7 +488,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
             r = backend.run(max_wall_s=opts.run_wall_s / 4)
             outcome = _outcome(r)
             figs = {"outcome": outcome, "status": r.status, "steps": r.statistics["steps"],
-                    "simulated_s": float(r.samples["t"].iloc[-1]), "wall_s": r.statistics["wall_s"],
+                    "simulated_s": float(r.samples[COL.t].iloc[-1]), "wall_s": r.statistics["wall_s"],
                     "energy_residual_rel": float(r.energy_residual_rel()), "max_kinetic_ratio": float(r.max_kinetic_ratio)}
             out.append(Record("extremes", {"case": label, "lattice": lattice, "backend": name}, figs,
                               "pass" if outcome in ("runs", "stops") else "fail", r.message))

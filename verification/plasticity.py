@@ -32,6 +32,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..backends.results import RunResult, _atomic_write_bytes, _jsonable
+from ..core.columns import COL
 from ..core.forcelaw import ForceLaw, lattice_distances
 from .records import Record, VerifyOptions, material_overrides
 from .runstore import RunStore as _RunStore
@@ -114,13 +115,13 @@ def irreversibility(result: RunResult, model) -> dict:
     ctrl = model.controller
     control_deg = math.degrees(ctrl.control_interval * ctrl.rate)
     threshold = max(IRREVERSIBLE_DEG, control_deg)
-    load = s[s["mode"] == 2]
+    load = s[s[COL.mode] == 2]
     out = {"status": result.status, "threshold_deg": threshold, "contact_twist_deg": float("nan"),
            "peak_twist_deg": float("nan"), "residual_twist_deg": float("nan"), "peak_torque_Nm": float("nan")}
     direction = ctrl.segments[0].direction if ctrl.segments else 1
     if len(load) >= 2:
-        tw = direction * load["twist"].to_numpy()
-        T = direction * load["torque"].to_numpy()
+        tw = direction * load[COL.twist].to_numpy()
+        T = direction * load[COL.torque].to_numpy()
         above = np.nonzero(T >= ctrl.zero_torque)[0]
         if len(above):
             i = int(above[0])
@@ -131,10 +132,10 @@ def irreversibility(result: RunResult, model) -> dict:
             out["contact_twist_deg"] = math.degrees(c)
             out["peak_twist_deg"] = math.degrees(float(tw.max()) - c)
             out["peak_torque_Nm"] = float(T.max())
-    unload = s[s["mode"] == 3]
+    unload = s[s[COL.mode] == 3]
     if result.ok and len(unload) and math.isfinite(out["contact_twist_deg"]):
-        tw = direction * unload["twist"].to_numpy()
-        T = direction * unload["torque"].to_numpy()
+        tw = direction * unload[COL.twist].to_numpy()
+        T = direction * unload[COL.torque].to_numpy()
         end = tw[-1]
         if len(T) >= 2 and T[-2] > ctrl.zero_torque >= T[-1]:
             # the controller stops at the first control instant below the threshold: interpolate
@@ -415,8 +416,8 @@ def viscous(store: RunStore, lattice: str, material) -> list[Record]:
             r, m = store.run(lattice, [*ONSET_OVERRIDES, *material, f"material.eta0_Pa_s={eta0:g}",
                                        f"load.angles_deg=[{VISCOUS_ANGLE_DEG:g}]", f"load.time_scale={rate:g}"])
             irr = irreversibility(r, m)
-            nb = r.samples[r.samples["mode"].isin((2, 3))]
-            tw, T = nb["twist"].to_numpy(), nb["torque"].to_numpy()
+            nb = r.samples[r.samples[COL.mode].isin((2, 3))]
+            tw, T = nb[COL.twist].to_numpy(), nb[COL.torque].to_numpy()
             loop = float(np.sum(0.5 * (T[1:] + T[:-1]) * np.diff(tw))) if len(tw) > 1 else float("nan")
             elastic = 0.5 * irr["peak_torque_Nm"] * math.radians(irr["peak_twist_deg"])
             figs = {"residual_twist_deg": irr["residual_twist_deg"], "loop_energy_J": loop,

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.curves import curve_distance, curve_figures, remove_backlash
+from ..core.columns import COL
 from .records import Record, VerifyOptions
 
 __all__ = ["staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS"]
@@ -62,11 +63,11 @@ def loop_figures(samples) -> dict:
     figs = curve_figures(samples)
     out = {"peak_torque_Nm": {}, "flow_torque_Nm": {}, "serration": {}, "residual_twist_deg": {}, "spring_back_deg": {}}
     for mode in (2, 5, 8):
-        s = nb[nb["mode"] == mode]
+        s = nb[nb[COL.mode] == mode]
         if len(s) < 4:
             continue
-        tw = np.degrees(s["twist_nb"].to_numpy())
-        T = np.abs(s["torque"].to_numpy())
+        tw = np.degrees(s[COL.twist_nb].to_numpy())
+        T = np.abs(s[COL.torque].to_numpy())
         travel = np.abs(tw - tw[0])
         last = travel >= 0.75 * travel[-1]
         out["peak_torque_Nm"][mode] = float(T.max())
@@ -81,9 +82,9 @@ def loop_figures(samples) -> dict:
                 out["first_yield_twist_deg"] = float(travel[np.argmax(below)]) if below.any() else float("nan")
     for mode, residual in figs["residual_twist_deg"].items():
         out["residual_twist_deg"][mode] = float(residual)
-        prev = nb[nb["mode"] == mode - 1]
+        prev = nb[nb[COL.mode] == mode - 1]
         if len(prev):
-            out["spring_back_deg"][mode] = float(abs(math.degrees(prev["twist_nb"].iloc[-1]) - residual))
+            out["spring_back_deg"][mode] = float(abs(math.degrees(prev[COL.twist_nb].iloc[-1]) - residual))
     out["loop_energy_J"] = float(figs["loop_energy_J"])
     return out
 
@@ -122,8 +123,8 @@ def _loop_record(result, model, lattice, case):
             "first_yield_twist_continuum_deg": continuum,
             "initial_slope_Nm_per_deg": figs.get("initial_slope_Nm_per_deg", float("nan")),
             "saint_venant_Nm_per_deg": model.saint_venant * math.pi / 180,
-            "ledger_residual_rel": ledger, "dissipated_pair_J": float(result.samples["D_pair"].iloc[-1]),
-            "driven_work_max_J": float(result.samples["W_driven"].abs().max()),
+            "ledger_residual_rel": ledger, "dissipated_pair_J": float(result.samples[COL.D_pair].iloc[-1]),
+            "driven_work_max_J": float(result.samples[COL.W_driven].abs().max()),
             "loop_energy_J": figs["loop_energy_J"], "steps": result.statistics["steps"],
             "wall_s": result.statistics["wall_s"]}
     for key in ("peak_torque_Nm", "flow_torque_Nm", "serration", "residual_twist_deg", "spring_back_deg"):

@@ -1,0 +1,78 @@
+"""Issue 21, points 8–15: what a user reads — units in the files, warnings that fire on what
+changes, advice that can be followed, no long silences, help that names what is allowed."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from macromol.cli import main
+from macromol.core.columns import COL, LEGACY_NAMES, SAMPLE_COLUMNS, UNITS, read_samples
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = ["clamped-torsion", "--set", "load.angles_deg=[1.0]", "--time-scale", "20"]
+
+
+def run_cli(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+# ---- 11. samples.parquet says its units --------------------------------------------------------
+def test_samples_file_names_its_units_and_counts_energies_from_rest(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path / "r"), "--json")
+    assert code == 0, err
+    path = tmp_path / "r" / "samples.parquet"
+    schema = pq.read_schema(path)
+    assert schema.names == list(SAMPLE_COLUMNS)
+    for name in schema.names:
+        assert name == "mode" or re.search(r"_(s|rad|Nm|J|m_s2)$", name), name
+        assert schema.field(name).metadata[b"unit"].decode() == UNITS[name][0]
+    assert json.loads(schema.metadata[b"macromol.units"])["torque_Nm"] == "N m"
+    df = pd.read_parquet(path)
+    # energies are changes since the rest state: the pair energy no longer reads -2e4 J
+    for name in (COL.KE, COL.U_pair, COL.U_contact, COL.U_spring, COL.U_gravity):
+        assert df[name].iloc[0] == 0.0
+    assert abs(df[COL.U_pair]).max() < 10 * df[COL.W_driven].abs().max() + 1e-9
+    # the ledger closes row by row with the relative energies
+    stored = sum(df[c] for c in (COL.KE, COL.U_pair, COL.U_contact, COL.U_spring, COL.U_gravity))
+    dissipated = sum(df[c] for c in (COL.D_pair, COL.D_contact, COL.D_friction, COL.D_grip))
+    np.testing.assert_allclose(df[COL.W_driven] - stored - dissipated, df[COL.residual], atol=1e-9)
+
+
+def test_a_samples_file_from_before_the_units_still_reads(tmp_path, capsys):
+    """Runs cached on disk by verify/report/bench before the rename load through read_samples."""
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path / "r"), "--json")
+    assert code == 0, err
+    from macromol.backends.results import RunResult
+
+    new = RunResult.load(tmp_path / "r")
+    old = new.samples.rename(columns={v: k for k, v in LEGACY_NAMES.items()})
+    old["U_pair"] = old["U_pair"] - 23664.0  # old files stored the absolute binding energy
+    old.to_parquet(tmp_path / "r" / "samples.parquet", index=False)
+    back = RunResult.load(tmp_path / "r")
+    assert list(back.samples.columns) == list(SAMPLE_COLUMNS)
+    np.testing.assert_allclose(back.samples[COL.U_pair], new.samples[COL.U_pair], atol=1e-9)
+    assert back.summary()["peak_torque_Nm"] == new.summary()["peak_torque_Nm"]
+    sub = read_samples(tmp_path / "r" / "samples.parquet", columns=[COL.t, COL.mode])
+    assert list(sub.columns) == [COL.t, COL.mode]
+
+
+_OLD_LITERAL = re.compile(r"""(?<!AUX)\[["'](%s)["']\]""" % "|".join(
+    n for n in (*LEGACY_NAMES, "twist_nb") if n not in ("residual", "torque", "t")))
+
+
+@pytest.mark.parametrize("module", ["report.py", "calibrate.py", "plots.py", "core/curves.py", "backends/results.py",
+                                    "backends/base.py", *[f"verification/{p.name}" for p in (ROOT / "verification").glob("*.py")],
+                                    *[f"benchmarks/{p.name}" for p in (ROOT / "benchmarks").glob("*.py")]])
+def test_readers_use_the_column_constants(module):
+    """The next reader cannot misspell a column: readers index samples with COL, not literals."""
+    text = (ROOT / module).read_text()
+    hits = [m.group(0) for m in _OLD_LITERAL.finditer(text)]
+    assert not hits, f"{module} indexes samples by old literal names {hits}: use macromol.core.columns.COL"
