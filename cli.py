@@ -235,9 +235,7 @@ def _cmd_run(args) -> int:
     summary = result.summary()
     summary["outputs"] = writer.outputs
     before = len(warnings)  # the model's warnings were printed already
-    if result.max_kinetic_ratio > 0.05:
-        warnings.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
-                        f"torsion modes (> 5%): the run is not quasi-static; lower --time-scale")
+    warnings += rate_warnings(result, model)
     ledger = summary.get("energy_residual_rel")
     if result.ok and ledger is not None and ledger > LEDGER_WARNING:
         # the torque curve can look right while the integration is not (scipy-dop853 at rtol 1e-3:
@@ -252,6 +250,39 @@ def _cmd_run(args) -> int:
         _print_summary(summary)
     _warn(warnings[before:])
     return 0 if result.ok else 1
+
+
+def _slower(model) -> str:
+    """Advice the user can follow from where they are: --time-scale only when it is above 1."""
+    k = model.scene.load.time_scale if model.scene is not None else 1.0
+    base_rate = math.degrees(model.controller.rate) / k
+    if k > 1:
+        return f"lower --time-scale (now {k:g})"
+    return f"lower load.rate_deg_s (now {base_rate:.4g} °/s; --time-scale is 1 already)"
+
+
+def rate_warnings(result, model) -> list[str]:
+    """The run's not-quasi-static warnings, on what a user sees change with the rate.
+
+    The kinetic-energy ratio catches a run that is dynamic outright (at ×1000); the share of
+    the driven work dissipated by damping and friction catches the loop and peaks that move
+    with the rate long before (×10: loop energy 77× that of ×1). The share measures the rate
+    only for the paper's elastic law; a yielding law's teeth and its Coulomb sliding dissipate
+    at any rate (there `macromol verify staircase` runs it 10× faster instead).
+    """
+    from .backends.results import RATE_DISSIPATION_WARNING
+
+    out = []
+    if result.max_kinetic_ratio > 0.05:
+        out.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
+                   f"torsion modes (> 5%): the run is not quasi-static; {_slower(model)}")
+    elastic = not getattr(model.law, "plastic_classes", ())
+    share = result.dissipation_rel() if len(result.samples) > 1 else 0.0
+    if elastic and result.ok and share > RATE_DISSIPATION_WARNING:
+        out.append(f"damping and friction dissipated {100 * share:.3g}% of the driven work (> {100 * RATE_DISSIPATION_WARNING:g}% "
+                   f"for the elastic law): the loop energy and peak torques depend on the loading rate, the run is not "
+                   f"quasi-static; {_slower(model)}")
+    return out
 
 
 def _print_summary(s) -> None:

@@ -243,7 +243,7 @@ def _plot_acceleration(ax, samples, time_unit, title):
     t = samples[COL.t].to_numpy()
     shade_modes(ax, t, samples[COL.mode].to_numpy(), time_unit=time_unit)
     for comp, colour in (("x", "#1b9e77"), ("y", "#d95f02"), ("z", "#7570b3")):
-        x, y = envelope(t / time_unit, samples[f"corner_a{comp}"].to_numpy())
+        x, y = envelope(t / time_unit, samples[getattr(COL, f"corner_a{comp}")].to_numpy())
         ax.plot(x, y, color=colour, lw=0.6, label=f"a_{comp}")
     ax.set_ylabel("corner acceleration  [m/s²]")
     ax.set_title(title, pad=14)

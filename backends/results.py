@@ -21,7 +21,7 @@ import pandas as pd
 from ..core.curves import curve_figures
 from ..core.columns import COL, SAMPLE_COLUMNS, read_samples, write_samples
 
-__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "COL", "SAMPLE_COLUMNS", "read_samples"]
+__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "RATE_DISSIPATION_WARNING", "COL", "SAMPLE_COLUMNS", "read_samples"]
 
 #: largest energy-ledger residual (:meth:`RunResult.energy_residual_rel`) of a run whose
 #: integration is trusted: above it ``macromol run`` warns, the work–precision diagrams ring
@@ -29,6 +29,14 @@ __all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST"
 #: while the ledger is not (scipy-dop853 at rtol 1e-3: curve within 1e-4 of the reference,
 #: residual ~100 %, docs/benchmarks.md); the ledger needs no reference.
 LEDGER_TRUST = 1e-2
+
+#: largest share of the driven work a run of the paper's (elastic) law may dissipate by
+#: damping and friction before ``macromol run`` says it is not quasi-static. An elastic law
+#: has no hysteresis of its own: its loop is the work of the rate-dependent forces (pair and
+#: contact damping, the grip damper, and friction regularised below its stiction velocity,
+#: where it acts like a damper). Measured on the default scene, 16 particles (docs/outputs.md):
+#: ×1 0.095 %, ×10 1.8 % (loop energy 77× that of ×1), ×100 7.9 % (mode-8 peak gone).
+RATE_DISSIPATION_WARNING = 1e-2
 
 
 def versions() -> dict:
@@ -118,6 +126,14 @@ class RunResult:
         scale = max(float(np.max(np.abs(s[COL.W_driven].to_numpy()))), dissipated, 1e-300)
         return float(abs(last[COL.residual]) / scale)
 
+    def dissipation_rel(self) -> float:
+        """Energy dissipated by damping and friction (pair, contact, friction, grip) at the end,
+        relative to the largest driven work of the run (the scale of :meth:`energy_residual_rel`)."""
+        s = self.samples
+        last = s.iloc[-1]
+        dissipated = sum(float(last[k]) for k in (COL.D_pair, COL.D_contact, COL.D_friction, COL.D_grip))
+        return float(dissipated / max(float(np.max(np.abs(s[COL.W_driven].to_numpy()))), 1e-300))
+
     def summary(self) -> dict:
         """The figures ``macromol run --json`` prints."""
         figs = curve_figures(self.samples)
@@ -138,6 +154,7 @@ class RunResult:
             "residual_twist_deg": {str(k): v for k, v in figs["residual_twist_deg"].items()},
             "loop_energy_J": figs["loop_energy_J"],
             "energy_residual_rel": self.energy_residual_rel(),
+            "dissipation_rel": self.dissipation_rel(),
             "max_kinetic_ratio": self.max_kinetic_ratio,
         }
 

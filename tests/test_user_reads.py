@@ -76,3 +76,32 @@ def test_readers_use_the_column_constants(module):
     text = (ROOT / module).read_text()
     hits = [m.group(0) for m in _OLD_LITERAL.finditer(text)]
     assert not hits, f"{module} indexes samples by old literal names {hits}: use macromol.core.columns.COL"
+
+
+# ---- 8. not quasi-static: warn on what changes with the rate ------------------------------------
+@pytest.mark.parametrize("scale,warned", [(1, False), (10, True), (100, True)])
+def test_rate_warning_fires_where_the_loop_moves(capsys, tmp_path, scale, warned):
+    """×10 raises the loop energy 77× (0.171 → 13.0 J) and ×100 removes the mode-8 peak; the
+    kinetic-energy ratio stays below 1e-2 % at both, so the old warning (×1000 only) said nothing."""
+    code, out, err = run_cli(capsys, "run", "--lattice", "16", "--time-scale", str(scale), "--out", str(tmp_path / "r"),
+                             "--json", "--no-progress")
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["max_kinetic_ratio"] < 0.05  # the old criterion is silent at all three
+    assert (s["dissipation_rel"] > 0.01) is warned
+    line = "damping and friction dissipated"
+    assert (line in err) is warned, err
+    if warned:
+        assert f"lower --time-scale (now {scale})" in err
+        assert any(line in w for w in s["warnings"])
+
+
+# ---- 9. advice the user can follow -------------------------------------------------------------
+def test_soft_material_at_time_scale_one_is_not_told_to_lower_the_time_scale(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "run", "--set", "material.A0_GPa=1e-6", "--out", str(tmp_path / "r"),
+                             "--json", "--no-progress")
+    s = json.loads(out)
+    assert "not quasi-static" in err
+    assert "--time-scale (now" not in err and "lower --time-scale" not in err, err
+    assert "lower load.rate_deg_s (now 5 °/s; --time-scale is 1 already)" in err
+    assert all("lower --time-scale" not in w for w in s["warnings"])
