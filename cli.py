@@ -154,6 +154,11 @@ def _cmd_scenes(args) -> int:
     return 0
 
 
+def _note(line: str) -> None:
+    """What a waiting user should know (a compile, a long projected wall time): stderr, always."""
+    print(f"macromol: {line}", file=sys.stderr, flush=True)
+
+
 def _warn(lines) -> None:
     for line in lines:
         print(f"macromol: warning: {line}", file=sys.stderr)
@@ -231,7 +236,8 @@ def _cmd_run(args) -> int:
               file=sys.stderr)
     out = Path(args.out) if args.out else Path("runs") / f"{scene.name}-{'x'.join(map(str, model.lattice.shape))}-{cls.name}"
     writer = RunWriter(out, backend)
-    result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
+    result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall,
+                         notify=_note)
     summary = result.summary()
     summary["outputs"] = writer.outputs
     before = len(warnings)  # the model's warnings were printed already

@@ -27,6 +27,7 @@ import difflib
 import enum
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
@@ -43,6 +44,28 @@ __all__ = [
 # the samples' column names live in one place (core/columns.py, unit-suffixed); these
 # two names stay for the readers that import them from here
 from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as WORK_TERMS  # noqa: E402
+
+
+#: a ``prepare()`` still busy after this many seconds is compiling, not loading the on-disk
+#: cache (warm loads take 0.24–1 s, docs/benchmarks.md): say so then, once
+COMPILE_NOTICE_AFTER_S = 1.0
+#: cold compile times measured by ``macromol bench compile`` (docs/benchmarks.md), by name prefix
+_COLD_COMPILE_S = {"numba-": 21.0, "scipy-": 25.0, "heyoka": 13.0}
+#: the projected wall time of a run is measured after this much wall time, and said when it
+#: exceeds LONG_RUN_NOTICE_S (issue 21: load.rate_deg_s = 1e-6 ran for a projected 25 h silently)
+PROJECT_AFTER_S = 3.0
+LONG_RUN_NOTICE_S = 600.0
+
+
+def _duration(seconds: float) -> str:
+    """Seconds as the user reads them: 45 s, 12 min, 3.2 h, 4.1 days."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
 
 
 class BackendError(ValueError):
@@ -247,15 +270,28 @@ class Backend(abc.ABC):
         """(Q, aux) at the current state: generalised force and the aux vector of the kernels."""
 
     # ---- the shared run loop ------------------------------------------------------------------
-    def prepare(self) -> float:
+    def prepare(self, notify: Callable[[str], None] | None = None) -> float:
+        """Compile or set up once; ``notify(line)`` hears "compiling kernels (…)" when it takes long."""
         if not self._prepared:
             t0 = time.perf_counter()
-            self._prepare()
+            timer = None
+            if notify is not None:
+                # a timer, not a guess about the cache: only a real compile outlasts it
+                est = next((v for k, v in _COLD_COMPILE_S.items() if self.name.startswith(k)), 20.0)
+                timer = threading.Timer(COMPILE_NOTICE_AFTER_S, notify, args=(f"compiling kernels (first run only, ~{est:.0f} s)",))
+                timer.daemon = True
+                timer.start()
+            try:
+                self._prepare()
+            finally:
+                if timer is not None:
+                    timer.cancel()
             self.stats.compile_s += time.perf_counter() - t0
             self._prepared = True
         return self.stats.compile_s
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None):
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None,
+            notify: Callable[[str], None] | None = None):
         """Run the model's load schedule to its end (or to a failure) and return a RunResult.
 
         Parameters
@@ -272,6 +308,10 @@ class Backend(abc.ABC):
             Restart from a saved snapshot (its time, grip angles, particle state and schedule
             position) instead of the undeformed lattice at rest. The work and dissipation
             integrals, and the stored energies of the ledger, count from the restart.
+        notify : callable, optional
+            ``notify(line)`` hears what a user waiting at a terminal should know, with or
+            without the progress bar: a compile that takes long, and a projected wall time
+            above :data:`LONG_RUN_NOTICE_S` (measured after :data:`PROJECT_AFTER_S`).
         """
         from .results import RunResult
         from .layout import AUX
@@ -279,7 +319,7 @@ class Backend(abc.ABC):
 
         model = self.model
         ctrl = model.controller
-        self.prepare()
+        self.prepare(notify)
         wall0 = time.perf_counter()
         if start is None:
             cs = ctrl.initial_state()
@@ -303,6 +343,18 @@ class Backend(abc.ABC):
         corner_slot = model.slot[model.corner_particle]
         e_guard = 0.5 * model.saint_venant * math.radians(0.1) ** 2
         bar = _Progress(progress, model, self)
+        # the projection is said once, by a timer (a control interval can last minutes: at
+        # load.rate_deg_s = 1e-6 the first took 131 s) or at the first control instant after
+        # PROJECT_AFTER_S, whichever comes first
+        once = threading.Lock()
+
+        def project():
+            if notify is not None and once.acquire(blocking=False):
+                self._say_projection(notify, time.perf_counter() - wall0, t_start, max_wall_s)
+        timer = threading.Timer(PROJECT_AFTER_S, project)
+        timer.daemon = True
+        if notify is not None:
+            timer.start()
         last_sample_theta = None
         max_ke_ratio = 0.0
 
@@ -374,6 +426,8 @@ class Backend(abc.ABC):
                 if sink is not None and pending and bar.due_checkpoint():
                     sink(pending, final=False)
                     pending = []
+                if time.perf_counter() - wall0 >= PROJECT_AFTER_S:
+                    project()
                 if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
                     status = Status.WALL_LIMIT
                     message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
@@ -385,7 +439,8 @@ class Backend(abc.ABC):
         except KeyboardInterrupt:
             status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
         finally:
-            bar.close()
+            timer.cancel()
+            bar.close(done=status is Status.COMPLETED, t=self.t)
         theta_end, omega_end = ctrl.drive(cs, self.t)
         snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
         self.stats.wall_s = time.perf_counter() - wall0
@@ -394,6 +449,22 @@ class Backend(abc.ABC):
         if sink is not None:
             sink(pending, final=True, result=result)
         return result
+
+    def _say_projection(self, notify, elapsed, t_start, max_wall_s) -> None:
+        """Tell the user a run will be long, from the step rate measured so far."""
+        ctrl = self.model.controller
+        total = _estimated_duration(self.model)
+        t = self.t  # a back end stepping in Python moves it step by step; a compiled loop per chunk
+        if t > t_start:
+            wall_left, bound = elapsed * max(total - t, 0.0) / (t - t_start), "~"
+        else:  # not one step reported yet: at least this long per control interval still to come
+            wall_left, bound = elapsed * max(total - t_start, 0.0) / ctrl.control_interval, "more than "
+        if wall_left <= LONG_RUN_NOTICE_S:
+            return
+        cap = (f"--max-wall stops it after {_duration(max_wall_s)}" if max_wall_s is not None
+               else "cap it with --max-wall, or raise load.rate_deg_s / --time-scale")
+        notify(f"projected wall time {bound}{_duration(wall_left)} (about {total:.4g} s simulated at "
+               f"{math.degrees(ctrl.rate):.3g} °/s, {(t - t_start) / elapsed:.3g} s simulated per wall second so far); {cap}")
 
     def _check(self, Q, aux, e_guard):
         """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
@@ -447,8 +518,12 @@ class _Progress:
             return True
         return False
 
-    def close(self):
+    def close(self, done: bool = False, t: float | None = None):
         if self.bar is not None:
+            if done and t is not None:
+                # the total was an estimate that grew as the run went: a finished run is at 100 %
+                self.bar.total = self.bar.n = t
+                self.bar.refresh()
             self.bar.close()
 
 

@@ -105,3 +105,46 @@ def test_soft_material_at_time_scale_one_is_not_told_to_lower_the_time_scale(cap
     assert "--time-scale (now" not in err and "lower --time-scale" not in err, err
     assert "lower load.rate_deg_s (now 5 °/s; --time-scale is 1 already)" in err
     assert all("lower --time-scale" not in w for w in s["warnings"])
+
+
+# ---- 10. a long run says so up front, with or without the bar ----------------------------------
+def test_a_very_slow_rate_says_its_projected_wall_time(capsys, tmp_path):
+    code, out, err = run_cli(capsys, "run", "--set", "load.rate_deg_s=1e-6", "--set", "load.control_angle_deg=1e-5",
+                             "--max-wall", "4", "--out", str(tmp_path / "r"), "--no-progress")
+    lines = [ln for ln in err.splitlines() if "projected wall time" in ln]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("macromol: projected wall time ") and lines[0].endswith("--max-wall stops it after 4 s")
+    assert re.search(r"projected wall time (~|more than )[\d.]+ (h|days|min)", lines[0]), lines[0]
+
+
+def test_a_short_run_says_no_projection(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path / "r"), "--no-progress")
+    assert code == 0 and "projected" not in err
+
+
+# ---- 12. the compile is said, not silent -------------------------------------------------------
+def test_a_long_compile_is_announced(capsys, tmp_path, monkeypatch):
+    """A cold Numba compile takes ~21 s; simulated here by a prepare that outlasts the notice delay."""
+    import time as _time
+
+    from macromol.backends import get_backend
+    from macromol.backends import base
+
+    cls = get_backend("numba-hht")
+    original = cls._prepare
+
+    def slow(self):
+        _time.sleep(base.COMPILE_NOTICE_AFTER_S + 0.5)
+        original(self)
+    monkeypatch.setattr(cls, "_prepare", slow)
+    code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path / "r"), "--no-progress", "--json")
+    assert code == 0
+    assert "macromol: compiling kernels (first run only, ~21 s)\n" in err
+
+
+# ---- 13. a finished run's bar ends at 100 % ----------------------------------------------------
+def test_progress_bar_of_a_finished_run_ends_at_100_percent(capsys, tmp_path):
+    code, _, err = run_cli(capsys, "run", "--lattice", "16", "--out", str(tmp_path / "r"))
+    assert code == 0
+    bars = re.findall(r"(\d+)%\|", err)
+    assert bars and bars[-1] == "100", bars[-3:]
