@@ -1210,7 +1210,7 @@ def add_arguments(p) -> None:
     p.add_argument("--out", help="output folder (default: runs/calibrate-SCENE-LATTICE)")
     p.add_argument("--no-plot", action="store_true", help="no overlay plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the fit (parameters, uncertainty, residual) as JSON on stdout")
 
 
 def _bounds_arg(text: str | None, name: str, unit_factor: float):

@@ -30,6 +30,29 @@ __all__ = ["main", "describe_model"]
 from .backends.results import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
 
 
+class _LazyHelp(str):
+    """Help text computed when ``--help`` prints it, not when the parser is built (the back-end
+    registry imports Numba: every command would pay for it)."""
+
+    def __new__(cls, fn):
+        obj = super().__new__(cls, "(computed)")
+        obj.fn = fn
+        return obj
+
+    def __mod__(self, params):
+        return self.fn() % params
+
+
+def _backend_names() -> str:
+    from .backends import BACKENDS, OPTIONAL_BACKENDS
+
+    missing = [f"{n} (needs pip install \"macromol[{extra}]\")" for n, extra in OPTIONAL_BACKENDS.items() if n not in BACKENDS]
+    return ", ".join([*sorted(BACKENDS), *missing])
+
+
+JSON_HELP = "print the figures as JSON on stdout (for scripts); warnings stay on stderr"
+
+
 def _json_default(o):
     if isinstance(o, (np.integer,)):
         return int(o)
@@ -374,36 +397,43 @@ def build_parser() -> argparse.ArgumentParser:
                                 "run it, check it, measure what each integrator's answer costs.")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("scenes", help="list the bundled scenes")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
     s.set_defaults(func=_cmd_scenes)
     s = sub.add_parser("show", help="print the model a scene builds (lattice, law, contacts, stability limit, schedule)")
     _scene_args(s)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
     s.set_defaults(func=_cmd_show)
     s = sub.add_parser("run", help="run a scene's load schedule with one back end")
     _scene_args(s)
-    s.add_argument("--backend", default="numba-hht", help="back end name (default: %(default)s)")
-    s.add_argument("--dt", type=float, help="fixed step [s] (the knob of fixed-step back ends)")
-    s.add_argument("--tol", type=float, help="tolerance (the knob of adaptive back ends)")
+    s.add_argument("--backend", default="numba-hht",
+                   help=_LazyHelp(lambda: f"back end: {_backend_names()} (default: %(default)s)"))
+    s.add_argument("--dt", type=float, help="fixed step [s] (the knob of fixed-step back ends: numba-explicit; "
+                   "the fixed-step mode of numba-hht)")
+    s.add_argument("--tol", type=float, help="accuracy knob of the adaptive back ends: the local error tolerance of "
+                   "numba-hht and heyoka, rtol of the scipy back ends (scipy.integrate)")
     s.add_argument("--time-scale", type=float, help="run the schedule K times faster (quasi-static acceleration)")
     s.add_argument("--unsafe-dt", action="store_true", help="explicit: allow a dt above the critical step")
     s.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
     s.add_argument("--out", help="output folder (default: runs/SCENE-LATTICE-BACKEND)")
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP + " (no progress bar)")
     s.set_defaults(func=_cmd_run)
     s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes; "
                        "plasticity when named (onset of irreversible twist, issue 16)")
     s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
-    s.add_argument("--backend", help="comma-separated back ends for the run checks, or 'all' (default: numba-hht,numba-explicit)")
-    s.add_argument("--scene", default="reversed-torsion")
+    s.add_argument("--backend", help=_LazyHelp(lambda: "comma-separated back ends for the run checks, or 'all' "
+                                               f"(default: numba-hht,numba-explicit); registered: {_backend_names()}"))
+    s.add_argument("--scene", default="reversed-torsion",
+                   help="bundled scene name or path to a .toml file the checks run (default: %(default)s; a scene "
+                        "named among the positional words wins)")
     s.add_argument("--lattice", help="comma-separated lattices (default: 16,63)")
-    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scene value, e.g. --set material.s=0.8 (repeatable)")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
     s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity keeps its runs for reuse, or 'none' (default: %(default)s)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case)")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")
     _scene_args(s)

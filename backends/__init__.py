@@ -1,5 +1,5 @@
 """Integrator back ends behind one interface; :data:`BACKENDS` is the one registry."""
-from .base import BACKENDS, Backend, BackendError, Capabilities, Status, get_backend, register
+from .base import BACKENDS, OPTIONAL_BACKENDS, Backend, BackendError, Capabilities, Status, get_backend, register
 
 
 def _load_all():
@@ -13,11 +13,11 @@ def _load_all():
         try:
             importlib.import_module(f"{__name__}.{mod}")
         except ModuleNotFoundError as exc:  # a back end whose optional dependency is absent
-            if exc.name and exc.name.split(".")[0] in ("heyoka",):
+            if exc.name and exc.name.split(".")[0] in OPTIONAL_BACKENDS:
                 continue
             raise
 
 
 _load_all()
 
-__all__ = ["BACKENDS", "Backend", "BackendError", "Capabilities", "Status", "get_backend", "register"]
+__all__ = ["BACKENDS", "OPTIONAL_BACKENDS", "Backend", "BackendError", "Capabilities", "Status", "get_backend", "register"]

@@ -38,7 +38,7 @@ from ..core.schedule import MODE_NAMES, ScheduleError
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
-    "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS",
+    "BACKENDS", "OPTIONAL_BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS",
 ]
 
 # the samples' column names live in one place (core/columns.py, unit-suffixed); these
@@ -168,6 +168,9 @@ class Statistics:
 
 
 BACKENDS: dict[str, type] = {}
+#: back ends that need an optional extra (name → the extra of ``pip install "macromol[extra]"``);
+#: without it the name is not registered and :func:`get_backend` says what to install
+OPTIONAL_BACKENDS = {"heyoka": "heyoka"}
 
 
 def parse_key_values(items, what: str = "--option") -> dict:
@@ -201,6 +204,10 @@ def get_backend(name_or_cls) -> type:
     try:
         return BACKENDS[name_or_cls]
     except KeyError:
+        extra = OPTIONAL_BACKENDS.get(str(name_or_cls))
+        if extra is not None:
+            raise BackendError(f"backend = {name_or_cls!r} needs the {extra} package, which is not installed: "
+                               f"pip install \"macromol[{extra}]\"") from None
         near = difflib.get_close_matches(str(name_or_cls), list(BACKENDS), n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""
         raise BackendError(f"backend = {name_or_cls!r} is not registered{hint} allowed: {', '.join(sorted(BACKENDS))}") from None

@@ -34,24 +34,24 @@ def add_arguments(p) -> None:
     s.add_argument("--max-wall", type=float, default=900.0, help="wall-time cap of one run [s] (default: %(default)s)")
     _dask_args(s)
     s.add_argument("--out", default="runs/bench/work-precision", help="output folder (default: %(default)s)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     s = sub.add_parser("scaling", help="explicit step cost and peak memory from 16 to 1e5 particles")
     s.add_argument("--sizes", help="comma-separated lattices (default: 16 … 97x33x33 = 105633 particles)")
     s.add_argument("--steps", type=int, default=300, help="steps per timed stretch (default: %(default)s)")
     s.add_argument("--repeats", type=int, default=3, help="timed stretches per lattice (default: %(default)s)")
     s.add_argument("--out", default="runs/bench/scaling", help="output folder (default: %(default)s)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     s = sub.add_parser("compile", help="compile time of each back end in a fresh process, cold and warm caches")
     s.add_argument("--backends", help="comma-separated back ends (default: every registered one)")
     s.add_argument("--lattice", default="16,63", help="comma-separated lattices (default: %(default)s)")
     s.add_argument("--cache", default="cold,warm",
                    help="cache states: cold (empty Numba/heyoka disk caches), warm (default: %(default)s)")
     s.add_argument("--out", default="runs/bench/compile", help="output folder (default: %(default)s)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     s = sub.add_parser("speed", help="kernel and step timings (ns per pair, µs per step)")
     s.add_argument("--pair-lattices", default="160,28x10x10")
     s.add_argument("--step-lattices", default="160,28x10x10")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
 
 
 def _dask_args(s) -> None:

@@ -148,3 +148,45 @@ def test_progress_bar_of_a_finished_run_ends_at_100_percent(capsys, tmp_path):
     assert code == 0
     bars = re.findall(r"(\d+)%\|", err)
     assert bars and bars[-1] == "100", bars[-3:]
+
+
+# ---- 14. --help names what is allowed ----------------------------------------------------------
+def _help(capsys, *argv) -> str:
+    with pytest.raises(SystemExit):
+        main([*argv, "--help"])
+    # argparse wraps lines, also after a hyphen ("scipy-" / "bdf"): compare without line breaks
+    return " ".join(re.sub(r"-\n\s*", "-", capsys.readouterr().out).split())
+
+
+def test_run_help_lists_the_backends_and_says_what_tol_is(capsys):
+    from macromol.backends import BACKENDS
+
+    text = _help(capsys, "run")
+    assert "back end: " + ", ".join(sorted(BACKENDS)) + " (default: numba-hht)" in text
+    assert "rtol of the scipy back ends" in text
+    assert "--json print the figures as JSON on stdout" in text
+
+
+@pytest.mark.parametrize("argv", [["scenes"], ["show"], ["run"], ["verify"], ["calibrate"], ["bench", "speed"],
+                                  ["bench", "work-precision"], ["bench", "scaling"], ["bench", "compile"], ["report"]])
+def test_every_json_flag_and_verify_scene_have_help(capsys, argv):
+    text = _help(capsys, *argv)
+    assert re.search(r"--json \w", text), text  # a help text follows the flag
+    if argv == ["verify"]:
+        assert re.search(r"--scene SCENE \w", text)
+
+
+def test_heyoka_without_its_extra_says_what_to_install(capsys, monkeypatch):
+    """Simulate a machine without heyoka: its module cannot be imported, so it does not register."""
+    import sys
+
+    from macromol.backends import BACKENDS
+
+    monkeypatch.setitem(sys.modules, "heyoka", None)  # `import heyoka` → ModuleNotFoundError
+    monkeypatch.delitem(sys.modules, "macromol.backends.heyoka_taylor", raising=False)
+    monkeypatch.delitem(BACKENDS, "heyoka")
+    code, _, err = run_cli(capsys, "run", "--backend", "heyoka", "--no-progress")
+    assert code == 2
+    assert err == ("macromol: error: backend = 'heyoka' needs the heyoka package, which is not installed: "
+                   "pip install \"macromol[heyoka]\"\n")
+    assert 'heyoka (needs pip install "macromol[heyoka]")' in _help(capsys, "run")
