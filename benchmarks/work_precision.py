@@ -413,12 +413,14 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         if n not in names:
             raise ValueError(f"--range {n}=...: back end {n!r} is not in the sweep; swept: {', '.join(names)}")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     case = (*(SWEEP_OVERRIDES if use_sweep_case else ()), *overrides)
     from macromol.core import load_scene
 
     for lat in lattices:  # bad scene, lattice or override: one line here, not a traceback from a worker
         load_scene(scene, overrides=list(case), lattice=str(lat))
+    # only now: a refused command leaves no empty folder behind (issue 21: the test suite left
+    # an empty runs/bench/work-precision/ in the checkout)
+    folder.mkdir(parents=True, exist_ok=True)
     default_ref, default_chk = _reference_pair(BACKENDS)
     (ref_name, ref_opts), (chk_name, chk_opts) = reference or default_ref, check_reference or default_chk
 

@@ -190,3 +190,11 @@ def test_heyoka_without_its_extra_says_what_to_install(capsys, monkeypatch):
     assert err == ("macromol: error: backend = 'heyoka' needs the heyoka package, which is not installed: "
                    "pip install \"macromol[heyoka]\"\n")
     assert 'heyoka (needs pip install "macromol[heyoka]")' in _help(capsys, "run")
+
+
+# ---- 15. a refused bench command leaves nothing behind -----------------------------------------
+def test_a_refused_work_precision_sweep_creates_no_folder(capsys, tmp_path):
+    out = tmp_path / "wp"
+    code, _, err = run_cli(capsys, "bench", "work-precision", "--lattice", "17", "--out", str(out))
+    assert code == 2 and "lattice.size = '17'" in err
+    assert not out.exists()
