@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -113,25 +114,53 @@ def run_wall_s(lattice: str, backend: str, scene: str = "reversed-torsion", time
             "simulated_s": float(r.samples[COL.t].iloc[-1]), "modes_seen": r.modes_seen()}
 
 
+#: what each figure of ``main`` is, for the table: (title, unit)
+_FIGURES = {"pair_force_ns": ("pair-force evaluation", "ns per pair"),
+            "explicit_step_us": ("numba-explicit step", "µs per step"),
+            "hht_step_us": ("numba-hht step", "µs per step"),
+            "hht_factor_ms": ("numba-hht Newton-matrix factorisation", "ms")}
+
+
+def format_table(out: dict) -> str:
+    """The measurements of :func:`main` as a text table, one row per figure and lattice."""
+    rows = [("figure", "lattice", "value", "unit")]
+    for key, per_lattice in out.items():
+        title, unit = _FIGURES[key]
+        for lat, value in per_lattice.items():
+            if isinstance(value, dict):  # dense and sparse factorisations
+                for kind, v in value.items():
+                    rows.append((f"{title} ({kind})", lat, f"{v:.4g}", unit))
+            else:
+                rows.append((title, lat, f"{value:.4g}", unit))
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ["  ".join(c.ljust(w) if i != 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip()
+             for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m macromol.benchmarks.speed", description=__doc__.split("\n")[0])
     p.add_argument("--pair-lattices", default="160,28x10x10")
     p.add_argument("--step-lattices", default="160,28x10x10")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     args = p.parse_args(argv)
     out = {"pair_force_ns": {}, "explicit_step_us": {}, "hht_step_us": {}, "hht_factor_ms": {}}
-    for lat in args.pair_lattices.split(","):
-        out["pair_force_ns"][lat] = pair_force_ns(lat)
-    for lat in args.step_lattices.split(","):
-        out["explicit_step_us"][lat] = explicit_step_us(lat)
-    for lat in ("16", "63", "160"):
-        out["hht_step_us"][lat] = hht_step_us(lat)
-        out["hht_factor_ms"][lat] = {"dense": hht_factor_ms(lat, True), "sparse": hht_factor_ms(lat, False)}
+    plan = ([("pair_force_ns", lat, lambda lat=lat: pair_force_ns(lat)) for lat in args.pair_lattices.split(",")]
+            + [("explicit_step_us", lat, lambda lat=lat: explicit_step_us(lat)) for lat in args.step_lattices.split(",")]
+            + [item for lat in ("16", "63", "160") for item in (
+                ("hht_step_us", lat, lambda lat=lat: hht_step_us(lat)),
+                ("hht_factor_ms", lat, lambda lat=lat: {"dense": hht_factor_ms(lat, True), "sparse": hht_factor_ms(lat, False)}))])
+    for i, (key, lat, measure) in enumerate(plan, 1):
+        # a line per figure on stderr: the first ones include a cold compile (~20 s)
+        print(f"macromol: bench speed [{i}/{len(plan)}] {_FIGURES[key][0]} on {lat} …", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        out[key][lat] = measure()
+        print(f"macromol: bench speed [{i}/{len(plan)}] done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        for k, v in out.items():
-            print(k, v)
+        print(format_table(out))
     return 0
 
 

@@ -198,3 +198,32 @@ def test_a_refused_work_precision_sweep_creates_no_folder(capsys, tmp_path):
     code, _, err = run_cli(capsys, "bench", "work-precision", "--lattice", "17", "--out", str(out))
     assert code == 2 and "lattice.size = '17'" in err
     assert not out.exists()
+
+
+# ---- 12. bench speed: a table (or --json), and a line per figure while it measures ---------------
+@pytest.fixture
+def fast_speed(monkeypatch):
+    from macromol.benchmarks import speed
+
+    monkeypatch.setattr(speed, "pair_force_ns", lambda lat: 12.5)
+    monkeypatch.setattr(speed, "explicit_step_us", lambda lat: 40.0)
+    monkeypatch.setattr(speed, "hht_step_us", lambda lat: 300.0)
+    monkeypatch.setattr(speed, "hht_factor_ms", lambda lat, dense: 1.5 if dense else 0.7)
+
+
+def test_bench_speed_prints_a_table(capsys, fast_speed):
+    code, out, err = run_cli(capsys, "bench", "speed", "--pair-lattices", "16", "--step-lattices", "16")
+    assert code == 0
+    lines = out.splitlines()
+    assert lines[0].split() == ["figure", "lattice", "value", "unit"]
+    assert "{" not in out  # not a Python dict
+    assert ["pair-force", "evaluation", "16", "12.5", "ns", "per", "pair"] in [ln.split() for ln in lines]
+    assert ["numba-hht", "Newton-matrix", "factorisation", "(dense)", "160", "1.5", "ms"] in [ln.split() for ln in lines]
+    # progress on stderr, a line before and after each figure
+    assert "macromol: bench speed [1/8] pair-force evaluation on 16 …" in err and "[8/8] done in" in err
+
+
+def test_bench_speed_json(capsys, fast_speed):
+    code, out, _ = run_cli(capsys, "bench", "speed", "--pair-lattices", "16", "--step-lattices", "16", "--json")
+    data = json.loads(out)
+    assert data["pair_force_ns"] == {"16": 12.5} and data["hht_factor_ms"]["63"] == {"dense": 1.5, "sparse": 0.7}
