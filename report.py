@@ -514,7 +514,7 @@ def _find_bench_table(bench) -> Path | None:
     return None
 
 
-def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool) -> Path:
+def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool, on_run=None) -> Path:
     """Run a small ``macromol bench work-precision`` sweep into ``folder`` and return its CSV.
 
     The bench module's own function, serially (a shared two-core machine) with one timed
@@ -525,7 +525,7 @@ def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool) -> Path:
     out = work_precision(plan.scene, tuple(plan.wp_lattices), tuple(plan.wp_ranges), folder, overrides=tuple(plan.overrides),
                          ranges={k: tuple(v) for k, v in plan.wp_ranges.items()}, scheduler="serial", repeats=1,
                          timing_budget_s=30.0, max_wall_s=300.0, progress=progress,
-                         reference=plan.wp_reference, check_reference=plan.wp_check_reference)
+                         reference=plan.wp_reference, check_reference=plan.wp_check_reference, on_run=on_run)
     return Path(out["outputs"]["csv"])
 
 
@@ -537,6 +537,7 @@ class _Bar:
     total: int
     enabled: bool
     bar: object = None
+    _part: float = 0.0
 
     def __post_init__(self):
         if self.enabled:
@@ -550,7 +551,18 @@ class _Bar:
 
     def step(self, text=""):
         if self.bar is not None:
-            self.bar.update(1)
+            # the rest of the part (a part that advanced in fractions already has moved the bar)
+            self.bar.update(1 - self._part)
+            self._part = 0.0
+            if text:
+                self.set_description(text)
+
+    def fraction(self, done: int, total: int, text: str = ""):
+        """Move within the current part: ``done`` of its ``total`` runs are finished."""
+        if self.bar is not None and total > 0:
+            f = min(done / total, 1.0)
+            self.bar.update(f - self._part)
+            self._part = f
             if text:
                 self.set_description(text)
 
@@ -627,7 +639,8 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         if table_path is not None:
             wp_source = f"bench table {table_path}"
         else:
-            table_path = _bench_sweep(plan, cache / "work-precision", progress)
+            table_path = _bench_sweep(plan, cache / "work-precision", progress,
+                                      on_run=lambda done, total: bar.fraction(done, total, f"work–precision run {done}/{total}"))
             wp_source = (f"a small `bench work-precision` sweep run by the report ({', '.join(plan.wp_lattices)}; "
                          f"table {table_path})")
         wp = _read_bench_table(table_path)

@@ -36,6 +36,7 @@ import os
 import statistics
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 from macromol.backends.results import LEDGER_TRUST
@@ -258,8 +259,6 @@ def _load_cached(spec: PointSpec) -> dict | None:
     if record["status"] == "wall-limit" and spec.max_wall_s > record.get("max_wall_s", math.inf):
         return None
     if spec.reference is not None and record["status"] == "completed":
-        import pandas as pd
-
         record.update(errors_against(read_samples(record["samples"]), spec.reference))
     return record
 
@@ -271,8 +270,6 @@ def errors_against(samples, reference_path: str) -> dict:
     (:func:`macromol.core.curves.curve_distance`); ``residual_twist_error_deg``: difference
     of the residual twist after the last unloading [°].
     """
-    import pandas as pd
-
     from macromol.core.curves import curve_distance, curve_figures
 
     ref = read_samples(reference_path)
@@ -369,7 +366,8 @@ def _write_tables(folder: Path, records: list[dict]) -> dict:
 def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backends=None, folder="runs/bench/work-precision",
                    overrides=(), ranges: dict | None = None, scheduler=None, n_workers: int = 2, repeats: int = 3,
                    timing_budget_s: float = 60.0, max_wall_s: float = 900.0, progress: bool = True,
-                   use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None) -> dict:
+                   use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None,
+                   on_run: Callable[[int, int], None] | None = None) -> dict:
     """Sweep each back end's knob on each lattice against a checked reference; write tables and figures.
 
     Parameters
@@ -390,6 +388,9 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         See :func:`macromol.sweeps.run_tasks`.
     repeats, timing_budget_s, max_wall_s
         See :class:`PointSpec`.
+    on_run : callable, optional
+        ``on_run(done, total)`` after each finished run (references and points): what moves
+        the bar of a caller that runs the sweep as one of its parts (``macromol report``).
     use_sweep_case : bool
         Apply :data:`SWEEP_OVERRIDES` (the documented case); False sweeps the scene as it is.
     reference, check_reference : (str, dict), optional
@@ -435,8 +436,15 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
             knob = _knob_of(name, opts)
             fixed = {k: v for k, v in opts.items() if k != knob}
             ref_specs.append(spec(lat, name, knob, opts[knob], fixed, reps=1))
+    n_runs = len(ref_specs) + len(lattices) * sum(len(knob_range(n, ranges.get(n))[1]) for n in names)
+    done = [0]
+
+    def ran(_i, _record):
+        done[0] += 1
+        if on_run is not None:
+            on_run(done[0], n_runs)
     ref_records = run_tasks(measure_point, ref_specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
-                            description="references")
+                            on_result=ran, description="references")
     references = {}
     for i, lat in enumerate(lattices):
         primary, check = ref_records[2 * i], ref_records[2 * i + 1]
@@ -464,6 +472,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     def keep(_i, record):  # written as they finish: an interrupted sweep keeps its points
         records.append(record)
         outputs.update(_write_tables(folder, records))
+        ran(_i, record)
 
     run_tasks(measure_point, specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
               on_result=keep, description="work-precision")

@@ -227,3 +227,28 @@ def test_bench_speed_json(capsys, fast_speed):
     code, out, _ = run_cli(capsys, "bench", "speed", "--pair-lattices", "16", "--step-lattices", "16", "--json")
     data = json.loads(out)
     assert data["pair_force_ns"] == {"16": 12.5} and data["hht_factor_ms"]["63"] == {"dense": 1.5, "sparse": 0.7}
+
+
+# ---- 12. the report's bar moves through the work–precision part, run by run ---------------------
+def test_work_precision_reports_each_finished_run(tmp_path):
+    from macromol.benchmarks.work_precision import work_precision
+
+    calls = []
+    tiny = ("load.angles_deg=[0.02,-0.012,0.006]", "grips.backlash_deg=0.01", "output.sample_angle_deg=0.001")
+    work_precision("reversed-torsion", ["16"], ["numba-hht"], tmp_path, overrides=tiny, ranges={"numba-hht": (1e-2, 1e-5)},
+                   scheduler="serial", repeats=1, progress=False, reference=("numba-hht", {"dt": 1e-5}),
+                   check_reference=("numba-hht", {"dt": 2e-5}), on_run=lambda done, total: calls.append((done, total)))
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]  # two references, two points
+
+
+def test_report_bar_advances_in_fractions_of_a_part():
+    from macromol.report import _Bar
+
+    bar = _Bar(3, True)
+    bar.step()
+    for done in (1, 2, 3, 4):
+        bar.fraction(done, 4)
+        assert bar.bar.n == pytest.approx(1 + done / 4)
+    bar.step()  # the part ends: no double count
+    assert bar.bar.n == pytest.approx(2)
+    bar.close()
