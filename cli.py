@@ -361,7 +361,9 @@ def _cmd_verify(args) -> int:
     opts = VerifyOptions(scene=args.scene, lattices=lattices, backends=backends, full=args.full, overrides=tuple(args.overrides),
                          cache_dir=None if args.cache == "none" else args.cache,
                          **({"run_wall_s": args.max_wall} if args.max_wall is not None else {}))
-    records = [r for n in names for r in CHECKS[n](opts)]
+    records = []
+    for i, name in enumerate(names, 1):
+        records += _run_check(name, CHECKS[name], opts, f"[{i}/{len(names)}]", progress=not args.no_progress and not args.json)
     failed = [r for r in records if r.verdict == "fail"]
     if args.json:
         _print_json([r.as_dict() for r in records])
@@ -372,6 +374,44 @@ def _cmd_verify(args) -> int:
             print(f"{r.check:<15} {r.verdict:<12} {case:<40} {figs}")
         print(f"{len(records)} cases, {len(failed)} failed")
     return 1 if failed else 0
+
+
+def _run_check(name, check, opts, counter, progress=True) -> list:
+    """One check with a bar over its runs (stderr) and a line when it is done: plain
+    ``macromol verify`` takes ~6 minutes, which used to pass in silence."""
+    import time
+
+    from .backends import base
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
+                   bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
+
+    def ran(backend, result):
+        if bar is not None:
+            lat = "x".join(map(str, backend.model.lattice.shape))
+            bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
+            bar.update(1)
+    base.RUN_OBSERVERS.append(ran)
+    t0 = time.perf_counter()
+    try:
+        records = check(opts)
+    finally:
+        base.RUN_OBSERVERS.remove(ran)
+        if bar is not None:
+            runs = bar.n
+            bar.close()
+    verdicts = {}
+    for r in records:
+        verdicts[r.verdict] = verdicts.get(r.verdict, 0) + 1
+    counts = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
+    extra = f", {runs} runs" if bar is not None else ""
+    print(f"macromol: verify {counter} {name}: {len(records)} cases ({counts or 'none'}) in {time.perf_counter() - t0:.1f} s{extra}",
+          file=sys.stderr, flush=True)
+    return records
 
 
 def _cmd_calibrate(args) -> int:
@@ -433,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
     s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity keeps its runs for reuse, or 'none' (default: %(default)s)")
-    s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case)")
+    s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case; no progress bars)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars (the line per finished check stays)")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")
     _scene_args(s)

@@ -168,6 +168,10 @@ class Statistics:
 
 
 BACKENDS: dict[str, type] = {}
+#: ``observer(backend, result)`` for every finished :meth:`Backend.run` of this process: what
+#: lets a command that runs many (``macromol verify``) move a bar per run without threading
+#: a callback through every check
+RUN_OBSERVERS: list = []
 #: back ends that need an optional extra (name → the extra of ``pip install "macromol[extra]"``);
 #: without it the name is not registered and :func:`get_backend` says what to install
 OPTIONAL_BACKENDS = {"heyoka": "heyoka"}
@@ -455,6 +459,8 @@ class Backend(abc.ABC):
         result.states = self.snapshots
         if sink is not None:
             sink(pending, final=True, result=result)
+        for observer in list(RUN_OBSERVERS):
+            observer(self, result)
         return result
 
     def _say_projection(self, notify, elapsed, t_start, max_wall_s) -> None:

@@ -252,3 +252,27 @@ def test_report_bar_advances_in_fractions_of_a_part():
     bar.step()  # the part ends: no double count
     assert bar.bar.n == pytest.approx(2)
     bar.close()
+
+
+# ---- 12. verify: a bar per check over its runs, a line per finished check -----------------------
+def test_verify_says_each_finished_check(capsys):
+    code, out, err = run_cli(capsys, "verify", "equilibrium", "--lattice", "16")
+    assert code == 0
+    assert re.search(r"^macromol: verify \[1/1\] equilibrium: 4 cases \(4 pass\) in [\d.]+ s, 0 runs$", err.replace("\r", "\n"), re.M), err
+
+
+def test_verify_bar_counts_the_runs_of_a_check(capsys, monkeypatch):
+    from macromol.backends import get_backend
+    from macromol.core import build_model, load_scene
+    from macromol.verification import checks
+    from macromol.verification.records import Record
+
+    def one_run(opts):
+        m = build_model(load_scene("clamped-torsion", overrides=["load.angles_deg=[1.0]", "load.time_scale=20"]))
+        r = get_backend("numba-hht")(m).run()
+        return [Record("equilibrium", {"lattice": "16"}, {"status": r.status}, "pass")]
+    monkeypatch.setitem(checks.CHECKS, "equilibrium", one_run)
+    code, _, err = run_cli(capsys, "verify", "equilibrium")
+    assert code == 0
+    assert "verify [1/1] equilibrium: 1 runs" in err and "last: numba-hht 4x2x2 completed" in err
+    assert "macromol: verify [1/1] equilibrium: 1 cases (1 pass) in " in err and err.rstrip().endswith(", 1 runs")
