@@ -8,6 +8,7 @@ each atomically. The style (:data:`STYLE`), the lattice colours (the paper's Fig
 """
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -596,6 +597,9 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
             ax_e.set_xlabel(_TIME_LABELS[time_key])
             ax_e.set_ylabel("|energy-ledger residual| / max(driven work, dissipation)  [–]")
             ax_e.set_title("energy balance of each run (needs no reference)", fontsize=9)
+        for a in (ax, ax_e):
+            if a is not None:
+                tidy_log_ticks(a)
         # one legend for both panels, below them: inside an axes it covered points (lattice 160)
         handles, labels = ax.get_legend_handles_labels()
         ncol = 3 if len(labels) > 4 else max(len(labels), 1)
@@ -603,6 +607,35 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
         fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7.5, frameon=False)
         fig.tight_layout(rect=(0, min(0.02 + 0.035 * rows, 0.4), 1, 1))
     return fig
+
+
+def tidy_log_ticks(ax) -> None:
+    """Log axes whose tick labels do not collide.
+
+    On an axis spanning less than a decade matplotlib labels the minor ticks too, and on a
+    short axis ``3×10⁻¹`` and ``4×10⁻¹`` are drawn over each other (the work–precision
+    figure's time axis, issue 21, seen in the headless-browser screenshot). Here: labels only
+    at major ticks, chosen per axis from its span (1·10ᵏ on wide axes; 1, 2, 5 · 10ᵏ on one to
+    three decades; more on a short axis), minor ticks unlabelled.
+    """
+    from matplotlib.ticker import FuncFormatter, LogFormatterSciNotation, LogLocator, NullFormatter
+
+    ax.autoscale_view()
+    for axis in (ax.xaxis, ax.yaxis):
+        if axis.get_scale() != "log":
+            continue
+        lo, hi = sorted(axis.get_view_interval())
+        if not (lo > 0 and np.isfinite(hi) and hi > lo):
+            continue
+        decades = math.log10(hi / lo)
+        if decades > 3:
+            axis.set_major_locator(LogLocator(base=10, subs=(1.0,), numticks=12))
+            axis.set_major_formatter(LogFormatterSciNotation(base=10))
+        else:
+            subs = (1.0, 2.0, 5.0) if decades > 1 else (1.0, 1.5, 2.0, 3.0, 5.0, 7.0)
+            axis.set_major_locator(LogLocator(base=10, subs=subs, numticks=12))
+            axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:.3g}"))
+        axis.set_minor_formatter(NullFormatter())
 
 
 def _knob_text(row) -> str:

@@ -1096,7 +1096,9 @@ def _html(plan: ReportPlan, figures, captions, tables, meta) -> str:
     from .core import load_scene
 
     sc = load_scene(plan.scene, overrides=list(plan.overrides))
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>macromol report — {html.escape(sc.name)}</title>",
+    # the empty icon: served over HTTP, a page without one makes the browser ask for
+    # /favicon.ico and log the 404 as a console error (found by the headless-Chromium test)
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><link rel='icon' href='data:,'><title>macromol report — {html.escape(sc.name)}</title>",
              f"<style>{_CSS}</style></head><body>",
              f"<h1>Reversed torsion of an AlMg6 bar — macro-molecule model report</h1>",
              f"<p class='meta'>scene <b>{html.escape(sc.name)}</b> ({html.escape(sc.description)}), lattices "

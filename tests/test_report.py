@@ -276,3 +276,91 @@ def test_work_precision_figure_names_the_allowed_time_axes():
     table = pd.DataFrame({"backend": ["numba-hht"], "knob": ["tol"], "value": [1e-5], "error": [3e-5], "wall_s": [1.2]})
     with pytest.raises(ValueError, match=r"time_key='wall'.*'wall_s', 'cpu_s'"):
         work_precision_figure(table, time_key="wall")
+
+
+# ---- issue 21.17: the report opened in a real browser, as a reader would ---------------------------
+def _browser():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("macromol_tests_browser", Path(__file__).with_name("browser.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_report_in_headless_chromium(built, tmp_path):
+    """Served on localhost and opened in Chromium: every figure decodes to a non-zero natural
+    size, the console stays clean, the tables are there, the contents' anchors lead to their
+    figures, and an SVG link downloads a drawable SVG."""
+    import time
+    from pathlib import Path
+
+    br = _browser()
+    why = br.missing()
+    if why:
+        pytest.skip(why)
+    out_dir, out = built
+    page = Path(out["html"]).relative_to(out_dir).as_posix()
+    downloads = tmp_path / "downloads"
+    downloads.mkdir()
+    with br.serve(out_dir) as url, br.chromium(tmp_path / "profile", downloads) as driver:
+        driver.get(f"{url}/{page}")
+        br.wait_loaded(driver)
+        images = driver.execute_script(
+            "return Array.from(document.images).map(i => [i.alt, i.naturalWidth, i.naturalHeight])")
+        assert len(images) == len(QUICK_FIGURES)
+        for alt, w, h in images:
+            assert w > 400 and h > 250, (alt, w, h)
+        assert br.console_errors(driver) == []
+        tables = driver.execute_script(
+            "return Array.from(document.querySelectorAll('table')).map(t => [t.dataset.name, t.rows.length])")
+        assert len(tables) >= 3 and all(rows > 1 for _, rows in tables), tables
+        # the contents' links lead to the figure sections
+        anchors = driver.execute_script("return Array.from(document.querySelectorAll('ol a')).map(a => a.hash)")
+        assert anchors and all(driver.execute_script(f"return !!document.getElementById('{a[1:]}')") for a in anchors)
+        # every SVG link's data decodes as an image in the browser ...
+        sizes = driver.execute_async_script("""
+            const done = arguments[arguments.length - 1];
+            Promise.all(Array.from(document.querySelectorAll('a.svg')).map(a => new Promise(res => {
+                const im = new Image(); im.onload = () => res([a.download, im.naturalWidth]);
+                im.onerror = () => res([a.download, 0]); im.src = a.href; }))).then(done);""")
+        assert len(sizes) == len(QUICK_FIGURES) and all(w > 0 for _, w in sizes), sizes
+        # ... and clicking one downloads it under its name
+        first = driver.find_element("css selector", "a.svg")
+        name = first.get_attribute("download")
+        first.click()
+        t_end = time.monotonic() + 20
+        while time.monotonic() < t_end and not (downloads / name).exists():
+            time.sleep(0.1)
+        assert (downloads / name).exists(), f"clicking the SVG link did not download {name}"
+        assert b"<svg" in (downloads / name).read_bytes()[:2000]
+        assert br.console_errors(driver) == []
+
+
+@pytest.mark.parametrize("times", [(0.3, 0.35, 0.42, 0.5), (0.05, 0.3, 2.0, 9.0), (1e-3, 0.1, 10.0, 300.0)],
+                         ids=["under-a-decade", "two-decades", "five-decades"])
+def test_work_precision_tick_labels_do_not_overlap(times):
+    """The quick report's sweep spans 0.3–0.5 s: matplotlib labelled the minor ticks and drew
+    3×10⁻¹ over 4×10⁻¹ (issue 21.17). Every visible tick label's box is apart from the next."""
+    from macromol.plots import work_precision_figure
+
+    n = len(times)
+    table = pd.DataFrame({"backend": ["numba-hht"] * n, "knob": ["tol"] * n, "value": [10.0 ** -k for k in range(3, 3 + n)],
+                          "error": [10.0 ** -k for k in range(2, 2 + n)], "wall_s": list(times),
+                          "energy_residual_rel": [1e-3] * n, "status": ["completed"] * n})
+    fig = work_precision_figure(table)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            lo, hi = sorted(axis.get_view_interval())
+            boxes = sorted((t.get_window_extent(renderer) for t in axis.get_ticklabels(minor=False) + axis.get_ticklabels(minor=True)
+                            if t.get_text() and t.get_visible() and lo <= axis.convert_units(t.get_position()[axis is ax.yaxis]) <= hi),
+                           key=lambda b: (b.x0, b.y0))
+            assert len(boxes) >= 2, "an axis needs at least two labels to be read"
+            for a, b in zip(boxes, boxes[1:]):
+                assert not a.overlaps(b), (axis.axis_name, a, b)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
