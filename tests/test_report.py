@@ -293,6 +293,23 @@ def test_report_in_headless_chromium(built, tmp_path):
     """Served on localhost and opened in Chromium: every figure decodes to a non-zero natural
     size, the console stays clean, the tables are there, the contents' anchors lead to their
     figures, and an SVG link downloads a drawable SVG."""
+    out_dir, out = built
+    _open_in_chromium(out_dir, out["html"], len(QUICK_FIGURES), tmp_path)
+
+
+@pytest.mark.slow
+def test_quick_report_in_headless_chromium(tmp_path, capsys):
+    """The real `macromol report --quick` (16 and 63; ~10–15 min on a shared two-core machine)."""
+    from macromol.cli import main
+
+    if _browser().missing():
+        pytest.skip(_browser().missing())
+    out_dir = tmp_path / "report"
+    assert main(["report", "--quick", "--out", str(out_dir), "--runs", str(tmp_path / "no-runs"), "--no-progress"]) == 0
+    _open_in_chromium(out_dir, out_dir / "report.html", len(QUICK_FIGURES), tmp_path)
+
+
+def _open_in_chromium(out_dir, html_path, n_figures, tmp_path):
     import time
     from pathlib import Path
 
@@ -300,8 +317,7 @@ def test_report_in_headless_chromium(built, tmp_path):
     why = br.missing()
     if why:
         pytest.skip(why)
-    out_dir, out = built
-    page = Path(out["html"]).relative_to(out_dir).as_posix()
+    page = Path(html_path).relative_to(out_dir).as_posix()
     downloads = tmp_path / "downloads"
     downloads.mkdir()
     with br.serve(out_dir) as url, br.chromium(tmp_path / "profile", downloads) as driver:
@@ -309,7 +325,7 @@ def test_report_in_headless_chromium(built, tmp_path):
         br.wait_loaded(driver)
         images = driver.execute_script(
             "return Array.from(document.images).map(i => [i.alt, i.naturalWidth, i.naturalHeight])")
-        assert len(images) == len(QUICK_FIGURES)
+        assert len(images) == n_figures
         for alt, w, h in images:
             assert w > 400 and h > 250, (alt, w, h)
         assert br.console_errors(driver) == []
@@ -325,7 +341,7 @@ def test_report_in_headless_chromium(built, tmp_path):
             Promise.all(Array.from(document.querySelectorAll('a.svg')).map(a => new Promise(res => {
                 const im = new Image(); im.onload = () => res([a.download, im.naturalWidth]);
                 im.onerror = () => res([a.download, 0]); im.src = a.href; }))).then(done);""")
-        assert len(sizes) == len(QUICK_FIGURES) and all(w > 0 for _, w in sizes), sizes
+        assert len(sizes) == n_figures and all(w > 0 for _, w in sizes), sizes
         # ... and clicking one downloads it under its name
         first = driver.find_element("css selector", "a.svg")
         name = first.get_attribute("download")
