@@ -289,7 +289,10 @@ class Backend(abc.ABC):
             if notify is not None:
                 # a timer, not a guess about the cache: only a real compile outlasts it
                 est = next((v for k, v in _COLD_COMPILE_S.items() if self.name.startswith(k)), 20.0)
-                timer = threading.Timer(COMPILE_NOTICE_AFTER_S, notify, args=(f"compiling kernels (first run only, ~{est:.0f} s)",))
+                # heyoka compiles a Taylor integrator per model (its cache keeps only some): no "first run only"
+                line = (f"compiling the Taylor integrator (~{est:.0f} s cold, less when cached)" if self.name == "heyoka"
+                        else f"compiling kernels (first run only, ~{est:.0f} s)")
+                timer = threading.Timer(COMPILE_NOTICE_AFTER_S, notify, args=(line,))
                 timer.daemon = True
                 timer.start()
             try:
