@@ -390,7 +390,10 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
         bar = tqdm(desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
                    bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
 
+    n_runs = [0]
+
     def ran(backend, result):
+        n_runs[0] += 1
         if bar is not None:
             lat = "x".join(map(str, backend.model.lattice.shape))
             bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
@@ -402,13 +405,12 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
     finally:
         base.RUN_OBSERVERS.remove(ran)
         if bar is not None:
-            runs = bar.n
             bar.close()
     verdicts = {}
     for r in records:
         verdicts[r.verdict] = verdicts.get(r.verdict, 0) + 1
     counts = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
-    extra = f", {runs} runs" if bar is not None else ""
+    extra = f", {n_runs[0]} runs"
     print(f"macromol: verify {counter} {name}: {len(records)} cases ({counts or 'none'}) in {time.perf_counter() - t0:.1f} s{extra}",
           file=sys.stderr, flush=True)
     return records
