@@ -323,8 +323,9 @@ class _ScipyBackend(Backend):
         self._deadline = getattr(self, "_deadline", None)
         self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None):
-        """:meth:`Backend.run` (``start``: restart from a state snapshot); the wall limit is also
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None, notify=None):
+        """:meth:`Backend.run` (``start``: restart from a state snapshot, ``notify``: long-run
+        notices); the wall limit is also
         checked between solver steps.
 
         One stretch between control instants can take many steps (contact onset, or the
@@ -333,7 +334,7 @@ class _ScipyBackend(Backend):
         """
         self._deadline = (time.perf_counter() + max_wall_s) if max_wall_s is not None else None
         self._max_wall = max_wall_s
-        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start)
+        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start, notify=notify)
 
     # ---- evaluations ---------------------------------------------------------------------------
     def _rhs(self, t, y):
