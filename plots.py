@@ -569,9 +569,11 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
                     ax.plot([], [], marker=marker, color=colour, ls="-", label=label)
                 continue
             ax.loglog(done[time_key], done["error"], marker=marker, ls="-", color=colour, label=label)
-            for _, row in done.iterrows():
+            for i, (_, row) in enumerate(done.iterrows()):
+                # above and below the line in turn: two settings that cost and miss alike (HHT at
+                # tol 1e-5 and 1e-6 on 16) drew their labels over each other
                 ax.annotate(_knob_text(row), (row[time_key], row["error"]), textcoords="offset points",
-                            xytext=(4, 3), fontsize=6.5, color=colour)
+                            xytext=(4, 3) if i % 2 == 0 else (4, -9), fontsize=6.5, color=colour)
             if has_ledger:
                 led = done[np.isfinite(done["energy_residual_rel"]) & (done["energy_residual_rel"] != 0)]
                 if not led.empty:

@@ -354,16 +354,18 @@ def _open_in_chromium(out_dir, html_path, n_figures, tmp_path):
         assert br.console_errors(driver) == []
 
 
-@pytest.mark.parametrize("times", [(0.3, 0.35, 0.42, 0.5), (0.05, 0.3, 2.0, 9.0), (1e-3, 0.1, 10.0, 300.0)],
-                         ids=["under-a-decade", "two-decades", "five-decades"])
+@pytest.mark.parametrize("times", [(0.3, 0.35, 0.42, 0.5), (1.55, 1.6, 3.1, 7.9), (0.05, 0.3, 2.0, 9.0), (1e-3, 0.1, 10.0, 300.0)],
+                         ids=["under-a-decade", "quick-report", "two-decades", "five-decades"])
 def test_work_precision_tick_labels_do_not_overlap(times):
     """The quick report's sweep spans 0.3–0.5 s: matplotlib labelled the minor ticks and drew
     3×10⁻¹ over 4×10⁻¹ (issue 21.17). Every visible tick label's box is apart from the next."""
     from macromol.plots import work_precision_figure
 
     n = len(times)
+    # the quick report's HHT sweep on 16: tol 1e-5 and 1e-6 cost 1.55 and 1.6 s at the same error
+    errors = [0.42, 0.087, 0.0329, 0.0328][::-1] if times[0] == 1.55 else [10.0 ** -k for k in range(2, 2 + n)]
     table = pd.DataFrame({"backend": ["numba-hht"] * n, "knob": ["tol"] * n, "value": [10.0 ** -k for k in range(3, 3 + n)],
-                          "error": [10.0 ** -k for k in range(2, 2 + n)], "wall_s": list(times),
+                          "error": errors, "wall_s": list(times),
                           "energy_residual_rel": [1e-3] * n, "status": ["completed"] * n})
     fig = work_precision_figure(table)
     fig.canvas.draw()
@@ -377,6 +379,11 @@ def test_work_precision_tick_labels_do_not_overlap(times):
             assert len(boxes) >= 2, "an axis needs at least two labels to be read"
             for a, b in zip(boxes, boxes[1:]):
                 assert not a.overlaps(b), (axis.axis_name, a, b)
+            # labels at major ticks only: matplotlib's minor labels were the ones that collided
+            assert not [t.get_text() for t in axis.get_ticklabels(minor=True) if t.get_text()], axis.axis_name
+    # the knob labels of two neighbouring points do not cover each other
+    notes = [t.get_window_extent(renderer) for t in fig.axes[0].texts]
+    assert not any(a.overlaps(b) for i, a in enumerate(notes) for b in notes[i + 1:])
     import matplotlib.pyplot as plt
 
     plt.close(fig)
