@@ -51,9 +51,11 @@ from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as 
 COMPILE_NOTICE_AFTER_S = 1.0
 #: cold compile times measured by ``macromol bench compile`` (docs/benchmarks.md), by name prefix
 _COLD_COMPILE_S = {"numba-": 21.0, "scipy-": 25.0, "heyoka": 13.0}
-#: the projected wall time of a run is measured after this much wall time, and said when it
-#: exceeds LONG_RUN_NOTICE_S (issue 21: load.rate_deg_s = 1e-6 ran for a projected 25 h silently)
-PROJECT_AFTER_S = 3.0
+#: the projected wall time of a run is measured at these wall times, and said when it exceeds
+#: LONG_RUN_NOTICE_S (issue 21: load.rate_deg_s = 1e-6 ran for a projected 25 h silently); said
+#: again when it has more than doubled since (the first steps are cheap: at 1e-6 °/s the
+#: projection at 3 s was 32 min, the run's true pace 23 h)
+PROJECT_AT_S = (3.0, 30.0, 300.0)
 LONG_RUN_NOTICE_S = 600.0
 
 
@@ -325,7 +327,7 @@ class Backend(abc.ABC):
         notify : callable, optional
             ``notify(line)`` hears what a user waiting at a terminal should know, with or
             without the progress bar: a compile that takes long, and a projected wall time
-            above :data:`LONG_RUN_NOTICE_S` (measured after :data:`PROJECT_AFTER_S`).
+            above :data:`LONG_RUN_NOTICE_S` (measured at :data:`PROJECT_AT_S`).
         """
         from .results import RunResult
         from .layout import AUX
@@ -357,17 +359,21 @@ class Backend(abc.ABC):
         corner_slot = model.slot[model.corner_particle]
         e_guard = 0.5 * model.saint_venant * math.radians(0.1) ** 2
         bar = _Progress(progress, model, self)
-        # the projection is said once, by a timer (a control interval can last minutes: at
-        # load.rate_deg_s = 1e-6 the first took 131 s) or at the first control instant after
-        # PROJECT_AFTER_S, whichever comes first
-        once = threading.Lock()
+        # the projection is measured at each of PROJECT_AT_S, by a timer (a control interval
+        # can last minutes: at load.rate_deg_s = 1e-6 the first took 131 s) or at the first
+        # control instant after it, whichever comes first
+        lock = threading.Lock()
+        said = {"next": 0, "last": None}
 
-        def project():
-            if notify is not None and once.acquire(blocking=False):
-                self._say_projection(notify, time.perf_counter() - wall0, t_start, max_wall_s)
-        timer = threading.Timer(PROJECT_AFTER_S, project)
-        timer.daemon = True
-        if notify is not None:
+        def project(i):
+            with lock:
+                if notify is None or said["next"] > i:
+                    return
+                said["next"] = i + 1
+                said["last"] = self._say_projection(notify, time.perf_counter() - wall0, t_start, max_wall_s, said["last"])
+        timers = [threading.Timer(at, project, args=(i,)) for i, at in enumerate(PROJECT_AT_S)]
+        for timer in timers if notify is not None else ():
+            timer.daemon = True
             timer.start()
         last_sample_theta = None
         max_ke_ratio = 0.0
@@ -440,8 +446,8 @@ class Backend(abc.ABC):
                 if sink is not None and pending and bar.due_checkpoint():
                     sink(pending, final=False)
                     pending = []
-                if time.perf_counter() - wall0 >= PROJECT_AFTER_S:
-                    project()
+                if said["next"] < len(PROJECT_AT_S) and time.perf_counter() - wall0 >= PROJECT_AT_S[said["next"]]:
+                    project(said["next"])
                 if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
                     status = Status.WALL_LIMIT
                     message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
@@ -453,7 +459,8 @@ class Backend(abc.ABC):
         except KeyboardInterrupt:
             status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
         finally:
-            timer.cancel()
+            for timer in timers:
+                timer.cancel()
             bar.close(done=status is Status.COMPLETED, t=self.t)
         theta_end, omega_end = ctrl.drive(cs, self.t)
         snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
@@ -466,8 +473,9 @@ class Backend(abc.ABC):
             observer(self, result)
         return result
 
-    def _say_projection(self, notify, elapsed, t_start, max_wall_s) -> None:
-        """Tell the user a run will be long, from the step rate measured so far."""
+    def _say_projection(self, notify, elapsed, t_start, max_wall_s, last=None):
+        """Tell the user a run will be long, from the step rate measured so far; returns the
+        projection said (or ``last`` when nothing was said: short, or not twice ``last``)."""
         ctrl = self.model.controller
         total = _estimated_duration(self.model)
         t = self.t  # a back end stepping in Python moves it step by step; a compiled loop per chunk
@@ -475,12 +483,14 @@ class Backend(abc.ABC):
             wall_left, bound = elapsed * max(total - t, 0.0) / (t - t_start), "~"
         else:  # not one step reported yet: at least this long per control interval still to come
             wall_left, bound = elapsed * max(total - t_start, 0.0) / ctrl.control_interval, "more than "
-        if wall_left <= LONG_RUN_NOTICE_S:
-            return
+        if wall_left <= LONG_RUN_NOTICE_S or (last is not None and wall_left <= 2 * last):
+            return last
         cap = (f"--max-wall stops it after {_duration(max_wall_s)}" if max_wall_s is not None
                else "cap it with --max-wall, or raise load.rate_deg_s / --time-scale")
-        notify(f"projected wall time {bound}{_duration(wall_left)} (about {total:.4g} s simulated at "
-               f"{math.degrees(ctrl.rate):.3g} °/s, {(t - t_start) / elapsed:.3g} s simulated per wall second so far); {cap}")
+        notify(f"projected wall time {'now ' if last is not None else ''}{bound}{_duration(wall_left)} (about {total:.4g} s "
+               f"simulated at {math.degrees(ctrl.rate):.3g} °/s, {(t - t_start) / elapsed:.3g} s simulated per wall second "
+               f"so far); {cap}")
+        return wall_left
 
     def _check(self, Q, aux, e_guard):
         """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
