@@ -398,6 +398,7 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
             lat = "x".join(map(str, backend.model.lattice.shape))
             bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
             bar.update(1)
+            bar.refresh()  # a run's end is rare: always drawn (tqdm skips updates within its mininterval)
     base.RUN_OBSERVERS.append(ran)
     t0 = time.perf_counter()
     try:
