@@ -28,6 +28,30 @@ __all__ = ["main", "describe_model"]
 #: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene); one threshold
 #: for the warning, the diagrams' rings and the cost table's "trusted" settings
 from .backends.results import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
+from .core.columns import COL  # noqa: E402
+
+
+class _LazyHelp(str):
+    """Help text computed when ``--help`` prints it, not when the parser is built (the back-end
+    registry imports Numba: every command would pay for it)."""
+
+    def __new__(cls, fn):
+        obj = super().__new__(cls, "(computed)")
+        obj.fn = fn
+        return obj
+
+    def __mod__(self, params):
+        return self.fn() % params
+
+
+def _backend_names() -> str:
+    from .backends import BACKENDS, OPTIONAL_BACKENDS
+
+    missing = [f"{n} (needs pip install \"macromol[{extra}]\")" for n, extra in OPTIONAL_BACKENDS.items() if n not in BACKENDS]
+    return ", ".join([*sorted(BACKENDS), *missing])
+
+
+JSON_HELP = "print the figures as JSON on stdout (for scripts); warnings stay on stderr"
 
 
 def _json_default(o):
@@ -154,6 +178,11 @@ def _cmd_scenes(args) -> int:
     return 0
 
 
+def _note(line: str) -> None:
+    """What a waiting user should know (a compile, a long projected wall time): stderr, always."""
+    print(f"macromol: {line}", file=sys.stderr, flush=True)
+
+
 def _warn(lines) -> None:
     for line in lines:
         print(f"macromol: warning: {line}", file=sys.stderr)
@@ -256,18 +285,17 @@ def _run_in(args, scene, cls, options, out) -> int:
               file=sys.stderr)
     writer = RunWriter(out, backend)
     try:
-        result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall)
+        result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall,
+                             notify=_note)
     except RunInterrupted as exc:  # SIGINT / SIGTERM: the files are final, status "interrupted"
-        t = float(exc.result.samples["t"].iloc[-1]) if exc.result is not None and len(exc.result.samples) else 0.0
+        t = float(exc.result.samples[COL.t].iloc[-1]) if exc.result is not None and len(exc.result.samples) else 0.0
         print(f"macromol: interrupted by {exc.result.stop_signal if exc.result else exc} at t = {t:.6g} s; the results so "
               f"far are in '{out}' (run.json status: interrupted)", file=sys.stderr)
         return exc.exit_code
     summary = result.summary()
     summary["outputs"] = writer.outputs
     before = len(warnings)  # the model's warnings were printed already
-    if result.max_kinetic_ratio > 0.05:
-        warnings.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
-                        f"torsion modes (> 5%): the run is not quasi-static; lower --time-scale")
+    warnings += rate_warnings(result, model)
     ledger = summary.get("energy_residual_rel")
     if result.ok and ledger is not None and ledger > LEDGER_WARNING:
         # the torque curve can look right while the integration is not (scipy-dop853 at rtol 1e-3:
@@ -282,6 +310,39 @@ def _run_in(args, scene, cls, options, out) -> int:
         _print_summary(summary)
     _warn(warnings[before:])
     return 0 if result.ok else 1
+
+
+def _slower(model) -> str:
+    """Advice the user can follow from where they are: --time-scale only when it is above 1."""
+    k = model.scene.load.time_scale if model.scene is not None else 1.0
+    base_rate = math.degrees(model.controller.rate) / k
+    if k > 1:
+        return f"lower --time-scale (now {k:g})"
+    return f"lower load.rate_deg_s (now {base_rate:.4g} °/s; --time-scale is 1 already)"
+
+
+def rate_warnings(result, model) -> list[str]:
+    """The run's not-quasi-static warnings, on what a user sees change with the rate.
+
+    The kinetic-energy ratio catches a run that is dynamic outright (at ×1000); the share of
+    the driven work dissipated by damping and friction catches the loop and peaks that move
+    with the rate long before (×10: loop energy 77× that of ×1). The share measures the rate
+    only for the paper's elastic law; a yielding law's teeth and its Coulomb sliding dissipate
+    at any rate (there `macromol verify staircase` runs it 10× faster instead).
+    """
+    from .backends.results import RATE_DISSIPATION_WARNING
+
+    out = []
+    if result.max_kinetic_ratio > 0.05:
+        out.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
+                   f"torsion modes (> 5%): the run is not quasi-static; {_slower(model)}")
+    elastic = not getattr(model.law, "plastic_classes", ())
+    share = result.dissipation_rel() if len(result.samples) > 1 else 0.0
+    if elastic and result.ok and share > RATE_DISSIPATION_WARNING:
+        out.append(f"damping and friction dissipated {100 * share:.3g}% of the driven work (> {100 * RATE_DISSIPATION_WARNING:g}% "
+                   f"for the elastic law): the loop energy and peak torques depend on the loading rate, the run is not "
+                   f"quasi-static; {_slower(model)}")
+    return out
 
 
 def _print_summary(s) -> None:
@@ -347,7 +408,9 @@ def _cmd_verify(args) -> int:
                          claims=claim_numbers,
                          cache_dir=None if args.cache == "none" else args.cache,
                          **({"run_wall_s": args.max_wall} if args.max_wall is not None else {}))
-    records = [r for n in names for r in CHECKS[n](opts)]
+    records = []
+    for i, name in enumerate(names, 1):
+        records += _run_check(name, CHECKS[name], opts, f"[{i}/{len(names)}]", progress=not args.no_progress and not args.json)
     failed = [r for r in records if r.verdict == "fail"]
     if args.json:
         _print_json([r.as_dict() for r in records])
@@ -365,6 +428,47 @@ def _cmd_verify(args) -> int:
             print(f"{r.check:<15} {r.verdict:<12} {case:<40} {figs}")
         print(f"{len(records)} cases, {len(failed)} failed")
     return 1 if failed else 0
+
+
+def _run_check(name, check, opts, counter, progress=True) -> list:
+    """One check with a bar over its runs (stderr) and a line when it is done: plain
+    ``macromol verify`` takes ~6 minutes, which used to pass in silence."""
+    import time
+
+    from .backends import base
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
+                   bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
+
+    n_runs = [0]
+
+    def ran(backend, result):
+        n_runs[0] += 1
+        if bar is not None:
+            lat = "x".join(map(str, backend.model.lattice.shape))
+            bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
+            bar.update(1)
+            bar.refresh()  # a run's end is rare: always drawn (tqdm skips updates within its mininterval)
+    base.RUN_OBSERVERS.append(ran)
+    t0 = time.perf_counter()
+    try:
+        records = check(opts)
+    finally:
+        base.RUN_OBSERVERS.remove(ran)
+        if bar is not None:
+            bar.close()
+    verdicts = {}
+    for r in records:
+        verdicts[r.verdict] = verdicts.get(r.verdict, 0) + 1
+    counts = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
+    extra = f", {n_runs[0]} runs"
+    print(f"macromol: verify {counter} {name}: {len(records)} cases ({counts or 'none'}) in {time.perf_counter() - t0:.1f} s{extra}",
+          file=sys.stderr, flush=True)
+    return records
 
 
 def _cmd_calibrate(args) -> int:
@@ -390,17 +494,20 @@ def build_parser() -> argparse.ArgumentParser:
                                 "run it, check it, measure what each integrator's answer costs.")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("scenes", help="list the bundled scenes")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
     s.set_defaults(func=_cmd_scenes)
     s = sub.add_parser("show", help="print the model a scene builds (lattice, law, contacts, stability limit, schedule)")
     _scene_args(s)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
     s.set_defaults(func=_cmd_show)
     s = sub.add_parser("run", help="run a scene's load schedule with one back end")
     _scene_args(s)
-    s.add_argument("--backend", default="numba-hht", help="back end name (default: %(default)s)")
-    s.add_argument("--dt", type=float, help="fixed step [s] (the knob of fixed-step back ends)")
-    s.add_argument("--tol", type=float, help="tolerance (the knob of adaptive back ends)")
+    s.add_argument("--backend", default="numba-hht",
+                   help=_LazyHelp(lambda: f"back end: {_backend_names()} (default: %(default)s)"))
+    s.add_argument("--dt", type=float, help="fixed step [s] (the knob of fixed-step back ends: numba-explicit; "
+                   "the fixed-step mode of numba-hht)")
+    s.add_argument("--tol", type=float, help="accuracy knob of the adaptive back ends: the local error tolerance of "
+                   "numba-hht and heyoka, rtol of the scipy back ends (scipy.integrate)")
     s.add_argument("--time-scale", type=float, help="run the schedule K times faster (quasi-static acceleration)")
     s.add_argument("--unsafe-dt", action="store_true", help="explicit: allow a dt above the critical step")
     s.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
@@ -408,20 +515,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--overwrite", action="store_true", help="replace the result in an occupied output folder")
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP + " (no progress bar)")
     s.set_defaults(func=_cmd_run)
     s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes; "
                        "plasticity, staircase and claims when named (claims: the paper's claims, one verdict each)")
     s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
-    s.add_argument("--backend", help="comma-separated back ends for the run checks, or 'all' (default: numba-hht,numba-explicit)")
-    s.add_argument("--scene", default="reversed-torsion")
+    s.add_argument("--backend", help=_LazyHelp(lambda: "comma-separated back ends for the run checks, or 'all' "
+                                               f"(default: numba-hht,numba-explicit); registered: {_backend_names()}"))
+    s.add_argument("--scene", default="reversed-torsion",
+                   help="bundled scene name or path to a .toml file the checks run (default: %(default)s; a scene "
+                        "named among the positional words wins)")
     s.add_argument("--lattice", help="comma-separated lattices (default: 16,63; claims alone: 16,63,160)")
-    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scene value, e.g. --set material.s=0.8 (repeatable)")
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
-    s.add_argument("--cache", default="runs/verify-cache", help="folder where plasticity, staircase and claims keep their runs for reuse, or 'none' (default: %(default)s)")
+    s.add_argument("--cache", default="runs/verify-cache",
+                   help="folder where plasticity, staircase and claims keep their runs for reuse, or 'none' (default: %(default)s)")
     s.add_argument("--claim", metavar="N[,N…]", help="claims check only: evaluate these claim numbers (1–13; default all)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case; no progress bars)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bars (the line per finished check stays)")
     s.set_defaults(func=_cmd_verify)
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")
     _scene_args(s)

@@ -8,6 +8,7 @@ each atomically. The style (:data:`STYLE`), the lattice colours (the paper's Fig
 """
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from .core.curves import BACKLASH_MODES, TORSION_MODES, remove_backlash  # noqa: E402
+from .core.columns import COL  # noqa: E402
 from .core.schedule import MODE_NAMES  # noqa: E402
 
 __all__ = [
@@ -180,8 +182,8 @@ def hysteresis_figure(curves: dict, plastic: dict | None = None) -> plt.Figure:
                 nb = remove_backlash(samples)
                 # one line per mode: the backlash travel removed leaves gaps between the modes
                 first = True
-                for _, seg in nb.groupby((nb["mode"] != nb["mode"].shift()).cumsum()):
-                    ax.plot(np.degrees(seg["twist_nb"]), seg["torque"], color=lattice_colour(particles),
+                for _, seg in nb.groupby((nb[COL.mode] != nb[COL.mode].shift()).cumsum()):
+                    ax.plot(np.degrees(seg[COL.twist_nb]), seg[COL.torque], color=lattice_colour(particles),
                             lw=0.9, label=label if first else None)
                     first = False
             ax.axhline(0.0, color="k", lw=0.6)
@@ -204,18 +206,18 @@ def damping_claim_figure(damped: pd.DataFrame, undamped: pd.DataFrame, label: st
     a, b = remove_backlash(damped), remove_backlash(undamped)
     with plt.rc_context(STYLE):
         fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.5, 4.3), gridspec_kw={"width_ratios": [1.0, 1.25]})
-        ax0.plot(np.degrees(a["twist_nb"]), a["torque"], color="#1f77b4", lw=2.4, alpha=0.5, label=f"pair damping {f_label}")
-        ax0.plot(np.degrees(b["twist_nb"]), b["torque"], color="k", lw=0.8, ls="--", label="no pair damping (f = 0)")
+        ax0.plot(np.degrees(a[COL.twist_nb]), a[COL.torque], color="#1f77b4", lw=2.4, alpha=0.5, label=f"pair damping {f_label}")
+        ax0.plot(np.degrees(b[COL.twist_nb]), b[COL.torque], color="k", lw=0.8, ls="--", label="no pair damping (f = 0)")
         ax0.axhline(0.0, color="k", lw=0.5)
         ax0.set_xlabel("twist, backlash removed  [deg]")
         ax0.set_ylabel("torque at the left grip  [N·m]")
         ax0.set_title(f"(a) nine modes, {label}")
         ax0.legend(loc="upper left")
-        t = damped["t"].to_numpy()
-        other = np.interp(t, undamped["t"].to_numpy(), undamped["torque"].to_numpy())
-        diff = np.abs(damped["torque"].to_numpy() - other)
-        peak = float(np.max(np.abs(damped["torque"]))) or 1.0
-        shade_modes(ax1, t, damped["mode"].to_numpy())
+        t = damped[COL.t].to_numpy()
+        other = np.interp(t, undamped[COL.t].to_numpy(), undamped[COL.torque].to_numpy())
+        diff = np.abs(damped[COL.torque].to_numpy() - other)
+        peak = float(np.max(np.abs(damped[COL.torque]))) or 1.0
+        shade_modes(ax1, t, damped[COL.mode].to_numpy())
         ax1.semilogy(t, np.maximum(diff / peak, 1e-16), color="k", lw=0.8)
         ax1.set_xlabel("time  [s]")
         ax1.set_ylabel("|T(f) − T(f = 0)| / peak torque")
@@ -228,9 +230,9 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
     """Raw torque against the driven-grip angle coloured by mode, and both against time with the modes shaded."""
     with plt.rc_context(STYLE):
         fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11.0, 4.3), gridspec_kw={"width_ratios": [1.0, 1.25]})
-        th = np.degrees(samples["theta_R"].to_numpy())
-        T = samples["torque"].to_numpy()
-        mode = samples["mode"].to_numpy()
+        th = np.degrees(samples[COL.theta_R].to_numpy())
+        T = samples[COL.torque].to_numpy()
+        mode = samples[COL.mode].to_numpy()
         # draw each contiguous stretch with its mode's colour; join stretches at their first sample
         idx = np.arange(len(mode))
         bounds = np.flatnonzero(np.diff(mode)) + 1
@@ -248,7 +250,7 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
         ax0.set_ylabel("torque at the left grip  [N·m]")
         ax0.set_title(f"Raw torque vs driven-grip angle, {label}")
         ax0.legend(title="mode", ncol=1, loc="best")
-        t = samples["t"].to_numpy()
+        t = samples[COL.t].to_numpy()
         shade_modes(ax1, t, mode)
         ax1.plot(t, T, color="k", lw=1.2, label="torque [N·m]")
         ax1.set_xlabel("time  [s]")
@@ -269,10 +271,10 @@ def raw_torque_figure(samples: pd.DataFrame, label: str) -> plt.Figure:
 
 # ---- Fig. 10 form ----------------------------------------------------------------------------------
 def _plot_acceleration(ax, samples, time_unit, title):
-    t = samples["t"].to_numpy()
-    shade_modes(ax, t, samples["mode"].to_numpy(), time_unit=time_unit)
+    t = samples[COL.t].to_numpy()
+    shade_modes(ax, t, samples[COL.mode].to_numpy(), time_unit=time_unit)
     for comp, colour in (("x", "#1b9e77"), ("y", "#d95f02"), ("z", "#7570b3")):
-        x, y = envelope(t / time_unit, samples[f"corner_a{comp}"].to_numpy())
+        x, y = envelope(t / time_unit, samples[getattr(COL, f"corner_a{comp}")].to_numpy())
         ax.plot(x, y, color=colour, lw=0.6, label=f"a_{comp}")
     ax.set_ylabel("corner acceleration  [m/s²]")
     ax.set_title(title, pad=14)
@@ -289,12 +291,12 @@ def corner_acceleration_figure(full: pd.DataFrame, full_label: str, window: pd.D
     with plt.rc_context(STYLE):
         rows = 2 if window is not None else 1
         fig, axes = plt.subplots(rows, 1, figsize=(10.0, 3.3 * rows), squeeze=False)
-        dt = float(np.median(np.diff(full["t"].to_numpy())))
+        dt = float(np.median(np.diff(full[COL.t].to_numpy())))
         _plot_acceleration(axes[0, 0], full, 1.0,
                            f"(a) {full_label}: samples every {dt * 1e3:.3g} ms ({1 / dt:.3g} Hz)")
         axes[0, 0].set_xlabel("time  [s]")
         if window is not None:
-            dtw = float(np.median(np.diff(window["t"].to_numpy())))
+            dtw = float(np.median(np.diff(window[COL.t].to_numpy())))
             _plot_acceleration(axes[1, 0], window, 1e-3,
                                f"(b) {window_label}: samples every {dtw * 1e6:.3g} µs ({1e-3 / dtw:.3g} kHz)")
             axes[1, 0].set_xlabel("time  [ms]")
@@ -352,7 +354,7 @@ def ledger_terms(samples: pd.DataFrame) -> dict:
     """The ledger's terms over time [J]: stored energies relative to the first sample, dissipations as they are."""
     out = {}
     for key, _, _ in _LEDGER_TERMS:
-        v = samples[key].to_numpy(dtype=float)
+        v = samples[getattr(COL, key)].to_numpy(dtype=float)
         out[key] = v - v[0] if key in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity") else v
     return out
 
@@ -371,9 +373,9 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
     with plt.rc_context(STYLE):
         fig, (ax0, axd, ax1) = plt.subplots(3, 1, figsize=(10.0, 8.6), sharex=False,
                                             gridspec_kw={"height_ratios": [2.2, 1.2, 1.0]})
-        t = samples["t"].to_numpy()
+        t = samples[COL.t].to_numpy()
         terms = ledger_terms(samples)
-        shade_modes(ax0, t, samples["mode"].to_numpy())
+        shade_modes(ax0, t, samples[COL.mode].to_numpy())
         ys, labels, colours = [], [], []
         for key, name, colour in _LEDGER_TERMS:
             v = terms[key]
@@ -383,7 +385,7 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
             labels.append(f"{name}: max {np.max(v):.3g} J")
             colours.append(colour)
         ax0.stackplot(t, *ys, labels=labels, colors=colours, alpha=0.9, lw=0)
-        ax0.plot(t, samples["W_driven"], color="k", lw=1.3, label=f"W_driven: max {samples['W_driven'].max():.3g} J")
+        ax0.plot(t, samples[COL.W_driven], color="k", lw=1.3, label=f"W_driven: max {samples[COL.W_driven].max():.3g} J")
         ax0.set_ylabel("energy  [J]")
         ax0.set_xlabel("time  [s]")
         ax0.set_title(f"Energy ledger, {label}: W_driven = ΔKE + ΔU + D + residual (stacked)", pad=14)
@@ -394,7 +396,7 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
             v = terms[key]
             if np.max(v) > 0:
                 axd.semilogy(t, np.where(v > 0, v, np.nan), color=colour, lw=1.4, label=f"{name}: end {v[-1]:.3g} J")
-        r = np.abs(samples["residual"].to_numpy())
+        r = np.abs(samples[COL.residual].to_numpy())
         axd.semilogy(t, np.where(r > 0, r, np.nan), color="k", ls="--", lw=1.0, label=f"|residual|: end {r[-1]:.3g} J")
         top = max([float(np.max(terms[k])) for k, _, _ in _LEDGER_TERMS[5:]] + [float(np.max(r))])
         if top > 0:
@@ -404,9 +406,9 @@ def energy_ledger_figure(samples: pd.DataFrame, label: str, residuals: dict) -> 
         axd.set_title(f"Dissipated energy and |residual|, {label} (log scale)")
         axd.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
         for rlabel, (particles, s) in residuals.items():
-            w = float(np.max(np.abs(s["W_driven"].to_numpy())))
-            ax1.plot(s["t"], s["residual"] / w, color=lattice_colour(particles),
-                     label=f"{rlabel}: end {s['residual'].iloc[-1]:.3g} J = {s['residual'].iloc[-1] / w:.2%} of max W_driven")
+            w = float(np.max(np.abs(s[COL.W_driven].to_numpy())))
+            ax1.plot(s[COL.t], s[COL.residual] / w, color=lattice_colour(particles),
+                     label=f"{rlabel}: end {s[COL.residual].iloc[-1]:.3g} J = {s[COL.residual].iloc[-1] / w:.2%} of max W_driven")
         ax1.axhline(0.0, color="k", lw=0.6)
         ax1.set_xlabel("time  [s]")
         ax1.set_ylabel("residual / max W_driven  [–]")
@@ -597,9 +599,11 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
                     ax.plot([], [], marker=marker, color=colour, ls="-", label=label)
                 continue
             ax.loglog(done[time_key], done["error"], marker=marker, ls="-", color=colour, label=label)
-            for _, row in done.iterrows():
+            for i, (_, row) in enumerate(done.iterrows()):
+                # above and below the line in turn: two settings that cost and miss alike (HHT at
+                # tol 1e-5 and 1e-6 on 16) drew their labels over each other
                 ax.annotate(_knob_text(row), (row[time_key], row["error"]), textcoords="offset points",
-                            xytext=(4, 3), fontsize=6.5, color=colour)
+                            xytext=(4, 3) if i % 2 == 0 else (4, -9), fontsize=6.5, color=colour)
             if has_ledger:
                 led = done[np.isfinite(done["energy_residual_rel"]) & (done["energy_residual_rel"] != 0)]
                 if not led.empty:
@@ -625,6 +629,9 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
             ax_e.set_xlabel(_TIME_LABELS[time_key])
             ax_e.set_ylabel("|energy-ledger residual| / max(driven work, dissipation)  [–]")
             ax_e.set_title("energy balance of each run (needs no reference)", fontsize=9)
+        for a in (ax, ax_e):
+            if a is not None:
+                tidy_log_ticks(a)
         # one legend for both panels, below them: inside an axes it covered points (lattice 160)
         handles, labels = ax.get_legend_handles_labels()
         ncol = 3 if len(labels) > 4 else max(len(labels), 1)
@@ -632,6 +639,35 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
         fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7.5, frameon=False)
         fig.tight_layout(rect=(0, min(0.02 + 0.035 * rows, 0.4), 1, 1))
     return fig
+
+
+def tidy_log_ticks(ax) -> None:
+    """Log axes whose tick labels do not collide.
+
+    On an axis spanning less than a decade matplotlib labels the minor ticks too, and on a
+    short axis ``3×10⁻¹`` and ``4×10⁻¹`` are drawn over each other (the work–precision
+    figure's time axis, issue 21, seen in the headless-browser screenshot). Here: labels only
+    at major ticks, chosen per axis from its span (1·10ᵏ on wide axes; 1, 2, 5 · 10ᵏ on one to
+    three decades; more on a short axis), minor ticks unlabelled.
+    """
+    from matplotlib.ticker import FuncFormatter, LogFormatterSciNotation, LogLocator, NullFormatter
+
+    ax.autoscale_view()
+    for axis in (ax.xaxis, ax.yaxis):
+        if axis.get_scale() != "log":
+            continue
+        lo, hi = sorted(axis.get_view_interval())
+        if not (lo > 0 and np.isfinite(hi) and hi > lo):
+            continue
+        decades = math.log10(hi / lo)
+        if decades > 3:
+            axis.set_major_locator(LogLocator(base=10, subs=(1.0,), numticks=12))
+            axis.set_major_formatter(LogFormatterSciNotation(base=10))
+        else:
+            subs = (1.0, 2.0, 5.0) if decades > 1 else (1.0, 1.5, 2.0, 3.0, 5.0, 7.0)
+            axis.set_major_locator(LogLocator(base=10, subs=subs, numticks=12))
+            axis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:.3g}"))
+        axis.set_minor_formatter(NullFormatter())
 
 
 def _knob_text(row) -> str:

@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
+from .core.columns import COL, read_samples
 from .core.curves import curve_figures, observed_order_nonuniform
 from .core.spectra import corner_psd, free_bar_frequencies
 from .verification.cases import WindowSpec, window_overrides
@@ -297,11 +298,11 @@ class _ProgressSink:
     def __call__(self, rows, final=False, result=None):
         self.writer(rows, final=final, result=result)
         if rows:
-            t = float(rows[-1]["t"])
+            t = float(rows[-1][COL.t])
             if t > self.bar.total:  # the duration is an estimate: the state-condition modes may last longer
                 self.bar.total = 1.25 * t
             self.bar.n = t
-            self.bar.set_postfix_str(f"mode {int(rows[-1]['mode'])}", refresh=False)
+            self.bar.set_postfix_str(f"mode {int(rows[-1][COL.mode])}", refresh=False)
             self.bar.refresh()
 
     def close(self):
@@ -396,7 +397,7 @@ def _find_bench_table(bench) -> Path | None:
     return None
 
 
-def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool) -> Path:
+def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool, on_run=None) -> Path:
     """Run a small ``macromol bench work-precision`` sweep into ``folder`` and return its CSV.
 
     The bench module's own function, serially (a shared two-core machine) with one timed
@@ -407,7 +408,7 @@ def _bench_sweep(plan: ReportPlan, folder: Path, progress: bool) -> Path:
     out = work_precision(plan.scene, tuple(plan.wp_lattices), tuple(plan.wp_ranges), folder, overrides=tuple(plan.overrides),
                          ranges={k: tuple(v) for k, v in plan.wp_ranges.items()}, scheduler="serial", repeats=1,
                          timing_budget_s=30.0, max_wall_s=300.0, progress=progress,
-                         reference=plan.wp_reference, check_reference=plan.wp_check_reference)
+                         reference=plan.wp_reference, check_reference=plan.wp_check_reference, on_run=on_run)
     return Path(out["outputs"]["csv"])
 
 
@@ -419,6 +420,7 @@ class _Bar:
     total: int
     enabled: bool
     bar: object = None
+    _part: float = 0.0
 
     def __post_init__(self):
         if self.enabled:
@@ -432,7 +434,18 @@ class _Bar:
 
     def step(self, text=""):
         if self.bar is not None:
-            self.bar.update(1)
+            # the rest of the part (a part that advanced in fractions already has moved the bar)
+            self.bar.update(1 - self._part)
+            self._part = 0.0
+            if text:
+                self.set_description(text)
+
+    def fraction(self, done: int, total: int, text: str = ""):
+        """Move within the current part: ``done`` of its ``total`` runs are finished."""
+        if self.bar is not None and total > 0:
+            f = min(done / total, 1.0)
+            self.bar.update(f - self._part)
+            self._part = f
             if text:
                 self.set_description(text)
 
@@ -509,7 +522,8 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
         if table_path is not None:
             wp_source = f"bench table {table_path}"
         else:
-            table_path = _bench_sweep(plan, cache / "work-precision", progress)
+            table_path = _bench_sweep(plan, cache / "work-precision", progress,
+                                      on_run=lambda done, total: bar.fraction(done, total, f"work–precision run {done}/{total}"))
             wp_source = (f"a small `bench work-precision` sweep run by the report ({', '.join(plan.wp_lattices)}; "
                          f"table {table_path})")
         wp = _read_bench_table(table_path)
@@ -670,7 +684,7 @@ def _caption_hysteresis(full, plastic=None) -> str:
 
 def _caption_raw(r: StoredRun) -> str:
     s = r.result.samples
-    spans = s.groupby("mode")["theta_R"].agg(["min", "max"])
+    spans = s.groupby(COL.mode)[COL.theta_R].agg(["min", "max"])
     bl = [f"mode {m}: {math.degrees(spans.loc[m, 'max'] - spans.loc[m, 'min']):.3g}°" for m in (1, 4, 7) if m in spans.index]
     return (f"Raw torque against the driven-grip angle θ_R for {_run_label(r)} (left), coloured by mode, and torque and θ_R "
             f"against time with the nine modes shaded (right). The torque is zero while the drive crosses the backlash "
@@ -678,8 +692,8 @@ def _caption_raw(r: StoredRun) -> str:
 
 
 def _burst(s: pd.DataFrame) -> pd.Series:
-    a = np.sqrt(s["corner_ax"] ** 2 + s["corner_ay"] ** 2 + s["corner_az"] ** 2)
-    return a.groupby(s["mode"]).max()
+    a = np.sqrt(s[COL.corner_ax] ** 2 + s[COL.corner_ay] ** 2 + s[COL.corner_az] ** 2)
+    return a.groupby(s[COL.mode]).max()
 
 
 def _caption_acceleration(full: StoredRun, window: StoredRun | None, plan: ReportPlan) -> str:
@@ -721,11 +735,11 @@ def _caption_energy(full, finest: StoredRun) -> str:
     res = []
     for r in full.values():
         ss = r.result.samples
-        res.append(f"{_run_label(r)}: {_fmt(ss['residual'].iloc[-1])} J ({100 * r.result.energy_residual_rel():.3g} % of max W_driven)")
+        res.append(f"{_run_label(r)}: {_fmt(ss[COL.residual].iloc[-1])} J ({100 * r.result.energy_residual_rel():.3g} % of max W_driven)")
     return (f"Energy ledger of {_run_label(finest)} over time: changes of kinetic and stored energies and the dissipated "
-            f"energies stacked, W_driven on top (max {_fmt(s['W_driven'].max())} J; at the end D_friction "
-            f"{_fmt(last['D_friction'])} J, D_grip {_fmt(last['D_grip'])} J, D_pair {_fmt(last['D_pair'])} J, D_contact "
-            f"{_fmt(last['D_contact'])} J). Below: the residual relative to the largest driven work — " + "; ".join(res) + ".")
+            f"energies stacked, W_driven on top (max {_fmt(s[COL.W_driven].max())} J; at the end D_friction "
+            f"{_fmt(last[COL.D_friction])} J, D_grip {_fmt(last[COL.D_grip])} J, D_pair {_fmt(last[COL.D_pair])} J, D_contact "
+            f"{_fmt(last[COL.D_contact])} J). Below: the residual relative to the largest driven work — " + "; ".join(res) + ".")
 
 
 def _convergence_data(records: list[dict]):
@@ -776,11 +790,11 @@ def _switch_shift(a_path, b_path) -> float | None:
     of such a pair says more about that than about either run's accuracy.
     """
     try:
-        a, b = pd.read_parquet(a_path, columns=["t", "mode"]), pd.read_parquet(b_path, columns=["t", "mode"])
+        a, b = read_samples(a_path, columns=[COL.t, COL.mode]), read_samples(b_path, columns=[COL.t, COL.mode])
     except (OSError, ValueError, TypeError):
         return None
-    ta = a["t"].to_numpy()[np.flatnonzero(np.diff(a["mode"].to_numpy())) + 1]
-    tb = b["t"].to_numpy()[np.flatnonzero(np.diff(b["mode"].to_numpy())) + 1]
+    ta = a[COL.t].to_numpy()[np.flatnonzero(np.diff(a[COL.mode].to_numpy())) + 1]
+    tb = b[COL.t].to_numpy()[np.flatnonzero(np.diff(b[COL.mode].to_numpy())) + 1]
     if len(ta) != len(tb) or not len(ta):
         return None
     return float(np.max(np.abs(ta - tb)))
@@ -841,7 +855,7 @@ def _tables(plan, store: RunStore, full, checks, check_info, wp, wp_source) -> d
         st, res = r.result.statistics, r.result
         opts = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.options.items()) or "defaults"
         rows.append({"run": r.label, "lattice": r.shape, "particles": r.particles, "backend": r.backend, "options": opts,
-                     "status": res.status, "simulated_s": float(res.samples["t"].iloc[-1]), "samples": len(res.samples),
+                     "status": res.status, "simulated_s": float(res.samples[COL.t].iloc[-1]), "samples": len(res.samples),
                      "steps": st["steps"], "rejected": st["rejected_steps"], "force_evals": st["force_evaluations"],
                      "jacobians": st["jacobian_evaluations"], "newton_iters": st["newton_iterations"],
                      "compile_s": st["compile_s"], "wall_s": st["wall_s"],
@@ -1004,7 +1018,9 @@ def _html(plan: ReportPlan, figures, captions, tables, meta) -> str:
     from .core import load_scene
 
     sc = load_scene(plan.scene, overrides=list(plan.overrides))
-    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>macromol report — {html.escape(sc.name)}</title>",
+    # the empty icon: served over HTTP, a page without one makes the browser ask for
+    # /favicon.ico and log the 404 as a console error (found by the headless-Chromium test)
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><link rel='icon' href='data:,'><title>macromol report — {html.escape(sc.name)}</title>",
              f"<style>{_CSS}</style></head><body>",
              f"<h1>Reversed torsion of an AlMg6 bar — macro-molecule model report</h1>",
              f"<p class='meta'>scene <b>{html.escape(sc.name)}</b> ({html.escape(sc.description)}), lattices "

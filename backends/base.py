@@ -27,6 +27,7 @@ import difflib
 import enum
 import json
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar
@@ -37,15 +38,36 @@ from ..core.schedule import MODE_NAMES, ScheduleError
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
-    "BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
+    "BACKENDS", "OPTIONAL_BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
 ]
 
-WORK_TERMS = ("W_driven", "D_pair", "D_contact", "D_friction", "D_grip")
-SAMPLE_COLUMNS = (
-    "t", "theta_R", "theta_L", "twist", "torque", "drive_torque", "contact_torque_left",
-    "contact_torque_right", "mode", "KE", "U_pair", "U_contact", "U_spring", "U_gravity",
-    *WORK_TERMS, "residual", "corner_ax", "corner_ay", "corner_az",
-)
+# the samples' column names live in one place (core/columns.py, unit-suffixed); these
+# two names stay for the readers that import them from here
+from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as WORK_TERMS  # noqa: E402
+
+
+#: a ``prepare()`` still busy after this many seconds is compiling, not loading the on-disk
+#: cache (warm loads take 0.24–1 s, docs/benchmarks.md): say so then, once
+COMPILE_NOTICE_AFTER_S = 1.0
+#: cold compile times measured by ``macromol bench compile`` (docs/benchmarks.md), by name prefix
+_COLD_COMPILE_S = {"numba-": 21.0, "scipy-": 25.0, "heyoka": 13.0}
+#: the projected wall time of a run is measured at these wall times, and said when it exceeds
+#: LONG_RUN_NOTICE_S (issue 21: load.rate_deg_s = 1e-6 ran for a projected 25 h silently); said
+#: again when it has more than doubled since (the first steps are cheap: at 1e-6 °/s the
+#: projection at 3 s was 32 min, the run's true pace 23 h)
+PROJECT_AT_S = (3.0, 30.0, 300.0)
+LONG_RUN_NOTICE_S = 600.0
+
+
+def _duration(seconds: float) -> str:
+    """Seconds as the user reads them: 45 s, 12 min, 3.2 h, 4.1 days."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
 
 
 class RunInterrupted(KeyboardInterrupt):
@@ -232,6 +254,13 @@ class Statistics:
 
 
 BACKENDS: dict[str, type] = {}
+#: ``observer(backend, result)`` for every finished :meth:`Backend.run` of this process: what
+#: lets a command that runs many (``macromol verify``) move a bar per run without threading
+#: a callback through every check
+RUN_OBSERVERS: list = []
+#: back ends that need an optional extra (name → the extra of ``pip install "macromol[extra]"``);
+#: without it the name is not registered and :func:`get_backend` says what to install
+OPTIONAL_BACKENDS = {"heyoka": "heyoka"}
 
 
 def parse_key_values(items, what: str = "--option") -> dict:
@@ -265,6 +294,10 @@ def get_backend(name_or_cls) -> type:
     try:
         return BACKENDS[name_or_cls]
     except KeyError:
+        extra = OPTIONAL_BACKENDS.get(str(name_or_cls))
+        if extra is not None:
+            raise BackendError(f"backend = {name_or_cls!r} needs the {extra} package, which is not installed: "
+                               f"pip install \"macromol[{extra}]\"") from None
         near = difflib.get_close_matches(str(name_or_cls), list(BACKENDS), n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""
         raise BackendError(f"backend = {name_or_cls!r} is not registered{hint} allowed: {', '.join(sorted(BACKENDS))}") from None
@@ -334,15 +367,31 @@ class Backend(abc.ABC):
         """(Q, aux) at the current state: generalised force and the aux vector of the kernels."""
 
     # ---- the shared run loop ------------------------------------------------------------------
-    def prepare(self) -> float:
+    def prepare(self, notify: Callable[[str], None] | None = None) -> float:
+        """Compile or set up once; ``notify(line)`` hears "compiling kernels (…)" when it takes long."""
         if not self._prepared:
             t0 = time.perf_counter()
-            self._prepare()
+            timer = None
+            if notify is not None:
+                # a timer, not a guess about the cache: only a real compile outlasts it
+                est = next((v for k, v in _COLD_COMPILE_S.items() if self.name.startswith(k)), 20.0)
+                # heyoka compiles a Taylor integrator per model (its cache keeps only some): no "first run only"
+                line = (f"compiling the Taylor integrator (~{est:.0f} s cold, less when cached)" if self.name == "heyoka"
+                        else f"compiling kernels (first run only, ~{est:.0f} s)")
+                timer = threading.Timer(COMPILE_NOTICE_AFTER_S, notify, args=(line,))
+                timer.daemon = True
+                timer.start()
+            try:
+                self._prepare()
+            finally:
+                if timer is not None:
+                    timer.cancel()
             self.stats.compile_s += time.perf_counter() - t0
             self._prepared = True
         return self.stats.compile_s
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None):
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None,
+            notify: Callable[[str], None] | None = None):
         """Run the model's load schedule to its end (or to a failure) and return a RunResult.
 
         Parameters
@@ -359,6 +408,10 @@ class Backend(abc.ABC):
             Restart from a saved snapshot (its time, grip angles, particle state and schedule
             position) instead of the undeformed lattice at rest. The work and dissipation
             integrals, and the stored energies of the ledger, count from the restart.
+        notify : callable, optional
+            ``notify(line)`` hears what a user waiting at a terminal should know, with or
+            without the progress bar: a compile that takes long, and a projected wall time
+            above :data:`LONG_RUN_NOTICE_S` (measured at :data:`PROJECT_AT_S`).
 
         Raises
         ------
@@ -369,18 +422,18 @@ class Backend(abc.ABC):
         """
         stop = _StopSignals()
         with stop:
-            result = self._run(stop, sink, progress, max_wall_s, start)
+            result = self._run(stop, sink, progress, max_wall_s, start, notify)
         stop.redeliver(result)
         return result
 
-    def _run(self, stop, sink, progress, max_wall_s, start):
+    def _run(self, stop, sink, progress, max_wall_s, start, notify):
         from .results import RunResult
         from .layout import AUX
         from .state import snapshot_from_backend
 
         model = self.model
         ctrl = model.controller
-        self.prepare()
+        self.prepare(notify)
         wall0 = time.perf_counter()
         if start is None:
             cs = ctrl.initial_state()
@@ -404,27 +457,50 @@ class Backend(abc.ABC):
         corner_slot = model.slot[model.corner_particle]
         e_guard = 0.5 * model.saint_venant * math.radians(0.1) ** 2
         bar = _Progress(progress, model, self)
+        # the projection is measured at each of PROJECT_AT_S, by a timer (a control interval
+        # can last minutes: at load.rate_deg_s = 1e-6 the first took 131 s) or at the first
+        # control instant after it, whichever comes first
+        lock = threading.Lock()
+        said = {"next": 0, "last": None}
+
+        def project(i):
+            with lock:
+                if notify is None or said["next"] > i:
+                    return
+                said["next"] = i + 1
+                said["last"] = self._say_projection(notify, time.perf_counter() - wall0, t_start, max_wall_s, said["last"])
+        timers = [threading.Timer(at, project, args=(i,)) for i, at in enumerate(PROJECT_AT_S)]
+        for timer in timers if notify is not None else ():
+            timer.daemon = True
+            timer.start()
         last_sample_theta = None
         max_ke_ratio = 0.0
+
+        # stored energies are written as changes since the first sample (the rest lattice, or
+        # the restart state): the pair energy is a binding energy (~ -2.4e4 J on the default
+        # scene) whose absolute value says nothing to a reader
+        e0: dict = {}
 
         def sample(theta, omega, mode, Q, aux):
             nonlocal last_sample_theta
             th_L = model.left_angle(self.q)
-            row = {"t": self.t, "theta_R": theta, "theta_L": th_L, "twist": theta - th_L,
-                   "torque": aux[AUX["torque"]], "drive_torque": aux[AUX["drive_torque"]],
-                   "contact_torque_left": aux[AUX["contact_torque_left"]],
-                   "contact_torque_right": aux[AUX["contact_torque_right"]], "mode": mode,
-                   "KE": aux[AUX["KE"]], "U_pair": aux[AUX["U_pair"]], "U_contact": aux[AUX["U_contact"]],
-                   "U_spring": aux[AUX["U_spring"]], "U_gravity": aux[AUX["U_gravity"]]}
+            stored = {COL.KE: aux[AUX["KE"]], COL.U_pair: aux[AUX["U_pair"]], COL.U_contact: aux[AUX["U_contact"]],
+                      COL.U_spring: aux[AUX["U_spring"]], COL.U_gravity: aux[AUX["U_gravity"]]}
+            if not e0:
+                e0.update(stored)
+            row = {COL.t: self.t, COL.theta_R: theta, COL.theta_L: th_L, COL.twist: theta - th_L,
+                   COL.torque: aux[AUX["torque"]], COL.drive_torque: aux[AUX["drive_torque"]],
+                   COL.contact_torque_left: aux[AUX["contact_torque_left"]],
+                   COL.contact_torque_right: aux[AUX["contact_torque_right"]], COL.mode: mode,
+                   **{k: float(v - e0[k]) for k, v in stored.items()}}
             for name, value in zip(WORK_TERMS, self.work):
                 row[name] = float(value)
-            stored = sum(row[k] - (rows[0][k] if rows else row[k]) for k in ("KE", "U_pair", "U_contact", "U_spring", "U_gravity"))
-            row["residual"] = row["W_driven"] - stored - sum(row[k] for k in WORK_TERMS[1:])
+            row[COL.residual] = row[COL.W_driven] - sum(row[k] for k in STORED_COLUMNS) - sum(row[k] for k in WORK_TERMS[1:])
             if corner_slot >= 0:
                 acc = Q[3 * corner_slot: 3 * corner_slot + 3] / model.lattice.masses[model.corner_particle]
             else:
                 acc = np.zeros(3)
-            row["corner_ax"], row["corner_ay"], row["corner_az"] = (float(a) for a in acc)
+            row[COL.corner_ax], row[COL.corner_ay], row[COL.corner_az] = (float(a) for a in acc)
             rows.append(row)
             pending.append(row)
             last_sample_theta = theta
@@ -460,7 +536,7 @@ class Backend(abc.ABC):
                 if seg.end == "angle" and abs(theta - cs.theta0) >= 0.1 * seg.angle:
                     # past the start-up transient of the torsion mode (first 10 % of its angle)
                     # stored elastic energy relative to the rest lattice (U_pair is a binding energy < 0)
-                    internal = (aux[AUX["U_pair"]] - rows[0]["U_pair"]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
+                    internal = (aux[AUX["U_pair"]] - e0[COL.U_pair]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
                     if internal > e_guard:
                         max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
                 if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:
@@ -474,6 +550,8 @@ class Backend(abc.ABC):
                 if sink is not None and pending and bar.due_checkpoint():
                     sink(pending, final=False)
                     pending = []
+                if said["next"] < len(PROJECT_AT_S) and time.perf_counter() - wall0 >= PROJECT_AT_S[said["next"]]:
+                    project(said["next"])
                 if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
                     status = Status.WALL_LIMIT
                     message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
@@ -491,7 +569,9 @@ class Backend(abc.ABC):
         except KeyboardInterrupt:
             status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
         finally:
-            bar.close()
+            for timer in timers:
+                timer.cancel()
+            bar.close(done=status is Status.COMPLETED, t=self.t)
         theta_end, omega_end = ctrl.drive(cs, self.t)
         snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
         self.stats.wall_s = time.perf_counter() - wall0
@@ -501,7 +581,28 @@ class Backend(abc.ABC):
             result.stop_signal = _signal_name(stop.signum)
         if sink is not None:
             sink(pending, final=True, result=result)
+        for observer in list(RUN_OBSERVERS):
+            observer(self, result)
         return result
+
+    def _say_projection(self, notify, elapsed, t_start, max_wall_s, last=None):
+        """Tell the user a run will be long, from the step rate measured so far; returns the
+        projection said (or ``last`` when nothing was said: short, or not twice ``last``)."""
+        ctrl = self.model.controller
+        total = _estimated_duration(self.model)
+        t = self.t  # a back end stepping in Python moves it step by step; a compiled loop per chunk
+        if t > t_start:
+            wall_left, bound = elapsed * max(total - t, 0.0) / (t - t_start), "~"
+        else:  # not one step reported yet: at least this long per control interval still to come
+            wall_left, bound = elapsed * max(total - t_start, 0.0) / ctrl.control_interval, "more than "
+        if wall_left <= LONG_RUN_NOTICE_S or (last is not None and wall_left <= 2 * last):
+            return last
+        cap = (f"--max-wall stops it after {_duration(max_wall_s)}" if max_wall_s is not None
+               else "cap it with --max-wall, or raise load.rate_deg_s / --time-scale")
+        notify(f"projected wall time {'now ' if last is not None else ''}{bound}{_duration(wall_left)} (about {total:.4g} s "
+               f"simulated at {math.degrees(ctrl.rate):.3g} °/s, {(t - t_start) / elapsed:.3g} s simulated per wall second "
+               f"so far); {cap}")
+        return wall_left
 
     def _check(self, Q, aux, e_guard):
         """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
@@ -614,8 +715,12 @@ class _Progress:
             return True
         return False
 
-    def close(self):
+    def close(self, done: bool = False, t: float | None = None):
         if self.bar is not None:
+            if done and t is not None:
+                # the total was an estimate that grew as the run went: a finished run is at 100 %
+                self.bar.total = self.bar.n = t
+                self.bar.refresh()
             self.bar.close()
 
 

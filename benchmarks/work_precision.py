@@ -36,9 +36,11 @@ import os
 import statistics
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 from pathlib import Path
 
 from macromol.backends.results import LEDGER_TRUST
+from macromol.core.columns import COL, read_samples, write_samples
 
 __all__ = [
     "SWEEP_OVERRIDES", "KNOB_RANGES", "REFERENCE", "CHECK_REFERENCE", "CSV_COLUMNS", "PointSpec",
@@ -210,7 +212,7 @@ def measure_point(spec: PointSpec) -> dict:
             cpu.append(time.process_time() - c0)
             runs.append(r.statistics["wall_s"])
             spent += r.statistics["wall_s"]
-            reproducible &= bool(r.ok and r.samples["torque"].iloc[-1] == result.samples["torque"].iloc[-1]
+            reproducible &= bool(r.ok and r.samples[COL.torque].iloc[-1] == result.samples[COL.torque].iloc[-1]
                                  and len(r.samples) == len(result.samples))
             if spent >= spec.timing_budget_s:
                 break
@@ -227,14 +229,14 @@ def measure_point(spec: PointSpec) -> dict:
         "wall_s_all": ";".join(f"{w:.4g}" for w in runs),
         "timed_runs": len(runs), "compile_s": float(compile_s), "steps": int(st["steps"]),
         "force_evaluations": int(st["force_evaluations"]),
-        "simulated_s": float(result.samples["t"].iloc[-1]), "reproducible": reproducible,
+        "simulated_s": float(result.samples[COL.t].iloc[-1]), "reproducible": reproducible,
         "message": result.message, "options": {k: v for k, v in opts.items()}, "key": spec.key(),
         "max_wall_s": spec.max_wall_s,
     }
     samples_path = spec.path(".parquet")
     from macromol.backends.results import _atomic_write_bytes
 
-    _atomic_write_bytes(samples_path, lambda p: result.samples.to_parquet(p, index=False))
+    _atomic_write_bytes(samples_path, lambda p: write_samples(result.samples, p))
     record["samples"] = str(samples_path)
     if spec.reference is not None and result.ok:
         record.update(errors_against(result.samples, spec.reference))
@@ -257,9 +259,7 @@ def _load_cached(spec: PointSpec) -> dict | None:
     if record["status"] == "wall-limit" and spec.max_wall_s > record.get("max_wall_s", math.inf):
         return None
     if spec.reference is not None and record["status"] == "completed":
-        import pandas as pd
-
-        record.update(errors_against(pd.read_parquet(record["samples"]), spec.reference))
+        record.update(errors_against(read_samples(record["samples"]), spec.reference))
     return record
 
 
@@ -270,11 +270,9 @@ def errors_against(samples, reference_path: str) -> dict:
     (:func:`macromol.core.curves.curve_distance`); ``residual_twist_error_deg``: difference
     of the residual twist after the last unloading [°].
     """
-    import pandas as pd
-
     from macromol.core.curves import curve_distance, curve_figures
 
-    ref = pd.read_parquet(reference_path)
+    ref = read_samples(reference_path)
     out = {"error": float(curve_distance(samples, ref))}
     fr, fs = curve_figures(ref)["residual_twist_deg"], curve_figures(samples)["residual_twist_deg"]
     last = max(set(fr) & set(fs), default=None)
@@ -368,7 +366,8 @@ def _write_tables(folder: Path, records: list[dict]) -> dict:
 def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backends=None, folder="runs/bench/work-precision",
                    overrides=(), ranges: dict | None = None, scheduler=None, n_workers: int = 2, repeats: int = 3,
                    timing_budget_s: float = 60.0, max_wall_s: float = 900.0, progress: bool = True,
-                   use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None) -> dict:
+                   use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None,
+                   on_run: Callable[[int, int], None] | None = None) -> dict:
     """Sweep each back end's knob on each lattice against a checked reference; write tables and figures.
 
     Parameters
@@ -389,6 +388,9 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         See :func:`macromol.sweeps.run_tasks`.
     repeats, timing_budget_s, max_wall_s
         See :class:`PointSpec`.
+    on_run : callable, optional
+        ``on_run(done, total)`` after each finished run (references and points): what moves
+        the bar of a caller that runs the sweep as one of its parts (``macromol report``).
     use_sweep_case : bool
         Apply :data:`SWEEP_OVERRIDES` (the documented case); False sweeps the scene as it is.
     reference, check_reference : (str, dict), optional
@@ -412,12 +414,14 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         if n not in names:
             raise ValueError(f"--range {n}=...: back end {n!r} is not in the sweep; swept: {', '.join(names)}")
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     case = (*(SWEEP_OVERRIDES if use_sweep_case else ()), *overrides)
     from macromol.core import load_scene
 
     for lat in lattices:  # bad scene, lattice or override: one line here, not a traceback from a worker
         load_scene(scene, overrides=list(case), lattice=str(lat))
+    # only now: a refused command leaves no empty folder behind (issue 21: the test suite left
+    # an empty runs/bench/work-precision/ in the checkout)
+    folder.mkdir(parents=True, exist_ok=True)
     default_ref, default_chk = _reference_pair(BACKENDS)
     (ref_name, ref_opts), (chk_name, chk_opts) = reference or default_ref, check_reference or default_chk
 
@@ -432,14 +436,21 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
             knob = _knob_of(name, opts)
             fixed = {k: v for k, v in opts.items() if k != knob}
             ref_specs.append(spec(lat, name, knob, opts[knob], fixed, reps=1))
+    n_runs = len(ref_specs) + len(lattices) * sum(len(knob_range(n, ranges.get(n))[1]) for n in names)
+    done = [0]
+
+    def ran(_i, _record):
+        done[0] += 1
+        if on_run is not None:
+            on_run(done[0], n_runs)
     ref_records = run_tasks(measure_point, ref_specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
-                            description="references")
+                            on_result=ran, description="references")
     references = {}
     for i, lat in enumerate(lattices):
         primary, check = ref_records[2 * i], ref_records[2 * i + 1]
         if primary["status"] != "completed":
             raise ValueError(f"reference {ref_name} {primary['setting']} on lattice {lat} did not complete: {primary['message']}")
-        agree = errors_against(__import__("pandas").read_parquet(check["samples"]), primary["samples"]) \
+        agree = errors_against(read_samples(check["samples"]), primary["samples"]) \
             if check["status"] == "completed" else {"error": math.nan, "residual_twist_error_deg": math.nan}
         references[str(lat)] = {
             "reference": {k: primary[k] for k in ("backend", "setting", "wall_s", "steps", "energy_residual_rel", "samples")},
@@ -461,6 +472,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     def keep(_i, record):  # written as they finish: an interrupted sweep keeps its points
         records.append(record)
         outputs.update(_write_tables(folder, records))
+        ran(_i, record)
 
     run_tasks(measure_point, specs, scheduler=scheduler, progress=progress, n_workers=n_workers,
               on_result=keep, description="work-precision")

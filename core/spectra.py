@@ -10,6 +10,8 @@ import math
 import numpy as np
 import pandas as pd
 
+from .columns import COL
+
 __all__ = ["corner_psd", "free_bar_frequencies", "power_band"]
 
 
@@ -27,7 +29,7 @@ def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
     """
     from scipy.signal import welch
 
-    t = samples["t"].to_numpy(dtype=float)
+    t = samples[COL.t].to_numpy(dtype=float)
     if len(t) < 16:
         raise ValueError(f"samples = {len(t)} rows is not allowed for a spectrum: at least 16")
     dt = float(np.median(np.diff(t)))
@@ -36,7 +38,7 @@ def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
     nperseg = int(2 ** math.floor(math.log2(max(len(grid) * 2 // (segments + 1), 8))))
     total = None
     rms2 = 0.0
-    for comp in ("corner_ax", "corner_ay", "corner_az"):
+    for comp in (COL.corner_ax, COL.corner_ay, COL.corner_az):
         a = np.interp(grid, t, samples[comp].to_numpy(dtype=float))
         f, P = welch(a, fs=fs, window="hann", nperseg=nperseg, noverlap=nperseg // 2, detrend="constant")
         total = P if total is None else total + P

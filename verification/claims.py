@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..core.columns import COL
 from ..core.curves import BACKLASH_MODES, TORSION_MODES, UNLOADING_MODES, curve_distance, curve_figures, \
     observed_order_nonuniform, remove_backlash
 from ..core.forcelaw import ForceLaw, force_roots, lattice_distances
@@ -205,20 +206,20 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
             bar.set_description(f"claims: cost on {finest}")
             hht = data.nine_mode[finest]
             data.cost[RUN_BACKEND] = {"wall_s": hht.statistics["wall_s"], "projected": False,
-                                      "simulated_s": float(hht.samples["t"].iloc[-1]), "status": hht.status}
-            total = float(hht.samples["t"].iloc[-1])
+                                      "simulated_s": float(hht.samples[COL.t].iloc[-1]), "status": hht.status}
+            total = float(hht.samples[COL.t].iloc[-1])
             # the explicit back end on the whole schedule takes hours beyond 16: a slice of
             # EXPLICIT_SLICE_S wall seconds, projected (its step is fixed: constant cost per simulated s)
             xs = RunStore(cache, max_wall_s=EXPLICIT_SLICE_S, scene=data.scene, backend="numba-explicit")
             r, _ = xs.run(finest, data.overrides)
-            reached = float(r.samples["t"].iloc[-1]) if len(r.samples) else 0.0
+            reached = float(r.samples[COL.t].iloc[-1]) if len(r.samples) else 0.0
             data.cost["numba-explicit"] = {"wall_s": r.statistics["wall_s"] * (total / reached if reached > 0 else math.inf),
                                            "projected": r.status != "completed", "simulated_s": reached, "status": r.status,
                                            "measured_wall_s": r.statistics["wall_s"]}
             if opts.full:
                 rs = RunStore(cache, max_wall_s=opts.run_wall_s, scene=data.scene, backend="scipy-radau")
                 r, _ = rs.run(finest, data.overrides)
-                reached = float(r.samples["t"].iloc[-1]) if len(r.samples) else 0.0
+                reached = float(r.samples[COL.t].iloc[-1]) if len(r.samples) else 0.0
                 data.cost["scipy-radau"] = {"wall_s": r.statistics["wall_s"] * (total / reached if reached > 0 else math.inf),
                                             "projected": r.status != "completed", "simulated_s": reached, "status": r.status,
                                             "measured_wall_s": r.statistics["wall_s"]}
@@ -549,9 +550,9 @@ def _registered():
 
 
 def _switch_times(s: pd.DataFrame):
-    mode = s["mode"].to_numpy()
+    mode = s[COL.mode].to_numpy()
     idx = np.flatnonzero(np.diff(mode)) + 1
-    return [(float(s["t"].iloc[i]), int(mode[i - 1]), int(mode[i])) for i in idx]
+    return [(float(s[COL.t].iloc[i]), int(mode[i - 1]), int(mode[i])) for i in idx]
 
 
 #: half-width [s] of the window around a mode switch in which a burst counts as "at" that switch
@@ -568,9 +569,9 @@ def claim_8(data: ClaimData) -> Record:
     from ..core.spectra import corner_psd, power_band
 
     s = data.window.samples
-    t = s["t"].to_numpy()
-    a = np.sqrt(s["corner_ax"] ** 2 + s["corner_ay"] ** 2 + s["corner_az"] ** 2).to_numpy()
-    mode = s["mode"].to_numpy()
+    t = s[COL.t].to_numpy()
+    a = np.sqrt(s[COL.corner_ax] ** 2 + s[COL.corner_ay] ** 2 + s[COL.corner_az] ** 2).to_numpy()
+    mode = s[COL.mode].to_numpy()
     switches = _switch_times(s)
     if len(mode) and mode[-1] in UNLOADING_MODES:
         # the run ends where the last unloading loses contact (zero torque): a loss too
@@ -633,12 +634,12 @@ def claim_9(data: ClaimData) -> Record:
     ratios = []
     for label, r in (("window", data.window), ("nine-mode", data.nine_mode[data.lattices[0]])):
         s = r.samples
-        peak = float(np.max(np.abs(s["torque"]))) or 1.0
+        peak = float(np.max(np.abs(s[COL.torque]))) or 1.0
         ev_t = ev_c = 0.0
         for m in (2, 3, 5, 6, 8, 9):
-            seg = s[s["mode"] == m]
-            ev_t += _excess_variation(seg["torque"].to_numpy())
-            ev_c += _excess_variation(seg["contact_torque_left"].to_numpy())
+            seg = s[s[COL.mode] == m]
+            ev_t += _excess_variation(seg[COL.torque].to_numpy())
+            ev_c += _excess_variation(seg[COL.contact_torque_left].to_numpy())
         figures[f"{label}_oscillation_torque_rel"] = ev_t / peak
         figures[f"{label}_oscillation_contact_rel"] = ev_c / peak
         ratios.append(ev_t / peak)
@@ -736,11 +737,11 @@ def claim_12(data: ClaimData) -> Record:
         nb = remove_backlash(data.nine_mode[lat].samples)
         ratios = []
         for m in TORSION_MODES:
-            seg = nb[nb["mode"] == m]
+            seg = nb[nb[COL.mode] == m]
             if len(seg) < 8:
                 continue
-            tw = seg["twist_nb"].to_numpy()
-            T = seg["torque"].to_numpy()
+            tw = seg[COL.twist_nb].to_numpy()
+            T = seg[COL.torque].to_numpy()
             dtw = tw - tw[0]
             first = np.abs(dtw) <= 0.1 * np.max(np.abs(dtw))  # the first tenth of the segment's twist
             if first.sum() < 3:
