@@ -10,14 +10,15 @@ drive values are ``par[i]`` (:func:`parameter_values` computes them from the sam
 the compiled kernels read), so a new material reuses the compiled integrator (and heyoka's JIT
 caches). What is compiled in is structure: the pair list, the contact candidates and their face
 normals, the lattice coordinates (integers in units of l), the roots of eq. (1) in units of l
-(a function of the interaction range and p only) and the cutoff R.
+(a function of the interaction range and p only), the cutoff R and the damping weight.
 
 Equations (dimensionless: lengths in l, time in T0 = sqrt(m / k_bond), k_bond the stiffest
 bond of the lattice, energies in E0 = m l² / T0²; ũ = displacement / l, w = velocity T0 / l)::
 
     dũ_i/dτ = w_i
     dw_i/dτ = Σ_k F̃_ik + Σ_c F̃_c + g̃                    (paper eq. 2)
-    F̃_jk   = c_φ (ξ−1)^p Π(ξ−α_i) STEP(ξ, R s, 1, R, 0) + c_f ξ̇   along the line of centres (eq. 3)
+    F̃_jk   = c_φ (ξ−1)^p Π(ξ−α_i) STEP(ξ, R s, 1, R, 0) + c_f w(ξ) ξ̇   along the line of centres (eq. 3;
+             w = 1, or the STEP envelope for ``material.damping_envelope = "step"``)
     Fn     = max(0, c_k δ^e + c_c STEP(δ, 0, 0, d, 1) δ̇)  for δ > 0   (Adams IMPACT)
     F_T    = −Fn μ STEP(|v_t|, 0, 0, v_s, 1) v_t / |v_t|            (regularised Coulomb)
     dθ_L/dτ = ω̃_L,   dω̃_L/dτ = c_J T̃_L − c_kL θ_L − c_dL ω̃_L       (left grip rotor)
@@ -365,6 +366,8 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     n_free = len(free)
     events_on = switches == "events"
     R = float(law.interaction_range)
+    # the damping weight is structure (compiled in): f constant inside the cutoff, or f·S(ξ)
+    damp_step = getattr(law, "damping_envelope", "literal") == "step"
 
     # ---- parameters -------------------------------------------------------------------
     par = {name: i for i, name in enumerate(SCALAR_PARS)}
@@ -448,15 +451,17 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
             f_env = hy.par[par["pair_flags"] + 2 * ip + 1]
             # STEP(ξ, R s, 1, R, 0): 1 below R s, the cubic on [R s, R] (flag), 0 beyond R (f_in)
             env = 1.0 - f_env * (D * D * (3.0 - 2.0 * D))
-            F = f_in * (P["c_phi"] * (poly * env) + P["c_f"] * xidot)
-            rate_pair.append(f_in * (P["c_f"] * (xidot * xidot)))
+            cdamp = P["c_f"] * env if damp_step else P["c_f"]  # f, or f·S: the smooth weight (issue 17)
+            F = f_in * (P["c_phi"] * (poly * env) + cdamp * xidot)
+            rate_pair.append(f_in * (cdamp * (xidot * xidot)))
             events.append((_hysteretic(f_in, R - xi, "inside"), "inside", ip))
             events.append((_hysteretic(f_env, xi - P["xi_s"], "envelope"), "envelope", ip))
         else:
             env = hy.select(hy.lt(xi, P["xi_s"]), hy.expression(1.0), _step_expr(D, 1.0, 0.0))
             inside = hy.lt(xi, R)
-            F = hy.select(inside, P["c_phi"] * (poly * env) + P["c_f"] * xidot, hy.expression(0.0))
-            rate_pair.append(hy.select(inside, P["c_f"] * (xidot * xidot), hy.expression(0.0)))
+            cdamp = P["c_f"] * env if damp_step else P["c_f"]
+            F = hy.select(inside, P["c_phi"] * (poly * env) + cdamp * xidot, hy.expression(0.0))
+            rate_pair.append(hy.select(inside, cdamp * (xidot * xidot), hy.expression(0.0)))
         Fx = F / xi  # F > 0 is attraction: F_j = −F d/ξ, F_k = +F d/ξ
         for a in range(3):
             force[j][a].append(-(Fx * d[a]))

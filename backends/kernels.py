@@ -117,6 +117,7 @@ ModelArrays = namedtuple("ModelArrays", [
     "stiffness_scale",   # A0 l [N/m]
     "energy_scale",      # A0 l³ [J]
     "f",                 # pair damping f = eta0 l [N s/m]
+    "f_step",            # 1.0: the damping is weighted by the STEP envelope (smooth at the cutoff), 0.0: literal f
     "xi_s",              # envelope start R s
     "xi_R",              # envelope end R (= cutoff / l)
     "cutoff",            # R l [m]
@@ -227,6 +228,7 @@ def flatten_model(model) -> ModelArrays:
         stiffness_scale=float(law.A0 * law.spacing),
         energy_scale=float(law.A0 * law.spacing**3),
         f=float(law.f),
+        f_step=1.0 if getattr(law, "damping_envelope", "literal") == "step" else 0.0,
         xi_s=float(xs),
         xi_R=float(R),
         cutoff=float(law.cutoff),
@@ -492,6 +494,7 @@ def _pair_forces(pairs, m, with_energy):
     cut2 = cutoff * cutoff
     fs = m.force_scale
     f = m.f
+    f_step = m.f_step
     u1 = np.uint64(1)
     u2 = np.uint64(2)
     u3 = np.uint64(3)
@@ -545,7 +548,7 @@ def _pair_forces(pairs, m, with_energy):
         for i in range(n):
             x = math.sqrt(br2[i])
             binv[i] = 1.0 / x
-            bfd[i] = f if x < cutoff else 0.0  # damping only where the pair interacts
+            bfd[i] = f if x < cutoff else 0.0  # damping only where the pair interacts (× S below for "step")
             xi = x * inv_l
             br2[i] = xi
             bF[i] = xi - r_first
@@ -556,7 +559,10 @@ def _pair_forces(pairs, m, with_energy):
         for i in range(n):  # last root, × STEP(ξ, R s, 1, R, 0) (d clipped to [0, 1] like Adams STEP)
             xi = br2[i]
             d = min(max((xi - xi_s) / w, 0.0), 1.0)
-            bF[i] = fs * ((bF[i] * (xi - r_last)) * (1.0 - d * d * (3.0 - 2.0 * d)))
+            env = 1.0 - d * d * (3.0 - 2.0 * d)
+            bF[i] = fs * ((bF[i] * (xi - r_last)) * env)
+            # damping weight: 1 (literal f) or the same envelope (f_step = 1), branch-free
+            bfd[i] *= 1.0 - f_step * (1.0 - env)
         if m.st_n > 0:  # staircase law: the shear-carrying basins (scalar pass, only for that law)
             for i in range(n):
                 k = _staircase_basin(br2[i], m)
@@ -927,15 +933,18 @@ def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, v
                 dpoly = dpoly * di + poly  # product rule, running
                 poly *= di
             S, dS = _envelope(xi, m.xi_s, m.xi_R)
-            fco = m.f if x < cutoff else 0.0
+            # damping coefficient c(x): f, or f·S for the smooth weight, whose slope f S′/l
+            # makes the damping force position-dependent: (dc/dx) ẋ joins the bond stiffness
+            fco = (m.f * (1.0 - m.f_step * (1.0 - S))) if x < cutoff else 0.0
+            kdamp = m.f * m.f_step * dS * inv_l * xdot
             F = m.force_scale * (poly * S) + fco * xdot
-            kpos = m.stiffness_scale * (dpoly * S + poly * dS)
+            kpos = m.stiffness_scale * (dpoly * S + poly * dS) + kdamp
             if m.st_n > 0:
                 kb_ = _staircase_basin(xi, m)
                 if kb_ >= 0 and _staircase_bond(j, k, m):
                     ph, dph = _staircase_class_force(xi, kb_, m)
                     F = m.force_scale * ph + fco * xdot
-                    kpos = m.stiffness_scale * dph
+                    kpos = m.stiffness_scale * dph + kdamp
             # wP = wᵀ(I - uuᵀ)/x
             wp0 = (w0 - xdot * u0) * inv_x
             wp1 = (w1 - xdot * u1) * inv_x

@@ -88,7 +88,9 @@ discontinuously at the cutoff ``2l``, where pairs of the rest lattice sit exactl
 (successive increments must shrink) fails at any size of increment, so Radau/BDF can cut the
 step to ~1e-12 s and never recover (seen on the 63 lattice at t ≈ 2 µs with a tighter
 velocity scale than the one above): an increment below ``NEWTON_NOISE`` (1 %) of the Newton
-tolerance counts as converged (:func:`_noise_tolerant_collocation`). The wall limit
+tolerance counts as converged (:func:`_noise_tolerant_collocation`) — with the literal
+damping weight only: ``material.damping_envelope = "step"`` weights f by the STEP envelope,
+nothing switches at 2l, and scipy's own Newton test runs unchanged (issue 17). The wall limit
 (``max_wall_s``) is also checked between solver steps, not only at control instants, so a
 stretch that grinds still stops on time.
 
@@ -396,6 +398,9 @@ class _ScipyBackend(Backend):
         kw.update(self._solver_kwargs())
         try:
             self.solver = self.solver_class(self._rhs, t, y, bound, **kw)
+            # the noise-floor Newton acceptance is for the literal damping switch at the
+            # cutoff only: with the smooth weight nothing switches there (issue 17)
+            self.solver.noise_tolerant = getattr(self.model.law, "damping_envelope", "literal") == "literal"
         except (np.linalg.LinAlgError, RuntimeError, ZeroDivisionError) as exc:
             raise Divergence(Status.NEWTON_FAILED, t, "solver start", f"{type(exc).__name__}: {exc}") from None
         self._bound = bound
@@ -669,7 +674,11 @@ class _Radau(si.Radau):
     step; it is swapped for this solver's own steps only (single-threaded use).
     """
 
+    noise_tolerant = True
+
     def _step_impl(self):
+        if not self.noise_tolerant:
+            return super()._step_impl()
         with _Swap(_radau_module, "solve_collocation_system", _noise_tolerant_collocation):
             return super()._step_impl()
 
@@ -772,10 +781,12 @@ class _CappedBDF(si.BDF):
     """
 
     max_order = 5
+    noise_tolerant = True
 
     def _step_impl(self):
+        newton = _noise_tolerant_bdf if self.noise_tolerant else _bdf_module.solve_bdf_system
         with _Swap(_bdf_module, "MAX_ORDER", min(self.max_order, _bdf_module.MAX_ORDER)), \
-                _Swap(_bdf_module, "solve_bdf_system", _noise_tolerant_bdf):
+                _Swap(_bdf_module, "solve_bdf_system", newton):
             return super()._step_impl()
 
 

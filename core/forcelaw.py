@@ -17,7 +17,10 @@ from numpy.polynomial import Polynomial
 
 from .step import step, step_derivative
 
-__all__ = ["lattice_distances", "force_roots", "ForceLaw", "shear_stiffness_factor", "StaircaseLaw", "sawtooth",
+#: weights of the pair damping over the distance (:attr:`ForceLaw.damping_envelope`)
+DAMPING_ENVELOPES = ("literal", "step")
+
+__all__ = ["DAMPING_ENVELOPES", "lattice_distances", "force_roots", "ForceLaw", "shear_stiffness_factor", "StaircaseLaw", "sawtooth",
            "staircase_pairs"]
 
 
@@ -81,6 +84,11 @@ class ForceLaw:
         Envelope decrease-rate factor, in (0.5, 1).
     interaction_range : int
         R: the cutoff is R·l (2 short range, 3 medium range).
+    damping_envelope : {"literal", "step"}
+        Weight of the pair damping f ẋ over the distance: "literal" is the paper's constant f
+        inside the cutoff and 0 beyond (a jump at R·l, where the second neighbours of the
+        resting lattice sit for R = 2); "step" multiplies f by the positional part's STEP
+        envelope S(ξ), so that the damping falls smoothly (C¹) to 0 at the cutoff (issue 17).
     """
 
     spacing: float
@@ -89,9 +97,13 @@ class ForceLaw:
     p: int = 0
     s: float = 0.75
     interaction_range: int = 2
+    damping_envelope: str = "literal"
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        if self.damping_envelope not in DAMPING_ENVELOPES:
+            raise ValueError(f"force law damping_envelope = {self.damping_envelope!r} is not allowed: "
+                             f"{' or '.join(DAMPING_ENVELOPES)}")
         checks = [
             ("spacing", self.spacing, self.spacing > 0, "> 0"),
             ("A0", self.A0, self.A0 > 0, "> 0"),
@@ -213,14 +225,32 @@ class ForceLaw:
         """Positional component of eq. (3) [N], F > 0 attraction."""
         return self.force_scale * self.phi(np.asarray(x, dtype=float) / self.spacing)
 
-    def force(self, x, xdot=0.0):
-        """Pair force of eq. (3) [N]: positional part plus damping ``f ẋ`` (F > 0 attraction).
+    def damping_coefficient(self, x):
+        """Pair damping coefficient c(x) [N·s/m] of eq. (3)'s ``f ẋ`` term.
 
-        Damping acts only inside the cutoff, where the pair interacts.
+        ``literal``: f inside the cutoff, 0 at and beyond it; ``step``: f·S(x/l), the STEP
+        envelope of the positional part — f up to R·s·l, C¹ down to 0 at the cutoff, so
+        nothing switches at R·l.
         """
         x = np.asarray(x, dtype=float)
-        inside = x < self.cutoff
-        return self.positional_force(x) + np.where(inside, self.f * np.asarray(xdot, dtype=float), 0.0)
+        if self.damping_envelope == "step":
+            return self.f * self._envelope(x / self.spacing)
+        return np.where(x < self.cutoff, self.f, 0.0)
+
+    def damping_coefficient_derivative(self, x):
+        """dc/dx [N·s/m²]: 0 for the literal weight (constant inside, a jump at the cutoff)."""
+        x = np.asarray(x, dtype=float)
+        if self.damping_envelope == "step":
+            return self.f * self._envelope_derivative(x / self.spacing) / self.spacing
+        return np.zeros_like(x)
+
+    def force(self, x, xdot=0.0):
+        """Pair force of eq. (3) [N]: positional part plus damping ``c(x) ẋ`` (F > 0 attraction).
+
+        Damping acts only inside the cutoff, where the pair interacts (:meth:`damping_coefficient`).
+        """
+        x = np.asarray(x, dtype=float)
+        return self.positional_force(x) + self.damping_coefficient(x) * np.asarray(xdot, dtype=float)
 
     def stiffness(self, x):
         """dF/dx of the positional force [N/m]."""
@@ -229,10 +259,6 @@ class ForceLaw:
     def potential(self, x):
         """Pair potential U(x) [J], U' = positional force, U = 0 beyond the cutoff."""
         return self.A0 * self.spacing**3 * self.u(np.asarray(x, dtype=float) / self.spacing)
-
-    def damping_coefficient(self, x):
-        """f where the pair interacts (x < cutoff), else 0 [N·s/m]."""
-        return np.where(np.asarray(x, dtype=float) < self.cutoff, self.f, 0.0)
 
     # ---- lattice elastic constants ---------------------------------------------------------
     def elastic_constants(self) -> dict:

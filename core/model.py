@@ -206,7 +206,7 @@ class Model:
         inside = x < law.cutoff
         staircase = self._staircase_kw
         Fpos = law.positional_force(x, **staircase)
-        fcoef = np.where(inside, law.f, 0.0)
+        fcoef = law.damping_coefficient(x)
         F = Fpos + fcoef * xdot
         fj = -F[:, None] * u
         np.add.at(force, j, fj)
@@ -258,18 +258,22 @@ class Model:
         acc = Q / self.mass_vector
         ev = Evaluation(Q, acc, float(torque), float(drive_torque), tuple(contact_torque), energy, rates, pos)
         if jacobian:
-            ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, inside, ct, omega_L)
+            ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, law.damping_coefficient_derivative(x) * xdot,
+                                                      inside, ct, omega_L)
         return ev
 
-    def _jacobian(self, x, u, F, w, fcoef, inside, ct, omega_L):
-        """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks."""
+    def _jacobian(self, x, u, F, w, fcoef, kdamp, inside, ct, omega_L):
+        """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks.
+
+        ``kdamp`` = (dc/dx) ẋ: the damping's share of the bond stiffness (zero for the
+        literal weight, which is constant inside the cutoff)."""
         law = self.law
         n3 = 3 * self.n_free
         rows_K, cols_K, vals_K = [], [], []
         rows_C, cols_C, vals_C = [], [], []
         I3 = np.eye(3)
         # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
-        kpos = law.stiffness(x, **self._staircase_kw)
+        kpos = law.stiffness(x, **self._staircase_kw) + kdamp
         Pu = I3[None] - u[:, :, None] * u[:, None, :]
         wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
         Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)
@@ -448,7 +452,7 @@ def _csr(rows, cols, vals, shape):
 def force_law(material, spacing: float, A0: float) -> ForceLaw:
     """The pair law a scene's ``[material]`` asks for: the paper's eq. (3), or its staircase variant."""
     common = dict(spacing=spacing, A0=A0, eta0=material.eta0, p=material.p, s=material.s,
-                  interaction_range=material.interaction_range)
+                  interaction_range=material.interaction_range, damping_envelope=material.damping_envelope)
     if material.law == "staircase":
         try:
             return StaircaseLaw(**common, yield_shear=material.yield_shear, tooth_drop=material.tooth_drop,

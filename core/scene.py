@@ -90,6 +90,7 @@ FIELDS: tuple[Field, ...] = (
     _F("material.s", "material.s", "float", None, 0.75, _interval(0.5, 1, "()")),
     _F("material.range", "material.interaction_range", "int", None, 2, _one_of(2, 3)),
     _F("material.law", "material.law", "str", None, "paper", _one_of("paper", "staircase")),
+    _F("material.damping_envelope", "material.damping_envelope", "str", None, "literal", _one_of("literal", "step")),
     _F("material.yield_shear_MPa", "material.yield_shear", "pressure", "MPa", 90.0, _bound(">", 0)),
     _F("material.tooth_drop", "material.tooth_drop", "float", None, 0.1, _interval(0, 0.5, "(]")),
     _F("material.hardening", "material.hardening", "float", None, 0.0, _interval(0, 1, "[)")),
@@ -188,6 +189,7 @@ class MaterialSpec:
     s: float = _d("material.s")
     interaction_range: int = _d("material.interaction_range")
     law: str = _d("material.law")
+    damping_envelope: str = _d("material.damping_envelope")
     yield_shear: float = _d("material.yield_shear")
     tooth_drop: float = _d("material.tooth_drop")
     hardening: float = _d("material.hardening")

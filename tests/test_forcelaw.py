@@ -460,3 +460,40 @@ def test_design_stiffness_orders_of_magnitude():
     k = dphi(law, np.sqrt([1.0, 2.0, 3.0]))
     np.testing.assert_allclose(k, [0.0312, 0.00115, 0.00039], rtol=0.02)
     assert 26 < k[0] / k[1] < 28
+
+
+# ----------------------------------------------------------------------- damping weight (issue 17)
+@given(laws(), st.floats(0.0, 1.0), st.floats(-1e3, 1e3))
+def test_smooth_damping_weight_is_the_envelope(law, frac, xdot):
+    smooth = ForceLaw(spacing=law.spacing, A0=law.A0, eta0=max(law.eta0, 1.0), p=law.p, s=law.s,
+                      interaction_range=law.interaction_range, damping_envelope="step")
+    R, l = smooth.interaction_range, smooth.spacing
+    # f up to R s l (the literal f there), STEP down to 0 at R l, 0 beyond
+    x_in = (0.5 + frac * (R * smooth.s - 0.5)) * l
+    assert smooth.damping_coefficient(x_in) == pytest.approx(smooth.f, rel=1e-15)
+    x = (R * smooth.s + frac * R * (1 - smooth.s)) * l
+    assert smooth.damping_coefficient(x) == pytest.approx(smooth.f * step(x / l, R * smooth.s, 1.0, R, 0.0), rel=1e-12, abs=1e-300)
+    assert float(smooth.damping_coefficient(R * l)) == 0.0
+    assert float(smooth.damping_coefficient(1.5 * R * l)) == 0.0
+    # the difference cancels the positional part: its rounding is the absolute tolerance
+    assert float(smooth.force(x, xdot) - smooth.positional_force(x)) == pytest.approx(
+        float(smooth.damping_coefficient(x)) * xdot, rel=1e-12, abs=4 * EPS * abs(float(smooth.positional_force(x))) + 1e-300)
+
+
+@given(laws(), st.floats(0.02, 0.98))
+def test_smooth_damping_weight_derivative_is_its_slope(law, frac):
+    smooth = ForceLaw(spacing=law.spacing, A0=law.A0, eta0=1e4, p=law.p, s=law.s,
+                      interaction_range=law.interaction_range, damping_envelope="step")
+    R, l = smooth.interaction_range, smooth.spacing
+    x = (R * smooth.s + frac * R * (1 - smooth.s)) * l
+    h = 1e-6 * R * (1 - smooth.s) * l
+    fd = (smooth.damping_coefficient(x + h) - smooth.damping_coefficient(x - h)) / (2 * h)
+    assert float(smooth.damping_coefficient_derivative(x)) == pytest.approx(float(fd), rel=1e-6, abs=1e-9 * smooth.f / l)
+    # continuous at the cutoff (the literal weight jumps from f to 0 there)
+    assert float(smooth.damping_coefficient(np.nextafter(R * l, 0.0))) <= 1e-20 * smooth.f
+    assert float(law.damping_coefficient_derivative(x)) == 0.0
+
+
+def test_damping_weight_names_what_is_allowed():
+    with pytest.raises(ValueError, match="damping_envelope = 'smooth' is not allowed: literal or step"):
+        ForceLaw(spacing=1e-3, A0=1.0, damping_envelope="smooth")

@@ -62,7 +62,24 @@ def test_registered_with_tol_as_knob():
 def test_rhs_equals_the_compiled_kernels(switches, socket16):
     """The Taylor integrator's first-order coefficients at a deformed, moving state with
     grips in contact are the kernels' Q / M and driven-power and dissipation rates."""
-    m = socket16
+    _rhs_matches_kernels(socket16, switches)
+
+
+@pytest.mark.parametrize("switches", ["events", "select"])
+def test_rhs_with_the_smooth_damping_weight_equals_the_kernels(switches):
+    """The same with ``material.damping_envelope = "step"`` (issue 17): f·S(ξ) in both codes."""
+    m = build_model(load_scene("one-way-torsion", overrides=[
+        "load.angles_deg=[0.5]", "load.time_scale=50", "load.unload=true", "grips.backlash_deg=0.25",
+        "contact.stiction_velocity_mm_s=100", "material.damping_envelope=step", "material.eta0_Pa_s=5e6"]), "16")
+    lit = build_model(load_scene("one-way-torsion", overrides=[
+        "load.angles_deg=[0.5]", "load.time_scale=50", "load.unload=true", "grips.backlash_deg=0.25",
+        "contact.stiction_velocity_mm_s=100", "material.eta0_Pa_s=5e6"]), "16")
+    Q = _rhs_matches_kernels(m, switches)
+    Ql = _rhs_matches_kernels(lit, switches)
+    assert np.max(np.abs(Q - Ql)) > 1e-3 * np.max(np.abs(Ql)), "the weight should change the forces"
+
+
+def _rhs_matches_kernels(m, switches):
     b = get_backend("heyoka")(m, tol=1e-12, switches=switches)
     b.prepare()
     S, ta = b.system, b.ta
@@ -87,6 +104,7 @@ def test_rhs_equals_the_compiled_kernels(switches, socket16):
     np.testing.assert_allclose(acc, Q[:n3], rtol=0, atol=1e-12 * np.max(np.abs(Q[:n3])))
     assert d1[S.n_pos + n3] / S.T0**2 * m.rotor.inertia == pytest.approx(Q[n3], rel=1e-12)
     np.testing.assert_allclose(d1[S.work_slice] * S.E0 / S.T0, aux[list(RATE_INDEX)], rtol=1e-11)
+    return Q
 
 
 def test_parameters_come_from_the_core_objects(socket16):

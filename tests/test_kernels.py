@@ -40,6 +40,12 @@ def models():
         # the staircase law (core.forcelaw.StaircaseLaw): bonds in random teeth of every basin
         "stair16": _model("clamped-torsion", "16", "material.law=staircase"),
         "stair63_R3": _model("reversed-torsion", "63", "material.law=staircase", "material.range=3"),
+        # the smooth damping weight (issue 17): f·S(ξ); a soft, strongly damped law so that the
+        # damping's position-dependence (dc/dx ẋ) is a visible share of the stiffness
+        "sock16_step": _model("reversed-torsion", "16", "material.damping_envelope=step"),
+        "clamp16_step": _model("clamped-torsion", "16", "material.damping_envelope=step", "material.A0_GPa=0.01",
+                               "material.eta0_Pa_s=1e6"),
+        "clamp16_literal": _model("clamped-torsion", "16", "material.A0_GPa=0.01", "material.eta0_Pa_s=1e6"),
     }
 
 
@@ -156,6 +162,7 @@ CASES = [
     ("sock16", "contact"), ("sock63", "contact"), ("sock63_p2_R3", "contact"),
     ("clamp16", "clamped"), ("clamp63", "clamped"),
     ("stair16", "rest"), ("stair16", "clamped"), ("stair63_R3", "contact"), ("stair63_R3", "rest"),
+    ("sock16_step", "rest"), ("sock16_step", "contact"), ("clamp16_step", "clamped"),
 ]
 
 
@@ -244,7 +251,8 @@ def test_non_finite_state_gives_nan(models, compiled):
 
 # ---- Jacobian ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("name,kind", [("sock16", "contact"), ("sock63", "contact"), ("sock63_p2_R3", "contact"),
-                                       ("clamp63", "clamped"), ("stair16", "clamped"), ("stair63_R3", "contact")])
+                                       ("clamp63", "clamped"), ("stair16", "clamped"), ("stair63_R3", "contact"),
+                                       ("sock16_step", "contact"), ("clamp16_step", "clamped")])
 def test_jacobian_matches_reference(models, compiled, name, kind):
     model, cm = models[name], compiled[name]
     q, v, th, om = _state(model, kind)
@@ -273,7 +281,7 @@ def test_jacobian_matches_reference(models, compiled, name, kind):
             assert diff <= 1e-10 * np.abs(blocks).max()
 
 
-@pytest.mark.parametrize("name,kind", [("sock16", "contact"), ("clamp16", "clamped")])
+@pytest.mark.parametrize("name,kind", [("sock16", "contact"), ("clamp16", "clamped"), ("clamp16_step", "clamped")])
 def test_jacobian_finite_differences(models, compiled, name, kind):
     model, cm = models[name], compiled[name]
     q, v, th, om = _state(model, kind)
@@ -295,6 +303,23 @@ def test_jacobian_finite_differences(models, compiled, name, kind):
         fd = (cm.forces(q, v + hv * dv, th, om)[0] - cm.forces(q, v - hv * dv, th, om)[0]) / (2 * hv)
         an = Cc @ dv
         assert np.max(np.abs(fd - an)) <= 1e-5 * np.max(np.abs(an))
+
+
+def test_smooth_damping_weight_differs_from_literal_only_in_the_envelope(models, compiled):
+    # the same state under both weights: forces differ (pairs between R s l and R l are
+    # damped less), and the damping's share of K (dc/dx ẋ) is what the FD test above checks
+    step, lit = models["clamp16_step"], models["clamp16_literal"]
+    q, v, th, om = clamped_state(step)
+    v = 10 * v  # damping forces well above the positional ones of this soft law
+    Qs, _ = compiled["clamp16_step"].forces(q, v, th, om)
+    Ql, _ = compiled["clamp16_literal"].forces(q, v, th, om)
+    assert np.max(np.abs(Qs - Ql)) > 1e-3 * np.max(np.abs(Ql))
+    Ks, _ = compiled["clamp16_step"].jacobian(q, v, th, om)
+    Kl, _ = compiled["clamp16_literal"].jacobian(q, v, th, om)
+    assert abs(Ks - Kl).max() > 1e-3 * abs(Kl).max()
+    # at rest (ẋ = 0) the weights give the same forces: the equilibrium is untouched
+    r = rest_state(step)
+    np.testing.assert_allclose(compiled["clamp16_step"].forces(*r)[0], compiled["clamp16_literal"].forces(*r)[0], atol=1e-12)
 
 
 def test_jacobian_pattern_is_cached(models, compiled):
