@@ -339,6 +339,27 @@ def test_the_63_lattice_leaves_rest_in_a_few_steps():
     assert b.t == 2e-5 and b.stats.steps < 100, b.stats
 
 
+@pytest.mark.parametrize("name", [RADAU, "scipy-bdf"])
+def test_the_smooth_damping_weight_needs_no_newton_patch(name):
+    """With ``material.damping_envelope = "step"`` nothing switches at the cutoff (issue 17): the
+    solvers run scipy's own Newton test (no noise-floor acceptance) and the 63 lattice leaves
+    rest at a tight rtol in a few steps, like the patched literal weight."""
+    m = build_model(load_scene("reversed-torsion", overrides=["material.damping_envelope=step"]), "63")
+    ctrl = m.controller
+    b = get_backend(name)(m, rtol=1e-8, min_step=1e-10)
+    b.prepare()
+    q, v = m.initial_state()
+    b._start(q, v, 0.0, ctrl.theta_start)
+    b._advance(2e-5, ctrl.theta_start, ctrl.rate)
+    assert b.solver.noise_tolerant is False
+    assert b.t == 2e-5 and b.stats.steps < 100, b.stats
+    lit = get_backend(name)(build_model(load_scene("reversed-torsion"), "63"), rtol=1e-8)
+    lit.prepare()
+    lit._start(q, v, 0.0, ctrl.theta_start)
+    lit._advance(1e-6, ctrl.theta_start, ctrl.rate)
+    assert lit.solver.noise_tolerant is True
+
+
 def test_dop853_past_its_stability_limit_rejects_overflowing_trial_stages_quietly():
     """DOP853 at rtol 1e-3 on a contact case takes trial steps far past its stability limit:
     some stages overflow (states ~1e200, the force NaN), scipy sees a NaN error norm and rejects
