@@ -20,6 +20,7 @@ nothing here is written by hand, and a change of the model can flip any row.
 from __future__ import annotations
 
 import math
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -232,7 +233,8 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
             else:
                 from ..benchmarks.work_precision import work_precision
 
-                folder = (cache or Path("runs/verify-cache/claims")) / "work-precision"
+                # without a cache (--cache none) the sweep's points go to a temporary folder
+                folder = (cache if cache is not None else Path(tempfile.mkdtemp(prefix="macromol-claims-"))) / "work-precision"
                 out = work_precision(data.scene, (coarse,), ("numba-hht", "scipy-radau"), folder, overrides=data.overrides,
                                      ranges={"numba-hht": (1e-3, 1e-4, 1e-5, 1e-6), "scipy-radau": (1e-4, 1e-5, 1e-6)},
                                      scheduler="serial", repeats=1, timing_budget_s=30.0, max_wall_s=300.0, progress=False,
