@@ -66,9 +66,9 @@ SAMPLE_COLUMNS = (
 UNITS = {
     COL.t: ("s", "simulated time"),
     COL.theta_R: ("rad", "driven (right) grip angle"),
-    COL.theta_L: ("rad", "left end angle of the bar"),
+    COL.theta_L: ("rad", "left grip angle (its rotor; 0 for a clamped scene)"),
     COL.twist: ("rad", "twist of the bar, theta_R - theta_L"),
-    COL.torque: ("N m", "torque on the bar at the driven grip"),
+    COL.torque: ("N m", "curve torque: the torque in the left grip's elastic-damping element, k θ_L + c θ̇_L (paper Fig. 11; clamped scenes: the left layer's reaction)"),
     COL.drive_torque: ("N m", "torque the drive applies"),
     COL.contact_torque_left: ("N m", "contact torque of the left socket on the bar"),
     COL.contact_torque_right: ("N m", "contact torque of the right socket on the bar"),
