@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 
 import macromol
+from macromol.core.columns import COL
 from macromol.backends.results import RunResult
 from macromol.outputs import run_is_alive
 
@@ -45,9 +46,13 @@ def _cases():
 def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status(tmp_path, backend, signame):
     rng = random.Random(f"issue21-{backend}-{signame}")  # seeded: the same instants on every machine
     out = tmp_path / "r"
-    # the nine-mode schedule on 16 lasts minutes with either back end: it is always stopped midway
+    # long enough that the signal always lands midway: the nine modes on 16 take minutes with the
+    # explicit back end, but only ~5 s with HHT, so HHT drives 20× slower (~1.5 min); a signal
+    # after the run ended found Python's own handlers back (exit −2, seen on a loaded machine)
+    slow = ["--set", "load.rate_deg_s=0.25"] if backend == "numba-hht" else []
     proc = subprocess.Popen([sys.executable, "-m", "macromol.cli", "run", "--lattice", "16", "--backend", backend,
-                             "--out", str(out), "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env())
+                             "--out", str(out), "--no-progress", *slow], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=_env())
     try:
         deadline = time.monotonic() + 180
         # stepping has started once the first checkpoint wrote samples.parquet (~2 s of stepping)
@@ -66,7 +71,7 @@ def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status
     err = err.decode()
     meta = json.loads((out / "run.json").read_text())  # readable whatever the signal
     samples = pd.read_parquet(out / "samples.parquet")
-    assert len(samples) >= 1 and samples["t"].is_monotonic_increasing
+    assert len(samples) >= 1 and samples[COL.t].is_monotonic_increasing
     assert meta["pid"] == proc.pid and "heartbeat" in meta
     if signame == "SIGKILL":
         assert proc.returncode == -signal.SIGKILL
@@ -81,7 +86,7 @@ def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status
     assert not run_is_alive(out)
     result = RunResult.load(out)
     assert result.status == "interrupted" and result.stop_signal == signame
-    assert float(samples["t"].iloc[-1]) > 0
+    assert float(samples[COL.t].iloc[-1]) > 0
     assert result.states is not None and result.states[-1].kind == "final"
 
 
