@@ -18,7 +18,12 @@ between two references that agree everywhere else); 0.2017° puts them a third o
 interval away. With a stiction-transition velocity of 100 mm/s — the
 default 1 mm/s makes the friction a 5e8 1/s stiffness that drives the Taylor back end to
 1e-8 s steps —, a sample at every control instant (0.01°: the default 0.05° leaves two
-samples on the last torsion mode) and the scipy back ends with ``events=False``, so that every back end solves
+samples on the last torsion mode), a contact threshold of 1 N·m (the derived one, 0.022 N·m, sits
+on the slow torque ramp of the bar dragging on the clamp faces while the drive pushes it across
+the backlash — issue 16's sockets — where the explicit back end's implicit slip crossed it one
+control instant before HHT and Radau: the two references differed by 3.3 %; at 1 N·m the
+decision falls in the steep elastic rise and they agree to 1.0e-6, issue 22) and the scipy back
+ends with ``events=False``, so that every back end solves
 the same controller-sampled problem (event location moves a mode switch by up to one
 control interval: several per cent of the curve on this case).
 
@@ -49,7 +54,7 @@ __all__ = [
 
 #: the sweep case: the short nine-mode schedule at the physical rate (see the module docstring)
 SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017", "contact.stiction_velocity_mm_s=100",
-                   "output.sample_angle_deg=0.01")
+                   "output.sample_angle_deg=0.01", "load.contact_torque_Nm=1")
 
 #: per back end: (option swept, values loose → tight, fixed options). "dt_factor" multiplies the
 #: back end's own default step (explicit: safety × damped critical step), so it follows the lattice;
