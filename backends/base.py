@@ -35,6 +35,7 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 
 from ..core.schedule import MODE_NAMES, ScheduleError
+from ..core.units import format_duration as _duration
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
@@ -57,17 +58,6 @@ _COLD_COMPILE_S = {"numba-": 21.0, "scipy-": 25.0, "heyoka": 13.0}
 #: projection at 3 s was 32 min, the run's true pace 23 h)
 PROJECT_AT_S = (3.0, 30.0, 300.0)
 LONG_RUN_NOTICE_S = 600.0
-
-
-def _duration(seconds: float) -> str:
-    """Seconds as the user reads them: 45 s, 12 min, 3.2 h, 4.1 days."""
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 7200:
-        return f"{seconds / 60:.0f} min"
-    if seconds < 3 * 86400:
-        return f"{seconds / 3600:.1f} h"
-    return f"{seconds / 86400:.1f} days"
 
 
 class RunInterrupted(KeyboardInterrupt):

@@ -10,7 +10,7 @@ import numbers
 import re
 
 __all__ = ["SceneError", "UNITS", "to_si", "from_si", "unit_factor", "is_number", "article",
-           "format_value"]
+           "format_value", "format_duration"]
 
 
 class SceneError(ValueError):
@@ -64,6 +64,19 @@ def format_value(value) -> str:
     if isinstance(value, dict):
         return "{" + ", ".join(f"{k} = {format_value(v)}" for k, v in value.items()) + "}"
     return repr(value)
+
+
+def format_duration(seconds: float) -> str:
+    """Seconds as the user reads them: 45 s, 12 min, 3.2 h, 4.1 days (∞ when not finite)."""
+    if not math.isfinite(seconds):
+        return "∞"
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 3 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
 
 
 def is_number(value) -> bool:

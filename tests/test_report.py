@@ -331,21 +331,32 @@ def test_quick_report_in_headless_chromium(tmp_path, capsys):
     """The real `macromol report --quick` (16 and 63; ~10–15 min on a shared two-core machine)."""
     from macromol.cli import main
 
-    if _browser().missing():
-        pytest.skip(_browser().missing())
+    _require_browser()
     out_dir = tmp_path / "report"
     assert main(["report", "--quick", "--out", str(out_dir), "--runs", str(tmp_path / "no-runs"), "--no-progress"]) == 0
     _open_in_chromium(out_dir, out_dir / "report.html", len(QUICK_FIGURES), tmp_path)
+
+
+def _require_browser():
+    """The browser module, or a skip naming what to install — a failure where the run says a
+    browser must be there (``MACROMOL_REQUIRE_BROWSER=1``, set by ``.ci/run``): in CI a missing
+    Chromium is a hole, not a pass."""
+    import os
+
+    br = _browser()
+    why = br.missing()
+    if why:
+        if os.environ.get("MACROMOL_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"MACROMOL_REQUIRE_BROWSER=1 but {why}")
+        pytest.skip(why)
+    return br
 
 
 def _open_in_chromium(out_dir, html_path, n_figures, tmp_path):
     import time
     from pathlib import Path
 
-    br = _browser()
-    why = br.missing()
-    if why:
-        pytest.skip(why)
+    br = _require_browser()
     page = Path(html_path).relative_to(out_dir).as_posix()
     downloads = tmp_path / "downloads"
     downloads.mkdir()

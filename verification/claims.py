@@ -32,6 +32,7 @@ from ..core.curves import BACKLASH_MODES, TORSION_MODES, UNLOADING_MODES, curve_
     observed_order_nonuniform, remove_backlash
 from ..core.forcelaw import ForceLaw, force_roots, lattice_distances
 from ..core.step import eq4_polynomial, step, step_derivative
+from ..core.units import format_duration
 from .records import Record, VerifyOptions, material_overrides
 
 __all__ = ["VERDICTS", "CLAIMS", "LATTICES", "ClaimData", "gather", "claims", "claim_table", "format_claims",
@@ -128,14 +129,19 @@ class ClaimData:
     full: bool = False
 
 
-def _ordered(lattices) -> tuple:
-    from ..core.scene import parse_lattice
+def _ordered(lattices, scene: str = "reversed-torsion", overrides=()) -> tuple:
+    """The lattices without repeats, coarse → fine by particle count (on the scene's specimen)."""
+    return tuple(sorted(dict.fromkeys(lattices), key=lambda lat: int(np.prod(_shape(lat, scene, overrides)))))
 
-    def n(lat):
-        nx, ny, nz = parse_lattice(lat, 0.030, 0.010)
-        return nx * ny * nz
 
-    return tuple(sorted(dict.fromkeys(lattices), key=n))
+def _cost(result, total_s: float) -> dict:
+    """Wall time of the whole schedule (``total_s`` simulated) from a run: measured when it
+    completed, else projected from the simulated time it reached in its wall time."""
+    reached = float(result.samples[COL.t].iloc[-1]) if len(result.samples) else 0.0
+    wall = result.statistics["wall_s"]
+    done = result.status == "completed"
+    return {"wall_s": wall if done else wall * (total_s / reached if reached > 0 else math.inf), "projected": not done,
+            "simulated_s": reached, "status": result.status, "measured_wall_s": wall}
 
 
 def reference_floors(table: Path) -> dict:
@@ -173,7 +179,7 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
     from .runstore import RunStore
 
     if data is None:
-        data = ClaimData(opts.scene, tuple(opts.overrides), _ordered(opts.lattices), full=opts.full)
+        data = ClaimData(opts.scene, tuple(opts.overrides), _ordered(opts.lattices, opts.scene, opts.overrides), full=opts.full)
     cache = Path(opts.cache_dir) / "claims" if opts.cache_dir is not None else None
     store = RunStore(cache, max_wall_s=opts.run_wall_s, scene=data.scene, backend=RUN_BACKEND)
     todo = [lat for lat in data.lattices if lat not in data.nine_mode]
@@ -205,25 +211,13 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
         if not data.cost:
             finest = data.lattices[-1]
             bar.set_description(f"claims: cost on {finest}")
-            hht = data.nine_mode[finest]
-            data.cost[RUN_BACKEND] = {"wall_s": hht.statistics["wall_s"], "projected": False,
-                                      "simulated_s": float(hht.samples[COL.t].iloc[-1]), "status": hht.status}
-            total = float(hht.samples[COL.t].iloc[-1])
+            total = float(data.nine_mode[finest].samples[COL.t].iloc[-1])
+            data.cost[RUN_BACKEND] = _cost(data.nine_mode[finest], total)
             # the explicit back end on the whole schedule takes hours beyond 16: a slice of
             # EXPLICIT_SLICE_S wall seconds, projected (its step is fixed: constant cost per simulated s)
-            xs = RunStore(cache, max_wall_s=EXPLICIT_SLICE_S, scene=data.scene, backend="numba-explicit")
-            r, _ = xs.run(finest, data.overrides)
-            reached = float(r.samples[COL.t].iloc[-1]) if len(r.samples) else 0.0
-            data.cost["numba-explicit"] = {"wall_s": r.statistics["wall_s"] * (total / reached if reached > 0 else math.inf),
-                                           "projected": r.status != "completed", "simulated_s": reached, "status": r.status,
-                                           "measured_wall_s": r.statistics["wall_s"]}
-            if opts.full:
-                rs = RunStore(cache, max_wall_s=opts.run_wall_s, scene=data.scene, backend="scipy-radau")
-                r, _ = rs.run(finest, data.overrides)
-                reached = float(r.samples[COL.t].iloc[-1]) if len(r.samples) else 0.0
-                data.cost["scipy-radau"] = {"wall_s": r.statistics["wall_s"] * (total / reached if reached > 0 else math.inf),
-                                            "projected": r.status != "completed", "simulated_s": reached, "status": r.status,
-                                            "measured_wall_s": r.statistics["wall_s"]}
+            for name, wall in (("numba-explicit", EXPLICIT_SLICE_S), *((("scipy-radau", opts.run_wall_s),) if opts.full else ())):
+                r, _ = RunStore(cache, max_wall_s=wall, scene=data.scene, backend=name).run(finest, data.overrides)
+                data.cost[name] = _cost(r, total)
         bar.update()
         if data.work_precision is None:
             bar.set_description("claims: work–precision")
@@ -340,10 +334,13 @@ def _root_law(roots, R: int, s: float):
     return phi, dphi
 
 
-def _shape(lattice) -> tuple:
+def _shape(lattice, scene: str, overrides=()) -> tuple:
+    """(nx, ny, nz) of a lattice name on the scene's specimen (length and width from the scene)."""
+    from ..core import load_scene
     from ..core.scene import parse_lattice
 
-    return parse_lattice(lattice, 0.030, 0.010)
+    spec = load_scene(scene, overrides=list(overrides)).specimen
+    return parse_lattice(lattice, spec.length, spec.width)
 
 
 def _scene_law(data: ClaimData) -> ForceLaw:
@@ -378,7 +375,7 @@ def claim_1(data: ClaimData) -> Record:
 def claim_2(data: ClaimData) -> Record:
     """Lennard-Jones with its minimum at l on the coarsest lattice: at the paper's cutoff 2l the nodes
     are no equilibrium; cut below √2·l (nearest neighbours only) they are, but not a stable one."""
-    shape = _shape(data.lattices[0])
+    shape = _shape(data.lattices[0], data.scene, data.overrides)
     lj = lambda xi: lennard_jones(xi)[0]  # noqa: E731
     dlj = lambda xi: lennard_jones(xi)[1]  # noqa: E731
     wide = rest_lattice_analysis(shape, lj, dlj, 2.0)
@@ -401,8 +398,9 @@ def claim_2(data: ClaimData) -> Record:
 def claim_3(data: ClaimData) -> Record:
     """Spectrum of the scene's law on every lattice (stable?) and φ′ at the four short-range distances."""
     law = _scene_law(data)
-    spectra = {lat: rest_lattice_analysis(_shape(lat), law.phi, law.dphi, float(law.interaction_range))
-               for lat in data.lattices if np.prod(_shape(lat)) <= 400}
+    shapes = {lat: _shape(lat, data.scene, data.overrides) for lat in data.lattices}
+    spectra = {lat: rest_lattice_analysis(shape, law.phi, law.dphi, float(law.interaction_range))
+               for lat, shape in shapes.items() if np.prod(shape) <= 400}
     d = lattice_distances(2)
     k = law.dphi(d)
     stable = all(v["verdict"] == "stable" for v in spectra.values())
@@ -427,7 +425,7 @@ def claim_3(data: ClaimData) -> Record:
 def claim_4(data: ClaimData) -> Record:
     """Four roots only (the lattice distances) against the seven of eq. (1); and 15 roots for R = 3."""
     s = _scene_law(data).s
-    shape = _shape(data.lattices[0])
+    shape = _shape(data.lattices[0], data.scene, data.overrides)
     out = {}
     for R in (2, 3):
         dist = lattice_distances(R)
@@ -655,9 +653,12 @@ def claim_9(data: ClaimData) -> Record:
                 "every 2 µs, the nine-mode run every 0.05° of drive (it cannot see the lattice's kHz vibration)")
 
 
-def _spacing_mm(lat) -> float:
-    nx, ny, nz = _shape(lat)
-    return 30.0 / (nx - 1)
+def _spacing_mm(data: ClaimData, lat) -> float:
+    """Lattice spacing l [mm] of a lattice on the scene's specimen."""
+    from ..core import load_scene
+
+    nx = _shape(lat, data.scene, data.overrides)[0]
+    return 1e3 * load_scene(data.scene, overrides=list(data.overrides)).specimen.length / (nx - 1)
 
 
 def claim_10(data: ClaimData) -> Record:
@@ -666,7 +667,7 @@ def claim_10(data: ClaimData) -> Record:
 
     lats = list(data.lattices)
     figs = {lat: curve_figures(data.nine_mode[lat].samples)["peak_torque_Nm"] for lat in lats}
-    h = [_spacing_mm(lat) for lat in lats]
+    h = [_spacing_mm(data, lat) for lat in lats]
     figures, parts = {}, []
     last_change = []
     monotone = True
@@ -775,22 +776,12 @@ def claim_13(data: ClaimData) -> Record:
         figures[f"{name}_wall_s"] = c["wall_s"]
         figures[f"{name}_projected"] = bool(c["projected"])
         how = (f"projected from {c['measured_wall_s']:.3g} s that reached t = {c['simulated_s']:.3g} s" if c["projected"] else "measured")
-        parts.append(f"{name} {_duration(c['wall_s'])} ({how})")
+        parts.append(f"{name} {format_duration(c['wall_s'])} ({how})")
     figures["paper_wall_s"] = 7 * 3600.0
     figures["measured"] = (f"nine modes on {finest}: " + "; ".join(parts) + "; the paper: ≈ 7 h (MSC.Adams, HHT, one 3 GHz machine)")
     return _rec(13, figures, "not testable here",
                 "the hardware, MSC.Adams' contact procedure and its error control are not ours to rerun: the figures are "
                 "our times for the same schedule and lattice on this shared 2-core machine, for comparison only")
-
-
-def _duration(s: float) -> str:
-    if not math.isfinite(s):
-        return "∞"
-    if s >= 3600:
-        return f"{s / 3600:.3g} h"
-    if s >= 60:
-        return f"{s / 60:.3g} min"
-    return f"{s:.3g} s"
 
 
 _CLAIM_FUNCTIONS = (claim_1, claim_2, claim_3, claim_4, claim_5, claim_6, claim_7, claim_8, claim_9, claim_10, claim_11,
@@ -813,7 +804,7 @@ def claims(opts: VerifyOptions, data: ClaimData | None = None, only=None, progre
         if n not in range(1, len(CLAIMS) + 1):
             raise ValueError(f"claims: claim = {n!r} is not allowed: a claim number 1–{len(CLAIMS)}")
     if data is None:
-        data = ClaimData(opts.scene, tuple(opts.overrides), _ordered(opts.lattices), full=opts.full)
+        data = ClaimData(opts.scene, tuple(opts.overrides), _ordered(opts.lattices, opts.scene, opts.overrides), full=opts.full)
     if any(n not in CHEAP for n in numbers):
         data = gather(opts, data, progress=progress)
     return [_CLAIM_FUNCTIONS[n - 1](data) for n in numbers]

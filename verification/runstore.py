@@ -77,8 +77,11 @@ class RunStore:
         md = meta.get("metadata") or {}
         if meta.get("status") == "running" or md.get("scene_hash") != ident["scene_hash"] or md.get("backend") != ident["backend"]:
             return None
-        same = json.dumps(md.get("options", {}), sort_keys=True, default=_jsonable) == json.dumps(ident["options"], sort_keys=True, default=_jsonable)
-        if not same:
+        # an option asked for as None (the back end's default, e.g. the explicit step) is
+        # resolved by the back end and written resolved: it matches whatever was written
+        stored = json.loads(json.dumps(md.get("options", {}), default=_jsonable))
+        wanted = json.loads(json.dumps(ident["options"], default=_jsonable))
+        if set(stored) != set(wanted) or any(v is not None and stored[k] != v for k, v in wanted.items()):
             return None
         try:
             return RunResult.load(folder)
