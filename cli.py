@@ -83,18 +83,26 @@ def _load(args):
 
 
 def describe_law(model) -> dict:
-    """The pair law in words and figures: the paper's, or the staircase and where it yields."""
+    """The pair law in words and figures: the paper's, or a law that yields (slider, staircase) and where."""
     law = model.law
     classes = getattr(law, "plastic_classes", ())
-    if not classes:
-        return {"kind": "paper", "equation": "eq. (3)"}
     spec = model.scene.specimen if model.scene is not None else None
-    gamma = law.yield_strain
-    out = {"kind": "staircase", "yield_shear_MPa": law.yield_shear / 1e6, "yield_shear_strain": gamma,
-           "hardening": law.hardening, "tooth_drop": law.tooth_drop,
-           "classes": [{"distance_l": c.distance, "tooth_period_percent": 100 * c.period / c.distance,
-                        "yield_stretch_percent": 100 * law.rise_half_width * c.period / c.distance,
-                        "teeth_in_basin": (c.upper - c.lower) / c.period} for c in classes]}
+    if model.bonds is not None:
+        gamma = law.yield_strain
+        stretch = law.class_yield_stretch()
+        out = {"kind": "slider", "yield_shear_MPa": law.yield_shear / 1e6, "yield_shear_strain": gamma,
+               "hardening": law.hardening, "slip_exponent": law.slip_exponent, "bonds": len(model.bonds),
+               "classes": [{"distance_l": d, "yield_stretch_percent": 100 * e / d,
+                            "bonds": int(np.sum(np.isclose(model.bonds.distance, d)))} for d, e in stretch.items()]}
+    elif not classes:
+        return {"kind": "paper", "equation": "eq. (3)"}
+    else:
+        gamma = law.yield_strain
+        out = {"kind": "staircase", "yield_shear_MPa": law.yield_shear / 1e6, "yield_shear_strain": gamma,
+               "hardening": law.hardening, "tooth_drop": law.tooth_drop,
+               "classes": [{"distance_l": c.distance, "tooth_period_percent": 100 * c.period / c.distance,
+                            "yield_stretch_percent": 100 * law.rise_half_width * c.period / c.distance,
+                            "teeth_in_basin": (c.upper - c.lower) / c.period} for c in classes]}
     if spec is not None:
         # the twist at which the continuum's surface (mid-face) reaches the yield strain
         from .core.grips import first_yield_twist
@@ -211,6 +219,14 @@ def _cmd_show(args) -> int:
               f"γ_y = {lw['yield_shear_strain']:.3g}, hardening {lw['hardening']:g}; first yield of the continuum at "
               f"{lw.get('first_yield_twist_deg_continuum', float('nan')):.3g}° twist")
         print(f"    teeth (stretch of the bond): {teeth}")
+    elif lw["kind"] == "slider":
+        bonds = ", ".join(f"l·{c['distance_l']:.4g}: {c['bonds']} bonds, yield at {c['yield_stretch_percent']:.3g} % stretch"
+                          for c in lw["classes"])
+        print(f"  law: eq. (3) + a rate-independent slider in every shear-carrying bond (not the paper's law; docs/model.md): "
+              f"τ_y = {lw['yield_shear_MPa']:.4g} MPa, γ_y = {lw['yield_shear_strain']:.3g}, hardening {lw['hardening']:g}, "
+              f"n = {lw['slip_exponent']:g}; first yield of the continuum at "
+              f"{lw.get('first_yield_twist_deg_continuum', float('nan')):.3g}° twist")
+        print(f"    sliders: {bonds}")
     else:
         print("  law: the paper's eq. (3)")
     print(f"  pairs: {info['pairs_interacting']} interacting at rest, {info['pair_candidates']} candidates (cutoff + skin)")
@@ -327,8 +343,8 @@ def rate_warnings(result, model) -> list[str]:
     The kinetic-energy ratio catches a run that is dynamic outright (at ×1000); the share of
     the driven work dissipated by damping and friction catches the loop and peaks that move
     with the rate long before (×10: loop energy 77× that of ×1). The share measures the rate
-    only for the paper's elastic law; a yielding law's teeth and its Coulomb sliding dissipate
-    at any rate (there `macromol verify staircase` runs it 10× faster instead).
+    only for the paper's elastic law; a yielding law's teeth or sliders and its Coulomb sliding
+    dissipate at any rate (there `macromol verify staircase` runs it 10× faster instead).
     """
     from .backends.results import RATE_DISSIPATION_WARNING
 
@@ -336,7 +352,7 @@ def rate_warnings(result, model) -> list[str]:
     if result.max_kinetic_ratio > 0.05:
         out.append(f"kinetic energy reached {100 * result.max_kinetic_ratio:.1f}% of the internal energy in the "
                    f"torsion modes (> 5%): the run is not quasi-static; {_slower(model)}")
-    elastic = not getattr(model.law, "plastic_classes", ())
+    elastic = not getattr(model.law, "plastic_classes", ()) and model.bonds is None
     share = result.dissipation_rel() if len(result.samples) > 1 else 0.0
     if elastic and result.ok and share > RATE_DISSIPATION_WARNING:
         out.append(f"damping and friction dissipated {100 * share:.3g}% of the driven work (> {100 * RATE_DISSIPATION_WARNING:g}% "
@@ -518,7 +534,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help=JSON_HELP + " (no progress bar)")
     s.set_defaults(func=_cmd_run)
     s = sub.add_parser("verify", help="run verification checks: equilibrium, stability, energy, convergence, agreement, continuum, extremes; "
-                       "plasticity, staircase and claims when named (claims: the paper's claims, one verdict each)")
+                       "plasticity, slider, staircase and claims when named (slider, staircase: the two pair laws that yield; claims: the paper's claims, one verdict each)")
     s.add_argument("checks", nargs="*", help="check names or 'all' (default: all), and optionally a scene")
     s.add_argument("--backend", help=_LazyHelp(lambda: "comma-separated back ends for the run checks, or 'all' "
                                                f"(default: numba-hht,numba-explicit); registered: {_backend_names()}"))
@@ -531,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--full", action="store_true", help="add 160 and finer lattices")
     s.add_argument("--max-wall", type=float, help="wall-time cap of one run [s] (default 600); a run that reaches it is 'unfinished'")
     s.add_argument("--cache", default="runs/verify-cache",
-                   help="folder where plasticity, staircase and claims keep their runs for reuse, or 'none' (default: %(default)s)")
+                   help="folder where plasticity, slider, staircase and claims keep their runs for reuse, or 'none' (default: %(default)s)")
     s.add_argument("--claim", metavar="N[,N…]", help="claims check only: evaluate these claim numbers (1–13; default all)")
     s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case; no progress bars)")
     s.add_argument("--no-progress", action="store_true", help="no progress bars (the line per finished check stays)")

@@ -170,11 +170,11 @@ def hysteresis_figure(curves: dict, plastic: dict | None = None) -> plt.Figure:
     curves : dict
         label → (particles, samples DataFrame) of a nine-mode run (the paper's law).
     plastic : dict, optional
-        The same for the staircase law: drawn in a second panel beside the first.
+        The same for a law that yields (the plastic scene's slider law): drawn in a second panel beside the first.
     """
     panels = [("the paper's law (eq. 3)", curves)]
     if plastic:
-        panels.append(("staircase law (yields; not the paper's)", plastic))
+        panels.append(("slider law (yields; not the paper's)", plastic))
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(1, len(panels), figsize=(7.0 * len(panels), 4.6), squeeze=False)
         for ax, (title, runs) in zip(axes[0], panels):

@@ -43,7 +43,7 @@ REPORT_FILES = ("report.html", "tables.json", "figures")
 DEFAULT_BENCH = "runs/bench/work-precision"
 #: the back end of the nine-mode runs (the paper's integrator: HHT, as MSC.Adams)
 RUN_BACKEND = "numba-hht"
-#: the scene of the staircase-law runs shown beside the paper's in the hysteresis figure
+#: the scene of the yielding-law runs (slider law) shown beside the paper's in the hysteresis figure
 PLASTIC_SCENE = "reversed-torsion-plastic"
 #: lattices when none are given, and with --quick
 FULL_LATTICES = ("16", "63", "160")
@@ -495,11 +495,11 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
             bar.set_description(f"nine-mode run {lat} ({RUN_BACKEND})")
             full[lat] = store.get(f"nine modes {lat}", plan.scene, lat, plan.overrides, RUN_BACKEND)
             bar.step()
-        # the same schedule with the staircase law (a pair law that yields; docs/model.md), beside the paper's
+        # the same schedule with the slider law (a pair law that yields; docs/model.md), beside the paper's
         plastic = {}
         for lat in plan.lattices:
-            bar.set_description(f"nine-mode run {lat}, staircase law ({RUN_BACKEND})")
-            plastic[lat] = store.get(f"nine modes staircase {lat}", PLASTIC_SCENE, lat, (), RUN_BACKEND)
+            bar.set_description(f"nine-mode run {lat}, slider law ({RUN_BACKEND})")
+            plastic[lat] = store.get(f"nine modes slider {lat}", PLASTIC_SCENE, lat, (), RUN_BACKEND)
             bar.step()
         # high-rate windows
         wover = window_overrides(plan.scene, plan.overrides, plan.window)
@@ -542,8 +542,8 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
 
         bar.set_description("figure: hysteresis")
         curves = {_run_label(r): (r.particles, r.result.samples) for r in full.values()}
-        staircase = {_run_label(r): (r.particles, r.result.samples) for r in plastic.values()}
-        figures["hysteresis"] = plots.save_figure(plots.hysteresis_figure(curves, staircase), figdir, "hysteresis")
+        yielding = {_run_label(r): (r.particles, r.result.samples) for r in plastic.values()}
+        figures["hysteresis"] = plots.save_figure(plots.hysteresis_figure(curves, yielding), figdir, "hysteresis")
         captions["hysteresis"] = _caption_hysteresis(full, plastic)
         bar.step()
 
@@ -677,8 +677,9 @@ def _caption_hysteresis(full, plastic=None) -> str:
     text = ("Torque at the left grip against twist with the backlash modes (1, 4, 7) removed — the paper's Fig. 11 form "
             "(16 red, 63 blue, 160 green), numba-hht at its default tolerance. Left, the paper's law: " + figures_of(full) + ".")
     if plastic:
-        text += (" Right, the same schedule with the staircase law (scene reversed-torsion-plastic: not the paper's law, "
-                 "a pair law that yields at τ_y = 90 MPa; docs/model.md): " + figures_of(plastic) + ".")
+        text += (" Right, the same schedule with the slider law (scene reversed-torsion-plastic: not the paper's law, "
+                 "eq. (3) with a rate-independent slider in every shear-carrying bond, yielding at τ_y = 90 MPa; docs/model.md): "
+                 + figures_of(plastic) + ".")
     return text
 
 

@@ -207,6 +207,14 @@ class HeyokaTaylor(Backend):
                 "heyoka does not run material.law = 'staircase' (its tooth edges need one located event "
                 "per pair and tooth, not built): allowed: material.law = 'paper', or another back end "
                 "(numba-hht, numba-explicit, scipy-*)")
+        if model.bonds is not None:
+            # the slider's flow rule switches between loading and unloading where ξ̇ e = 0 (a kink
+            # of λ̇, C⁰): a Taylor step must not cross it unseen, and each bond's λ would be one
+            # more state variable of the symbolic system; neither is built
+            raise BackendError(
+                "heyoka does not run material.law = 'slider' (the bonds' slip λ is not in its symbolic "
+                "system, and the flow rule's loading/unloading switch needs one located event per bond): "
+                "allowed: material.law = 'paper', or another back end (numba-hht, numba-explicit, scipy-*)")
         super().__init__(model, **options)
         self.stats = HeyokaStatistics()
         self.stats.taylor_order = taylor_order(self.opts["tol"])

@@ -71,7 +71,7 @@ from numba import njit
 __all__ = [
     "AUX_NAMES", "N_AUX", "ModelArrays", "CompiledModel", "flatten_model",
     "generalized_force", "jacobian_size", "jacobian_triplets", "jacobian_csr_data", "fill_positions",
-    "neighbour_status", "build_neighbours", "refresh_neighbours", "time_pair_force",
+    "neighbour_status", "build_neighbours", "refresh_neighbours", "time_pair_force", "slider_commit", "slider_reset",
     "AUX_TORQUE", "AUX_DRIVE_TORQUE", "AUX_CONTACT_TORQUE_LEFT", "AUX_CONTACT_TORQUE_RIGHT",
     "AUX_U_PAIR", "AUX_U_CONTACT", "AUX_U_SPRING", "AUX_U_GRAVITY", "AUX_KE", "AUX_DRIVEN_POWER",
     "AUX_D_PAIR", "AUX_D_CONTACT", "AUX_D_FRICTION", "AUX_D_GRIP",
@@ -134,6 +134,16 @@ ModelArrays = namedtuple("ModelArrays", [
     "st_J",              # (K, NB) ∫_{b_i}^{upper} φ at each breakpoint
     "st_a", "st_eps",    # tooth rise half-width a and drop width ε (units of the period)
     "st_hard",           # hardening η: share of the bond stiffness kept as a linear spring
+    # slider law (core.slider; sl_n = 0 otherwise): per bond b
+    "sl_n",              # number of slider bonds
+    "sl_pairs",          # (B, 2) particle pair of bond b
+    "sl_d",              # (B,) its lattice distance d (units of l)
+    "sl_ey",             # (B,) its yield stretch e_y (units of l)
+    "sl_exp",            # flow-rule exponent n
+    "sl_eta",            # hardening η: the share of the bond kept elastic
+    "sl_ode",            # (1,) int64: 1 = λ is given in sl_lam1 by the caller (ODE back ends), 0 = λ₁ from the step's midpoint rule
+    # slider history and scratch (mutable): committed (ξ₀, λ₀), and the last evaluation's ξ₁, λ₁, dλ₁/dξ₁, λ̇
+    "sl_xi0", "sl_lam0", "sl_xi1", "sl_lam1", "sl_dlam", "sl_rate",
     # grip contacts (DESIGN: Adams IMPACT + regularised Coulomb friction)
     "c_particle", "c_grip", "c_normal", "c_offset",
     "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
@@ -194,6 +204,21 @@ def _staircase_arrays(law) -> dict:
                 st_hard=float(law.hardening))
 
 
+def _slider_arrays(model) -> dict:
+    """The slider bonds and their history arrays (empty, sl_n = 0, for the other laws)."""
+    bonds = getattr(model, "bonds", None)
+    B = 0 if bonds is None else len(bonds)
+    law = model.law
+    pairs = np.zeros((0, 2), dtype=np.int64) if B == 0 else bonds.pairs
+    rest = np.asarray(model.lattice.positions)
+    xi0 = (np.linalg.norm(rest[pairs[:, 0]] - rest[pairs[:, 1]], axis=1) / law.spacing) if B else np.zeros(0)
+    return dict(sl_n=int(B), sl_pairs=_i64(pairs).reshape(-1, 2), sl_d=_f64(bonds.distance if B else []),
+                sl_ey=_f64(bonds.yield_stretch if B else []), sl_exp=float(bonds.exponent) if B else 2.0,
+                sl_eta=float(bonds.hardening) if B else 0.0, sl_ode=np.zeros(1, dtype=np.int64),
+                sl_xi0=_f64(xi0), sl_lam0=np.zeros(B), sl_xi1=_f64(xi0), sl_lam1=np.zeros(B),
+                sl_dlam=np.zeros(B), sl_rate=np.zeros(B))
+
+
 def flatten_model(model) -> ModelArrays:
     """The :class:`ModelArrays` of a :class:`~macromol.core.Model` (copies; built once)."""
     lat, law, con = model.lattice, model.law, model.contact
@@ -209,6 +234,7 @@ def flatten_model(model) -> ModelArrays:
     pot_inner = np.concatenate([pot_inner, np.zeros(n_pot - len(pot_inner))])
     pot_outer = np.concatenate([pot_outer, np.zeros(n_pot - len(pot_outer))])
     st = _staircase_arrays(law)
+    sl = _slider_arrays(model)
     cts = model.contacts
     rotor = model.rotor
     n_free = len(model.free)
@@ -237,6 +263,7 @@ def flatten_model(model) -> ModelArrays:
         pot_inner=pot_inner,
         pot_outer=pot_outer,
         **st,
+        **sl,
         c_particle=_i64(cts.particle),
         c_grip=_i64(cts.grip),
         c_normal=_f64(cts.local_normal, (-1, 3)),
@@ -633,6 +660,217 @@ def _pair_forces(pairs, m, with_energy):
 
 
 # =============================================================================================
+# slider law (core.slider): a rate-independent slip λ in every shear-carrying bond
+# =============================================================================================
+@njit(**_KERNEL)
+def _paper_phi(xi, m):
+    """φ(ξ) and φ'(ξ) of paper eq. (3) (product form × STEP envelope), 0 beyond the cutoff."""
+    if xi >= m.xi_R:
+        return 0.0, 0.0
+    roots = m.roots
+    poly = 1.0
+    dpoly = 0.0
+    for i in range(roots.shape[0]):
+        di = xi - roots[i]
+        dpoly = dpoly * di + poly
+        poly *= di
+    S, dS = _envelope(xi, m.xi_s, m.xi_R)
+    return poly * S, dpoly * S + poly * dS
+
+
+@njit(**_KERNEL)
+def _paper_u(xi, m):
+    """Exact dimensionless potential u(ξ) of eq. (3) (the pair kernel's Horner pieces), 0 beyond R."""
+    if xi >= m.xi_R:
+        return 0.0
+    coef = m.pot_inner if xi < m.xi_s else m.pot_outer
+    t = xi - m.pot_c
+    u = 0.0
+    for c in range(coef.shape[0] - 1, -1, -1):
+        u = u * t + coef[c]
+    return u
+
+
+@njit(**_KERNEL)
+def _slip_solve(xi0, lam0, xi1, d, ey, n):
+    """λ₁ and dλ₁/dξ₁ of the implicit midpoint rule over a step (:func:`macromol.core.slider.slip_update`)."""
+    delta = xi1 - xi0
+    e0 = 0.5 * (xi0 + xi1) - d - lam0
+    if delta * e0 <= 0.0:
+        return lam0, 0.0
+    lo = min(lam0, lam0 + 2.0 * e0)
+    hi = max(lam0, lam0 + 2.0 * e0)
+    lam = lam0
+    for _ in range(60):
+        e = 0.5 * (xi0 + xi1) - d - 0.5 * (lam0 + lam)
+        g = lam - lam0
+        dg = 1.0
+        if delta * e > 0.0:
+            g -= delta * abs(e / ey) ** n
+            dg += 0.5 * n * abs(delta) * abs(e) ** (n - 1.0) / ey**n
+        if g < 0.0:
+            lo = lam
+        elif g > 0.0:
+            hi = lam
+        new = lam - g / dg
+        if not (lo < new < hi):
+            new = 0.5 * (lo + hi)
+        if abs(new - lam) <= 1e-15 * max(1.0, abs(lam)):
+            lam = new
+            break
+        lam = new
+    e = 0.5 * (xi0 + xi1) - d - 0.5 * (lam0 + lam)
+    if delta * e <= 0.0:
+        return lam, 0.0
+    phi_e = n * abs(delta) * abs(e) ** (n - 1.0) / ey**n
+    phi_d = abs(e / ey) ** n
+    return lam, (phi_d + 0.5 * phi_e) / (1.0 + 0.5 * phi_e)
+
+
+@njit(**_KERNEL, inline="always")
+def _bond_geometry(m, b):
+    """Unit vector u (j − k), length ξ (units of l) and stretch rate ξ̇ of slider bond b (from m.state)."""
+    st = m.state
+    j = m.sl_pairs[b, 0]
+    k = m.sl_pairs[b, 1]
+    dx = st[j, 0] - st[k, 0]
+    dy = st[j, 1] - st[k, 1]
+    dz = st[j, 2] - st[k, 2]
+    x = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv_x = 1.0 / x
+    u0 = dx * inv_x
+    u1 = dy * inv_x
+    u2 = dz * inv_x
+    xdot = u0 * (st[j, 3] - st[k, 3]) + u1 * (st[j, 4] - st[k, 4]) + u2 * (st[j, 5] - st[k, 5])
+    return j, k, u0, u1, u2, x, x * m.inv_spacing, xdot * m.inv_spacing
+
+
+@njit(**_KERNEL)
+def _bond_lambda(m, b, xi):
+    """λ of bond b at length ξ: the caller's (ODE back ends) or the step's midpoint rule, and dλ/dξ."""
+    if m.sl_ode[0] == 1:
+        return m.sl_lam1[b], 0.0
+    return _slip_solve(m.sl_xi0[b], m.sl_lam0[b], xi, m.sl_d[b], m.sl_ey[b], m.sl_exp)
+
+
+@njit(**_KERNEL)
+def _slider_forces(m, with_energy):
+    """Add the sliders' forces ΔF = (1 − η) A0 l² [φ(ξ − λ) − φ(ξ)] to the force columns of m.state.
+
+    (The pair kernel already applied A0 l² φ(ξ) to every pair, bonds included.) Fills
+    ``sl_xi1``, ``sl_lam1``, ``sl_dlam`` and the flow-rule rate ``sl_rate`` (core.slider);
+    returns (ΔU_pair [J], slip dissipation rate [W]).
+    """
+    st = m.state
+    w = 1.0 - m.sl_eta
+    U = 0.0
+    D = 0.0
+    for b in range(m.sl_n):
+        j, k, u0, u1, u2, x, xi, xi_dot = _bond_geometry(m, b)
+        lam, dlam = _bond_lambda(m, b, xi)
+        m.sl_xi1[b] = xi
+        m.sl_lam1[b] = lam
+        m.sl_dlam[b] = dlam
+        e = xi - m.sl_d[b] - lam
+        rate = xi_dot * abs(e / m.sl_ey[b]) ** m.sl_exp if xi_dot * e > 0.0 else 0.0
+        m.sl_rate[b] = rate
+        ph_e, _ = _paper_phi(xi - lam, m)
+        ph, _ = _paper_phi(xi, m)
+        F = w * m.force_scale * (ph_e - ph)
+        if m.sl_ode[0] == 1:
+            # ODE back ends integrate this rate; time-stepping ones add the step's exact
+            # increment at commit instead (slider_commit: the velocity-based rate of a large
+            # quasi-static step is not the slip the step made)
+            D += w * m.force_scale * ph_e * rate / m.inv_spacing
+        if with_energy:
+            U += w * m.energy_scale * (_paper_u(xi - lam, m) - _paper_u(xi, m))
+        st[j, 6] -= F * u0
+        st[j, 7] -= F * u1
+        st[j, 8] -= F * u2
+        st[k, 6] += F * u0
+        st[k, 7] += F * u1
+        st[k, 8] += F * u2
+    return U, D
+
+
+@njit(**_KERNEL)
+def _slider_jacobian(m, rows, cols, index, valsK, valsC, t, B):
+    """The sliders' stiffness blocks ``B = −[u k uᵀ + ΔF (I − uuᵀ)/x]`` with the step's consistent
+    tangent ``k = (1 − η) A0 l [φ'(ξ − λ)(1 − dλ/dξ) − φ'(ξ)]`` (no velocity terms: the flow
+    rule's λ₁ depends on the positions only). Diagonal blocks go to m.jdiag; returns t."""
+    st = m.state
+    slot = m.slot
+    dg = m.jdiag
+    w = 1.0 - m.sl_eta
+    Bv = m.jtmp[21:24]
+    Bv[:, :] = 0.0
+    for b in range(m.sl_n):
+        j, k, u0, u1, u2, x, xi, xi_dot = _bond_geometry(m, b)
+        sj = slot[j]
+        sk = slot[k]
+        if sj < 0 and sk < 0:
+            continue
+        lam, dlam = _bond_lambda(m, b, xi)
+        ph_e, dph_e = _paper_phi(xi - lam, m)
+        ph, dph = _paper_phi(xi, m)
+        F = w * m.force_scale * (ph_e - ph)
+        kb = w * m.stiffness_scale * (dph_e * (1.0 - dlam) - dph)
+        Fx = F / x
+        uu = (u0, u1, u2)
+        for a in range(3):
+            for c in range(3):
+                B[a, c] = -(uu[a] * kb * uu[c] + Fx * ((1.0 if a == c else 0.0) - uu[a] * uu[c]))
+        if sj >= 0:
+            _add_block(dg, j, B, Bv)
+        if sk >= 0:
+            _add_block(dg, k, B, Bv)
+        if sj >= 0 and sk >= 0:
+            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
+            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+    return t
+
+
+@njit(**_KERNEL)
+def slider_commit(m):
+    """Accept the last evaluation's (ξ₁, λ₁) as the history of the next step (after an accepted step).
+
+    Returns the energy the step's slip dissipated [J], by the midpoint rule the update itself
+    uses: ``Σ (1 − η) A0 l² φ(ξ̄ − λ̄) (λ₁ − λ₀) l`` — the time-stepping back ends add it to
+    the pair dissipation (their force kernels leave the slip's rate out of D_pair).
+    """
+    w = 1.0 - m.sl_eta
+    D = 0.0
+    for b in range(m.sl_n):
+        dl = m.sl_lam1[b] - m.sl_lam0[b]
+        if dl != 0.0:
+            ph, _ = _paper_phi(0.5 * (m.sl_xi0[b] + m.sl_xi1[b] - m.sl_lam0[b] - m.sl_lam1[b]), m)
+            D += w * m.force_scale * ph * dl / m.inv_spacing
+        m.sl_xi0[b] = m.sl_xi1[b]
+        m.sl_lam0[b] = m.sl_lam1[b]
+    return D
+
+
+@njit(**_KERNEL)
+def slider_reset(q, theta_R, m, lam):
+    """Set the history to λ = ``lam`` at the bond lengths of state q (a run's start)."""
+    fill_positions(q, theta_R, m)
+    st = m.state
+    for b in range(m.sl_n):
+        j = m.sl_pairs[b, 0]
+        k = m.sl_pairs[b, 1]
+        dx = st[j, 0] - st[k, 0]
+        dy = st[j, 1] - st[k, 1]
+        dz = st[j, 2] - st[k, 2]
+        xi = math.sqrt(dx * dx + dy * dy + dz * dz) * m.inv_spacing
+        m.sl_xi0[b] = xi
+        m.sl_xi1[b] = xi
+        m.sl_lam0[b] = lam[b]
+        m.sl_lam1[b] = lam[b]
+        m.sl_dlam[b] = 0.0
+        m.sl_rate[b] = 0.0
+
+
+# =============================================================================================
 # grip contact (DESIGN: Adams IMPACT normal force, regularised Coulomb friction)
 # =============================================================================================
 @njit(**_KERNEL, inline="always")
@@ -746,6 +984,10 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
     aux_out[:] = 0.0
     st = m.state
     U_pair, D_pair = _pair_forces(pairs, m, with_energy)
+    if m.sl_n > 0:  # slider law: the bonds' slip (core.slider)
+        dU, dD = _slider_forces(m, with_energy)
+        U_pair += dU
+        D_pair += dD
     aux_out[AUX_D_PAIR] = D_pair
     rd = 3 * m.n_free
     theta_L = 0.0
@@ -819,6 +1061,9 @@ def jacobian_size(m, pairs):
     n = 9 * m.n_free
     for p in range(pairs.shape[0]):
         if slot[pairs[p, 0]] >= 0 and slot[pairs[p, 1]] >= 0:
+            n += 18
+    for b in range(m.sl_n):
+        if slot[m.sl_pairs[b, 0]] >= 0 and slot[m.sl_pairs[b, 1]] >= 0:
             n += 18
     if m.has_rotor:
         n += 1
@@ -981,6 +1226,8 @@ def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, v
             t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
             t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
     rd = 3 * m.n_free
+    if m.sl_n > 0:
+        t = _slider_jacobian(m, rows, cols, index, valsK, valsC, t, B)
     if m.c_particle.shape[0]:
         t = _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC, t, B, Bv)
     elif m.has_rotor:
@@ -1375,6 +1622,26 @@ class CompiledModel:
             self.compile_seconds = time.perf_counter() - t0
             self.pair_evaluations = 0
 
+    # ---- slider history (core.slider) -------------------------------------------------------
+    @property
+    def has_slip(self) -> bool:
+        return self.args.sl_n > 0
+
+    def reset_slip(self, q, theta_R, lam=None):
+        """History λ (zeros when None) at the bond lengths of state q: a run's start."""
+        lam = np.zeros(self.args.sl_n) if lam is None else np.ascontiguousarray(lam, dtype=np.float64)
+        slider_reset(np.ascontiguousarray(q, dtype=np.float64), float(theta_R), self.args, lam)
+
+    def commit_slip(self) -> float:
+        """The last evaluation's (ξ₁, λ₁) become the committed history (an accepted step); returns
+        the energy the step's slip dissipated [J] (:func:`slider_commit`)."""
+        return float(slider_commit(self.args))
+
+    @property
+    def slip(self) -> np.ndarray:
+        """The committed λ of every bond (units of l), a copy."""
+        return self.args.sl_lam0.copy()
+
     # ---- neighbour list ----------------------------------------------------------------------
     @property
     def neighbours(self) -> np.ndarray:
@@ -1401,7 +1668,10 @@ class CompiledModel:
         """A copy of :attr:`args` with its own scratch arrays (for concurrent kernel calls)."""
         a = self.args
         return a._replace(state=np.zeros_like(a.state), pbuf=np.zeros_like(a.pbuf), ibuf=np.zeros_like(a.ibuf),
-                          jtmp=np.zeros_like(a.jtmp), jdiag=np.zeros_like(a.jdiag))
+                          jtmp=np.zeros_like(a.jtmp), jdiag=np.zeros_like(a.jdiag),
+                          # the slider history too: a private caller must not commit into the owner's
+                          sl_ode=a.sl_ode.copy(), sl_xi0=a.sl_xi0.copy(), sl_lam0=a.sl_lam0.copy(), sl_xi1=a.sl_xi1.copy(),
+                          sl_lam1=a.sl_lam1.copy(), sl_dlam=a.sl_dlam.copy(), sl_rate=a.sl_rate.copy())
 
     def _state(self, q, v, theta_R, omega_R):
         q = np.ascontiguousarray(q, dtype=np.float64)

@@ -35,7 +35,7 @@ from numba import njit
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_FRICTION, AUX_DRIVE_TORQUE,
-                      AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours)
+                      AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours, slider_commit)
 from .layout import RATE_INDEX
 
 __all__ = ["NumbaExplicit", "explicit_parameters", "stability_limit"]
@@ -259,6 +259,8 @@ def _advance(q, v, v_lag, v_mid, a, Q, aux, minv, work, rate_idx, t, t_end, dt, 
                 v_lag[i] = vm
             v_mid[i] = vm
         step_force(q, v, v_lag, a, th, omega, m, mu, pairs, Q, aux, False, h, am, gamma)
+        if m.sl_n > 0:  # slider law: this step's λ₁ (from q₊) is the next step's history
+            work[1] += slider_commit(m)  # its slip's dissipation joins D_pair (WORK_TERMS order)
         for r in range(nr):
             work[r] += 0.5 * h * (old[r] + aux[rate_idx[r]])
         counters[0] += 1
@@ -348,6 +350,8 @@ class NumbaExplicit(Backend):
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = q.copy(), v.copy(), t
+        if self.cm.has_slip:  # slider law: the bonds' slip starts at zero at this state
+            self.cm.reset_slip(self.q, theta)
         self.pairs = self.cm.neighbours
         self.pos_build = self.cm._pos_build.copy()
         self.a = np.zeros_like(self.q)

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
 
-from .base import Backend, Capabilities, Divergence, Option, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
 from .kernels import jacobian_csr_data
 from .layout import RATE_INDEX
 
@@ -42,6 +42,7 @@ DENSE_LIMIT = 300
 
 _MIN_DAMPING = 1.0 / 16.0  # smallest Newton damping factor before the step is retried smaller
 _RATES = np.array(RATE_INDEX, dtype=np.int64)
+_D_PAIR = 1  # the pair dissipation's place in the work vector (WORK_TERMS order)
 
 
 @njit(cache=True)
@@ -189,6 +190,9 @@ class NumbaHHT(Backend):
 
     def _prepare(self):
         m = self.model
+        if m.bonds is not None and self.opts["evaluator"] != "compiled":
+            raise BackendError("numba-hht option evaluator = 'reference' cannot run the slider law (material.law = 'slider'): "
+                               "the numpy reference has no step history for the bonds' slip; allowed: evaluator = 'compiled'")
         self.ev = make_evaluator(m, self.opts["evaluator"])
         q, v = m.initial_state()
         th = m.controller.theta_start
@@ -212,6 +216,9 @@ class NumbaHHT(Backend):
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = q.copy(), v.copy(), t
+        self._slip = getattr(self.ev, "has_slip", False)
+        if self._slip:  # slider law: the bonds' slip starts at zero at this state
+            self.ev.reset_slip(self.q, theta)
         self.Q, self.aux = self.ev.forces(self.q, self.v, theta, 0.0)
         self.stats.force_evaluations += 1
         self.a = self.Q / self.M
@@ -474,6 +481,8 @@ class NumbaHHT(Backend):
             rates_1 = aux1[_RATES]
             self.work += 0.5 * h * (rates_n + rates_1)
             self.q, self.v, self.a, self.Q, self.aux = q1, v1, a1, Q1, aux1
+            if self._slip:  # the last evaluation (_try_step's, at q1) holds the bonds' λ₁
+                self.work[_D_PAIR] += self.ev.commit_slip()
             self.t += h
             self.stats.steps += 1
         self.t = t_end

@@ -198,12 +198,17 @@ def _first_order_rhs(s, t, y, out):
         s.pairs = build_neighbours(s.m.state, s.m.cutoff + s.m.skin)
         s.pos_build[:, :] = s.m.state[:, 0:3]
         s.n_rebuilds += 1
+    nw = s.rate_index.shape[0]
+    for b in range(s.m.sl_n):  # slider law: the bonds' λ are the last components of y
+        s.m.sl_lam1[b] = y[2 * n + nw + b]
     generalized_force(q, v, theta, s.omega, s.m, s.pairs, s.Q, s.aux, False)
     for i in range(n):
         out[i] = v[i]
         out[n + i] = s.Q[i] * s.inv_mass[i]
-    for k in range(s.rate_index.shape[0]):
+    for k in range(nw):
         out[2 * n + k] = s.aux[s.rate_index[k]]
+    for b in range(s.m.sl_n):
+        out[2 * n + nw + b] = s.m.sl_rate[b]
     return status
 
 
@@ -211,26 +216,42 @@ def _first_order_rhs(s, t, y, out):
 # tolerances and the first-order Jacobian
 # =============================================================================================
 def absolute_tolerance(model, rtol: float, factor: float = 1.0) -> np.ndarray:
-    """Per-component atol of y = (q, v, W): ``rtol · factor · s_i`` (scales in the module docstring)."""
+    """Per-component atol of y = (q, v, W[, λ]): ``rtol · factor · s_i`` (scales in the module
+    docstring; a slider bond's λ on its yield stretch e_y, units of l)."""
     n = model.ndof
     l = model.lattice.spacing
     half = 0.5 * model.lattice.width
     t_c = model.controller.control_interval
-    s = np.empty(2 * n + N_WORK)
+    nb = 0 if model.bonds is None else len(model.bonds)
+    s = np.empty(2 * n + N_WORK + nb)
     s[:n] = l
     s[n:2 * n] = l / t_c
     if model.rotor is not None:
         ratio = model.saint_venant / model.rotor.stiffness
         s[model.rotor_dof] = ratio * l / half
         s[n + model.rotor_dof] = ratio * l / half / t_c
-    s[2 * n:] = 0.5 * model.saint_venant * math.radians(1.0) ** 2
+    s[2 * n:2 * n + N_WORK] = 0.5 * model.saint_venant * math.radians(1.0) ** 2
+    if nb:
+        s[2 * n + N_WORK:] = model.bonds.yield_stretch
     return rtol * factor * s
 
 
-def first_order_jacobian(K, C, inv_mass, dense: bool):
-    """``[[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` (work rows left out, see module docstring)."""
+def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None):
+    """``[[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` (work rows left out, see module docstring).
+
+    ``slip``: the slider bonds' blocks (:func:`macromol.core.slider.slip_jacobian`), which add
+    a λ row and column: ``[[0, I, 0, 0], [M⁻¹K, M⁻¹C, 0, M⁻¹Q_λ], [0, 0, 0, 0], [λ̇_q, λ̇_v, 0, λ̇_λ]]``.
+    """
     n = len(inv_mass)
     N = 2 * n + N_WORK
+    if slip is not None:
+        dQ, Rq, Rv, Rl = slip
+        Minv = sp.diags(inv_mass)
+        J = sp.bmat([[None, sp.identity(n), None, sp.csr_matrix((n, Rl.shape[0]))],
+                     [Minv @ K, Minv @ C, None, Minv @ dQ],
+                     [None, None, sp.csr_matrix((N_WORK, N_WORK)), None],
+                     [Rq, Rv, None, Rl]], format="csc")
+        return J.toarray() if dense else J
     if dense:
         J = np.zeros((N, N))
         J[np.arange(n), n + np.arange(n)] = 1.0
@@ -283,9 +304,12 @@ class _ScipyBackend(Backend):
         m = self.model
         self.cm = CompiledModel(m)
         self.n = m.ndof
-        self.N = 2 * self.n + N_WORK
+        self.nb = 0 if m.bonds is None else len(m.bonds)
+        self.N = 2 * self.n + N_WORK + self.nb
         self.inv_mass = 1.0 / np.asarray(m.mass_vector, dtype=float)
         a = self.cm.args
+        if self.nb:
+            a.sl_ode[0] = 1  # λ comes from the state vector (the last nb components of y)
         q0, v0 = m.initial_state()
         th0 = float(m.controller.theta_start)
         pos_build = self.cm.positions(q0, th0)
@@ -299,7 +323,7 @@ class _ScipyBackend(Backend):
         self.solver = None
         self._theta_ref, self._t_ref, self._omega = th0, 0.0, None
         _set_drive(self.sys, th0, 0.0, 0.0)
-        y0 = np.concatenate([q0, v0, np.zeros(N_WORK)])
+        y0 = np.concatenate([q0, v0, np.zeros(N_WORK + self.nb)])
         self._rhs(0.0, y0)
         self._jac(0.0, y0)
         self.cm.forces(q0, v0, th0, 0.0)
@@ -312,8 +336,9 @@ class _ScipyBackend(Backend):
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = np.array(q, float), np.array(v, float), float(t)
-        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK)])
-        self.work = self.y[2 * self.n:].copy()
+        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK + self.nb)])
+        self.work = self.y[2 * self.n:2 * self.n + N_WORK].copy()
+        self.lam = np.zeros(self.nb)  # slider law: the bonds' slip starts at zero
         self.solver = None
         self._theta_ref, self._t_ref, self._omega = float(theta), float(t), None
         self._bound = math.inf
@@ -349,10 +374,20 @@ class _ScipyBackend(Backend):
     def _jac(self, t, y):
         n = self.n
         theta = self._theta(t)
-        K, C = self.cm.jacobian(y[:n], y[n:2 * n], theta, self._omega or 0.0)
+        omega = self._omega or 0.0
+        slip = None
+        if self.nb:
+            from ..core.slider import slip_jacobian
+
+            lam = y[2 * n + N_WORK:]
+            self.cm.args.sl_lam1[:] = lam
+            m = self.model
+            slip = slip_jacobian(m.law, m.bonds, m.positions(y[:n], theta), m.velocities(y[n:2 * n], theta, omega),
+                                 m.slot, n, lam)
+        K, C = self.cm.jacobian(y[:n], y[n:2 * n], theta, omega)
         self._n_jac = getattr(self, "_n_jac", 0) + 1
         self._KC = (K, C, self._n_jac)  # the blocks of the J the solver factorises next (reduced solve)
-        return first_order_jacobian(K, C, self.inv_mass, self.dense)
+        return first_order_jacobian(K, C, self.inv_mass, self.dense, slip)
 
     def _theta(self, t):
         """θ_R(t) on the current drive line (the one the structref holds)."""
@@ -368,6 +403,8 @@ class _ScipyBackend(Backend):
         c = self._cached
         if c is not None and c[0] == self.t and c[2] == theta and c[3] == omega:
             return c[4], c[5]
+        if self.nb:
+            self.cm.args.sl_lam1[:] = self.lam
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)
         self._own_evals += 1
         self._cached = (self.t, None, theta, omega, Q, aux)
@@ -473,7 +510,8 @@ class _ScipyBackend(Backend):
         self.y = y
         self.q = y[:n].copy()
         self.v = y[n:2 * n].copy()
-        self.work = y[2 * n:].copy()
+        self.work = y[2 * n:2 * n + N_WORK].copy()
+        self.lam = y[2 * n + N_WORK:].copy()
 
     def _relax(self, t, y, h):
         """Carry (t, y) over [t, t + h] with Radau IIA (analytic J, reduced solve); return the end.
@@ -486,7 +524,8 @@ class _ScipyBackend(Backend):
         added to the statistics.
         """
         r = _Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
-        r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
+        if not self.nb:  # the reduction assumes the (q, v) blocks only: not with the bonds' λ
+            r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
         try:
             while r.status == "running":
                 message = r.step()
@@ -708,11 +747,14 @@ class _ImplicitWithSparseJacobian(_ScipyBackend):
         if self.opts["linalg"] == "reduced" and self.opts["jacobian"] != "analytic":
             raise BackendError(f"{self.name} option linalg = 'reduced' needs jacobian = 'analytic' "
                                f"(the reduction uses the blocks K, C); allowed with jacobian = 'fd': 'auto', 'dense', 'sparse'")
+        if self.opts["linalg"] == "reduced" and self.model.bonds is not None:
+            raise BackendError(f"{self.name} option linalg = 'reduced' cannot run the slider law (material.law = 'slider'): "
+                               f"the bonds' λ couple to the velocities; allowed: 'auto', 'dense', 'sparse'")
         super()._prepare()
 
     def _configure(self, solver):
         la = self.opts["linalg"]
-        if self.opts["jacobian"] == "analytic" and la in ("auto", "reduced"):
+        if self.opts["jacobian"] == "analytic" and la in ("auto", "reduced") and not self.nb:
             lu, solve = reduced_linear_algebra(solver, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
             solver.lu, solver.solve_lu = lu, solve
 

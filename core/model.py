@@ -21,6 +21,7 @@ from .forcelaw import ForceLaw, StaircaseLaw, lattice_distances, shear_stiffness
 from .units import SceneError
 from .grips import GripContacts, SocketGuard, contact_candidates, glued_layers, saint_venant_stiffness, socket_guard, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
+from .slider import SliderLaw, SlipBonds, bond_slip_terms, slider_bonds
 from .schedule import LoadController, build_segments
 
 __all__ = ["RotorParameters", "Model", "Evaluation", "build_model", "model_warnings", "ENERGY_TERMS", "DISSIPATION_TERMS"]
@@ -60,6 +61,7 @@ class Evaluation:
     positions: np.ndarray
     stiffness: sp.csr_matrix | None = None
     damping: sp.csr_matrix | None = None
+    slip_rate: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -99,6 +101,8 @@ class Model:
     guard : SocketGuard or None
         Socket grips: checks during a run that the contact candidates still cover every
         particle touching a face (the run loop stops with ``grip-breach`` otherwise).
+    bonds : SlipBonds or None
+        Slider law only (:mod:`macromol.core.slider`): the bonds that carry a plastic slip λ.
     """
 
     lattice: Lattice
@@ -120,6 +124,7 @@ class Model:
     slot: np.ndarray = field(default=None, repr=False)
     initial_rotation: float = 0.0
     guard: SocketGuard | None = field(default=None, repr=False)
+    bonds: SlipBonds | None = field(default=None, repr=False)
 
     # ---- layout ----------------------------------------------------------------------------
     @property
@@ -182,12 +187,15 @@ class Model:
         return {"plastic": staircase_pairs(self.lattice.positions, self.pairs, self.lattice.spacing)}
 
     # ---- the reference right-hand side --------------------------------------------------
-    def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False) -> Evaluation:
+    def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False, slip=None) -> Evaluation:
         """Reference right-hand side of paper eq. (2) at one state (pure numpy).
 
         ``m_j r̈_j = Σ_k F_jk + F_j,left + F_j,right (+ m_j g)`` with F_jk from eq. (3) along
         the line of centres, contact forces from :func:`contact_forces`, and, for socket
-        grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``.
+        grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``. With the slider law, ``slip`` is
+        the bonds' λ (units of l; zeros when None) and the bonds add
+        :func:`~macromol.core.slider.bond_slip_terms` (its dissipation joins the pair's);
+        ``Evaluation.slip_rate`` is then λ̇ (the Jacobian is taken at fixed λ).
         """
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
@@ -215,6 +223,20 @@ class Model:
         rates = {"driven_power": 0.0, **{t: 0.0 for t in DISSIPATION_TERMS}}
         energy["pair"] = float(np.sum(law.potential(x, **staircase)))
         rates["pair"] = float(np.sum(fcoef * xdot**2))
+        bond_terms = None
+        if self.bonds is not None and len(self.bonds):
+            bj, bk = self.bonds.pairs[:, 0], self.bonds.pairs[:, 1]
+            bd = pos[bj] - pos[bk]
+            bx = np.linalg.norm(bd, axis=1)
+            bu = bd / bx[:, None]
+            bxdot = np.einsum("ij,ij->i", bu, vel[bj] - vel[bk])
+            lam = np.zeros(len(bx)) if slip is None else np.asarray(slip, dtype=float)
+            bond_terms = bond_slip_terms(law, bx / law.spacing, bxdot / law.spacing, lam, self.bonds)
+            bf = -bond_terms["force"][:, None] * bu
+            np.add.at(force, bj, bf)
+            np.add.at(force, bk, -bf)
+            energy["pair"] += float(np.sum(bond_terms["energy"]))
+            rates["pair"] += float(np.sum(bond_terms["dissipation"]))
 
         theta_L = self.left_angle(q)
         omega_L = float(v[self.rotor_dof]) if self.rotor is not None else 0.0
@@ -257,10 +279,29 @@ class Model:
         rates["driven_power"] = drive_torque * omega_R
         acc = Q / self.mass_vector
         ev = Evaluation(Q, acc, float(torque), float(drive_torque), tuple(contact_torque), energy, rates, pos)
+        if bond_terms is not None:
+            ev.slip_rate = bond_terms["rate"]
         if jacobian:
             ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, law.damping_coefficient_derivative(x) * xdot,
                                                       inside, ct, omega_L)
+            if bond_terms is not None:
+                ev.stiffness = ev.stiffness + self._bond_stiffness(bu, bx, bond_terms)
         return ev
+
+    def _bond_stiffness(self, u, x, terms):
+        """The sliders' ∂Q/∂q at fixed λ: blocks ``−[u k uᵀ + ΔF (I − uuᵀ)/x]`` (as a pair without damping)."""
+        n3 = 3 * self.n_free
+        I3 = np.eye(3)
+        Pu = I3[None] - u[:, :, None] * u[:, None, :]
+        B = -(terms["stiffness"][:, None, None] * u[:, :, None] * u[:, None, :] + (terms["force"] / x)[:, None, None] * Pu)
+        rows, cols, vals = [], [], []
+        sj, sk = self.slot[self.bonds.pairs[:, 0]], self.slot[self.bonds.pairs[:, 1]]
+        for sa in (sj, sk):
+            for sb in (sj, sk):
+                sign = 1.0 if sa is sb else -1.0
+                ok = (sa >= 0) & (sb >= 0)
+                _blocks(rows, cols, vals, sa[ok], sb[ok], sign * B[ok])
+        return _csr(rows, cols, vals, (self.ndof, self.ndof))
 
     def _jacobian(self, x, u, F, w, fcoef, kdamp, inside, ct, omega_L):
         """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks.
@@ -453,6 +494,12 @@ def force_law(material, spacing: float, A0: float) -> ForceLaw:
     """The pair law a scene's ``[material]`` asks for: the paper's eq. (3), or its staircase variant."""
     common = dict(spacing=spacing, A0=A0, eta0=material.eta0, p=material.p, s=material.s,
                   interaction_range=material.interaction_range, damping_envelope=material.damping_envelope)
+    if material.law == "slider":
+        try:
+            return SliderLaw(**common, yield_shear=material.yield_shear, hardening=material.hardening,
+                             slip_exponent=material.slip_exponent)
+        except ValueError as err:
+            raise SceneError(f"material.yield_shear_MPa / material.hardening / material.slip_exponent: {err}") from None
     if material.law == "staircase":
         try:
             return StaircaseLaw(**common, yield_shear=material.yield_shear, tooth_drop=material.tooth_drop,
@@ -546,4 +593,4 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     corner = lat.index(nx - 1, ny - 1, 0)  # right grip, y = +h ("right-hand"), z = -h ("lower")
     return Model(lat, law, pairs, skin, free, gl, gr, contacts, contact, rotor,
                  scene.environment.gravity, controller, grips.backlash, K_sv, int(corner), scene, slot,
-                 float(bar_start), guard)
+                 float(bar_start), guard, slider_bonds(law, lat.positions, lat.spacing))

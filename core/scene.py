@@ -99,11 +99,12 @@ FIELDS: tuple[Field, ...] = (
     _F("material.p", "material.p", "int", None, 0, _bound("≥", 0)),
     _F("material.s", "material.s", "float", None, 0.75, _interval(0.5, 1, "()")),
     _F("material.range", "material.interaction_range", "int", None, 2, _one_of(2, 3)),
-    _F("material.law", "material.law", "str", None, "paper", _one_of("paper", "staircase")),
+    _F("material.law", "material.law", "str", None, "paper", _one_of("paper", "staircase", "slider")),
     _F("material.damping_envelope", "material.damping_envelope", "str", None, "literal", _one_of("literal", "step")),
     _F("material.yield_shear_MPa", "material.yield_shear", "pressure", "MPa", 90.0, _bound(">", 0)),
     _F("material.tooth_drop", "material.tooth_drop", "float", None, 0.1, _interval(0, 0.5, "(]")),
     _F("material.hardening", "material.hardening", "float", None, 0.0, _interval(0, 1, "[)")),
+    _F("material.slip_exponent", "material.slip_exponent", "float", None, 8.0, _bound("≥", 2)),
     _F("contact.radius_mm", "contact.radius", "length", "mm", 0.5, _bound("≥", 0)),
     _F("contact.exponent", "contact.exponent", "float", None, 1.5, _bound("≥", 1)),
     _F("contact.stiffness_ratio", "contact.stiffness_ratio", "float", None, 1.0,
@@ -203,6 +204,7 @@ class MaterialSpec:
     yield_shear: float = _d("material.yield_shear")
     tooth_drop: float = _d("material.tooth_drop")
     hardening: float = _d("material.hardening")
+    slip_exponent: float = _d("material.slip_exponent")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ TINY = ("load.angles_deg=[0.2,-0.1,0.05]", "grips.backlash_deg=0.1")
 
 
 def test_every_check_of_the_issue_is_registered():
-    assert list(CHECKS) == ["equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity", "staircase", "claims"]
+    assert list(CHECKS) == ["equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity", "slider", "staircase", "claims"]
 
 
 def test_vibration_case_observes_hht_second_order():

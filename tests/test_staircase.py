@@ -93,7 +93,7 @@ def test_sawtooth_is_c1():
 
 
 @pytest.mark.parametrize("override,words", [
-    ("material.law=plastic", ["material.law", "plastic", "paper", "staircase"]),
+    ("material.law=plastic", ["material.law", "plastic", "paper", "staircase", "slider"]),
     ("material.tooth_drop=0.7", ["material.tooth_drop", "0.7", "(0, 0.5]"]),
     ("material.hardening=1", ["material.hardening", "[0, 1)"]),
     ("material.yield_shear_MPa=-5", ["material.yield_shear_MPa", "-5", "> 0"]),
@@ -105,14 +105,20 @@ def test_bad_scene_values_name_key_value_and_allowed(override, words):
         assert w in str(info.value)
 
 
+def _staircase_scene(*extra):
+    from macromol.verification.staircase import LAW_OVERRIDES
+
+    return load_scene("reversed-torsion-plastic", [*LAW_OVERRIDES["staircase"], *extra])
+
+
 def test_yield_too_large_for_the_basin_is_a_clear_error():
-    scene = load_scene("reversed-torsion-plastic", ["material.yield_shear_MPa=20000"])
+    scene = _staircase_scene("material.yield_shear_MPa=20000")
     with pytest.raises(SceneError, match=r"material\.yield_shear_MPa.*too large.*allowed: yield_shear <"):
         build_model(scene)
 
 
-def test_plastic_scene_is_the_staircase_and_default_stays_the_paper():
-    m = build_model(load_scene("reversed-torsion-plastic"))
+def test_staircase_law_is_an_option_of_the_plastic_scene_and_default_stays_the_paper():
+    m = build_model(_staircase_scene())
     assert isinstance(m.law, StaircaseLaw) and m.law.yield_shear == pytest.approx(90e6)
     assert type(build_model(load_scene("reversed-torsion")).law) is ForceLaw
 
@@ -121,7 +127,7 @@ def test_heyoka_refuses_the_staircase_with_the_reason():
     from macromol.backends import get_backend
     from macromol.backends.base import BackendError
 
-    m = build_model(load_scene("reversed-torsion-plastic"))
+    m = build_model(_staircase_scene())
     with pytest.raises(BackendError, match="heyoka does not run material.law = 'staircase'.*allowed"):
         get_backend("heyoka")(m)
 
@@ -172,14 +178,14 @@ def test_convergence_record_order_and_richardson_of_a_known_sequence():
     h = [10e-3, 5e-3, 10e-3 / 3]
     loops = {lat: {"flow_torque_Nm": {2: 40 + 30 * (x * 1e2) ** 2}, "residual_twist_deg": {3: 29 - (x * 1e2) ** 2},
                    "peak_torque_Nm": {2: 50.0 + i}} for i, (lat, x) in enumerate(zip(("16", "63", "160"), h))}
-    rec = _convergence_record(["16", "63", "160"], loops, h)
+    rec = _convergence_record(["16", "63", "160"], loops, h, "staircase")
     assert rec.verdict == "pass"
     assert rec.figures["flow_torque_Nm[2]_observed_order"] == pytest.approx(2.0, rel=1e-9)
     assert rec.figures["flow_torque_Nm[2]_richardson"] == pytest.approx(40.0, rel=1e-9)
     assert rec.figures["residual_twist_deg[3]_richardson"] == pytest.approx(29.0, rel=1e-9)
     # a non-monotone residual fails the check
     loops["63"]["residual_twist_deg"][3] = 30.0
-    assert _convergence_record(["16", "63", "160"], loops, h).verdict == "fail"
+    assert _convergence_record(["16", "63", "160"], loops, h, "staircase").verdict == "fail"
 
 
 def test_loop_figures_of_a_real_short_run():

@@ -159,20 +159,20 @@ CHECKS = {"equilibrium": equilibrium, "stability": stability, "continuum": conti
 
 #: checks that run only when named (or with ``all``): ``macromol verify`` alone runs the seven
 #: others in a few minutes; the plasticity map is a measurement campaign of its own
-OPT_IN = ("plasticity", "staircase", "claims")
+OPT_IN = ("plasticity", "slider", "staircase", "claims")
 
 
 def _register_dynamic():
     """energy, convergence, agreement, extremes: the checks that need runs (:mod:`.dynamics`);
-    plasticity (:mod:`.plasticity`), staircase (:mod:`.staircase`) and the paper's claims
+    plasticity (:mod:`.plasticity`), the yielding laws slider and staircase (:mod:`.staircase`) and the paper's claims
     (:mod:`.claims`), opt-in."""
     from .dynamics import DYNAMIC_CHECKS
     from .plasticity import PLASTICITY_CHECKS
     from .staircase import STAIRCASE_CHECKS
     from .claims import CLAIMS_CHECKS
 
-    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity", "staircase",
-             "claims")
+    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity", "slider",
+             "staircase", "claims")
     merged = {**CHECKS, **DYNAMIC_CHECKS, **PLASTICITY_CHECKS, **STAIRCASE_CHECKS, **CLAIMS_CHECKS}
     CHECKS.clear()
     CHECKS.update({k: merged[k] for k in order})

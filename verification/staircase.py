@@ -1,8 +1,9 @@
-"""``macromol verify staircase``: what the staircase law (a pair law that yields) does.
+"""``macromol verify slider`` and ``verify staircase``: what the two pair laws that yield do.
 
-Contract: :func:`staircase` returns :class:`~macromol.verification.records.Record` rows, check
-``"staircase"``, for the ``reversed-torsion-plastic`` scene (or the scene given, with the
-staircase law forced on) with ``numba-hht``:
+Contract: :func:`slider` and :func:`staircase` return :class:`~macromol.verification.records.Record`
+rows, check ``"slider"`` / ``"staircase"``, for the ``reversed-torsion-plastic`` scene (whose law
+is the slider; the staircase check forces its own law and constants on, :data:`LAW_OVERRIDES`)
+or the scene given, with the check's law forced on, with ``numba-hht``:
 
 * ``loop`` per lattice: the first loading's departure from its initial slope (5 %) against the
   continuum's first-yield twist, peak and flow torque of every torsion mode (flow: mean over the
@@ -15,7 +16,7 @@ staircase law forced on) with ``numba-hht``:
 * ``agreement``: a short schedule (+3/−2/+1°) on the first lattice with ``numba-explicit`` and
   ``scipy-radau`` against ``numba-hht`` at a tight tolerance: curve distance and residuals.
 
-Runs are cached on disk beside the plasticity check's (``VerifyOptions.cache_dir``/staircase);
+Runs are cached on disk beside the plasticity check's (``VerifyOptions.cache_dir``/<law>);
 a re-run reuses every finished run whose scene, back end and options match.
 """
 from __future__ import annotations
@@ -29,9 +30,16 @@ from ..core.curves import curve_distance, curve_figures, remove_backlash
 from ..core.columns import COL
 from .records import Record, VerifyOptions
 
-__all__ = ["staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS"]
+__all__ = ["slider", "staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS", "LAW_OVERRIDES"]
 
 SCENE = "reversed-torsion-plastic"
+#: what each check sets on its scene: the slider is the plastic scene's own law; the staircase
+#: keeps the constants it was measured with (its snaps need the 100× pair damping to be
+#: overdamped, and it was run with 1 % hardening, docs/model.md)
+LAW_OVERRIDES = {
+    "slider": ("material.law=slider",),
+    "staircase": ("material.law=staircase", "material.eta0_Pa_s=5e5", "material.hardening=0.01", "material.tooth_drop=0.1"),
+}
 #: samples every 0.01° (the departure from the initial slope is read on them)
 LOOP_OVERRIDES = ("output.sample_angle_deg=0.01",)
 RATES_DEG_S = (0.5, 5.0)
@@ -89,29 +97,29 @@ def loop_figures(samples) -> dict:
     return out
 
 
-def _cache_folder(opts: VerifyOptions):
+def _cache_folder(opts: VerifyOptions, law: str):
     cache = getattr(opts, "cache_dir", "runs/verify-cache")
-    return Path(cache) / "staircase" if cache else None
+    return Path(cache) / law if cache else None
 
 
-def _store(opts: VerifyOptions, scene: str):
+def _store(opts: VerifyOptions, scene: str, law: str):
     from .runstore import RunStore
 
-    folder = _cache_folder(opts)
+    folder = _cache_folder(opts, law)
     return RunStore(folder, max_wall_s=opts.run_wall_s, scene=scene)
 
 
 def _scene(opts: VerifyOptions) -> str:
-    # the check's own scene unless the user named another one (then the staircase is forced on)
+    # the check's own scene unless the user named another one (then the check's law is forced on)
     return SCENE if opts.scene in ("reversed-torsion", SCENE) else opts.scene
 
 
-def _overrides(opts, *extra):
-    base = () if _scene(opts) == SCENE else ("material.law=staircase",)
+def _overrides(opts, law, *extra):
+    base = () if (_scene(opts) == SCENE and law == "slider") else LAW_OVERRIDES[law]
     return (*base, *opts.overrides, *extra)
 
 
-def _loop_record(result, model, lattice, case):
+def _loop_record(result, model, lattice, case, law):
     figs = loop_figures(result.samples)
     law = model.law
     spec = model.scene.specimen
@@ -134,23 +142,23 @@ def _loop_record(result, model, lattice, case):
     ok = (result.ok and ledger < LEDGER_TOLERANCE and PEAK_RANGE_NM[0] <= peak <= PEAK_RANGE_NM[1])
     note = (f"status {result.status}; peak at +30° {peak:.3g} N·m (AlMg6 order {PEAK_RANGE_NM[0]:g}–{PEAK_RANGE_NM[1]:g}); "
             f"ledger {ledger:.2g} of the driven work")
-    return Record("staircase", {"part": "loop", "lattice": lattice, **case}, flat, "pass" if ok else "fail", note), figs
+    return Record(law, {"part": "loop", "lattice": lattice, **case}, flat, "pass" if ok else "fail", note), figs
 
 
 def _relative_change(a: dict, b: dict) -> dict:
     return {k: abs(b[k] - a[k]) / max(abs(a[k]), 1e-300) for k in a if k in b}
 
 
-def _rate_record(store, opts, lattice):
+def _rate_record(store, opts, lattice, law):
     figs = {}
     rows = {}
     for rate in RATES_DEG_S:
-        r, _ = store.run(lattice, _overrides(opts, *LOOP_OVERRIDES, f"load.rate_deg_s={rate}"))
+        r, _ = store.run(lattice, _overrides(opts, law, *LOOP_OVERRIDES, f"load.rate_deg_s={rate}"))
         rows[rate] = loop_figures(r.samples) if r.ok else None
         v, _ = store.run(lattice, (*opts.overrides, *VISCOUS_OVERRIDES, *LOOP_OVERRIDES, f"load.rate_deg_s={rate}"))
         rows[("viscous", rate)] = loop_figures(v.samples) if v.ok else None
     worst = {}
-    for kind, (a, b) in (("staircase", (rows[RATES_DEG_S[0]], rows[RATES_DEG_S[1]])),
+    for kind, (a, b) in ((law, (rows[RATES_DEG_S[0]], rows[RATES_DEG_S[1]])),
                          ("viscous", (rows[("viscous", RATES_DEG_S[0])], rows[("viscous", RATES_DEG_S[1])]))):
         if a is None or b is None:
             worst[kind] = float("nan")
@@ -166,12 +174,12 @@ def _rate_record(store, opts, lattice):
         changes = [v for k, v in figs.items() if k.startswith(f"{kind}:") and k.endswith("_rel_change")
                    and ("residual" in k or "flow" in k)]
         worst[kind] = max(changes) if changes else float("nan")
-    figs["staircase_worst_rel_change"] = worst["staircase"]
+    figs[f"{law}_worst_rel_change"] = worst[law]
     figs["viscous_worst_rel_change"] = worst["viscous"]
-    ok = worst["staircase"] < RATE_TOLERANCE
-    note = (f"10× rate change: staircase residuals/flow torques move ≤ {worst['staircase']:.2g}, the viscous route "
+    ok = worst[law] < RATE_TOLERANCE
+    note = (f"10× rate change: {law} residuals/flow torques move ≤ {worst[law]:.2g}, the viscous route "
             f"(paper's law, eta0 = 2e9 Pa·s, a Kelvin–Voigt loop) ≤ {worst['viscous']:.2g}")
-    return Record("staircase", {"part": "rate", "lattice": lattice, "rates_deg_s": list(RATES_DEG_S)}, figs,
+    return Record(law, {"part": "rate", "lattice": lattice, "rates_deg_s": list(RATES_DEG_S)}, figs,
                   "pass" if ok else "fail", note)
 
 
@@ -199,9 +207,11 @@ def richardson(h, v) -> tuple[float, float]:
     return float(p), float(v[2] - C * h[2] ** p)
 
 
-def _convergence_record(lattices, loops, spacings):
+def _convergence_record(lattices, loops, spacings, law):
     figs = {}
     monotone = True
+    # the staircase's peaks are decided by one snap (reported, not judged); the slider's flow is smooth
+    judged = ("flow_torque_Nm", "residual_twist_deg") + (("peak_torque_Nm",) if law == "slider" else ())
     for key in ("flow_torque_Nm", "residual_twist_deg", "peak_torque_Nm"):
         modes = sorted(set.intersection(*(set(loops[l][key]) for l in lattices))) if lattices else []
         for mode in modes:
@@ -211,29 +221,30 @@ def _convergence_record(lattices, loops, spacings):
             d = np.diff(values)
             mono = bool(np.all(d > 0) or np.all(d < 0))
             figs[f"{key}[{mode}]_monotone"] = mono
-            if key != "peak_torque_Nm":
+            if key in judged:
                 monotone &= mono
             if len(values) >= 3:
                 order, limit = richardson(spacings[-3:], values[-3:])
                 figs[f"{key}[{mode}]_observed_order"] = order
                 figs[f"{key}[{mode}]_richardson"] = limit
     verdict = "pass" if monotone and len(lattices) >= 2 else ("fail" if len(lattices) >= 2 else "unfinished")
-    return Record("staircase", {"part": "convergence", "lattices": list(lattices)}, figs, verdict,
-                  "flow torques and residuals over the lattices (peaks are reported, not judged: a snap decides them)")
+    note = ("flow torques, residuals and peaks over the lattices" if law == "slider" else
+            "flow torques and residuals over the lattices (peaks are reported, not judged: a snap decides them)")
+    return Record(law, {"part": "convergence", "lattices": list(lattices)}, figs, verdict, note)
 
 
-def _agreement_record(opts, lattice):
+def _agreement_record(opts, lattice, law):
     from .runstore import RunStore
 
-    folder = _cache_folder(opts)
+    folder = _cache_folder(opts, law)
     name, options = AGREEMENT_REFERENCE
     ref_store = RunStore(folder, max_wall_s=opts.run_wall_s, scene=_scene(opts), backend=name, options=options)
-    ref, _ = ref_store.run(lattice, _overrides(opts, *SHORT_OVERRIDES))
+    ref, _ = ref_store.run(lattice, _overrides(opts, law, *SHORT_OVERRIDES))
     figs, worst = {}, 0.0
     rf = loop_figures(ref.samples) if ref.ok else None
     for name, options in AGREEMENT_BACKENDS:
         st = RunStore(folder, max_wall_s=opts.run_wall_s, scene=_scene(opts), backend=name, options=options)
-        r, _ = st.run(lattice, _overrides(opts, *SHORT_OVERRIDES))
+        r, _ = st.run(lattice, _overrides(opts, law, *SHORT_OVERRIDES))
         label = name + "".join(f" {k}={v:g}" for k, v in options.items())
         if not (r.ok and ref.ok):
             figs[f"{label}:status"] = r.status
@@ -253,30 +264,40 @@ def _agreement_record(opts, lattice):
     for mode, v in (rf or {}).get("residual_twist_deg", {}).items():
         figs[f"reference:residual_twist_deg[{mode}]"] = v
     figs["worst_curve_distance"] = worst
-    return Record("staircase", {"part": "agreement", "lattice": lattice, "schedule": "+3/-2/+1 deg, backlash 0.25 deg",
+    return Record(law, {"part": "agreement", "lattice": lattice, "schedule": "+3/-2/+1 deg, backlash 0.25 deg",
                                 "reference": "scipy-radau rtol=1e-7"}, figs,
                   "pass" if worst < AGREEMENT_TOLERANCE else "fail",
                   "curve distance: L2 of the torque–twist curves / peak torque, mode by mode")
 
 
-def staircase(opts: VerifyOptions) -> list[Record]:
-    """The staircase law's loops, rate-(in)dependence, convergence over lattices and agreement."""
+def _yielding(opts: VerifyOptions, law: str) -> list[Record]:
+    """A yielding law's loops, rate-(in)dependence, convergence over lattices and agreement."""
     scene = _scene(opts)
-    store = _store(opts, scene)
+    store = _store(opts, scene, law)
     lattices = opts.lattice_list()
     out, loops, spacings = [], {}, []
     for lattice in lattices:
-        r, model = store.run(lattice, _overrides(opts, *LOOP_OVERRIDES))
-        rec, figs = _loop_record(r, model, lattice, {"rate_deg_s": math.degrees(model.controller.rate)})
+        r, model = store.run(lattice, _overrides(opts, law, *LOOP_OVERRIDES))
+        rec, figs = _loop_record(r, model, lattice, {"rate_deg_s": math.degrees(model.controller.rate)}, law)
         out.append(rec)
         if r.ok:
             loops[lattice] = figs
             spacings.append(model.lattice.spacing)
     done = [l for l in lattices if l in loops]
-    out.append(_convergence_record(done, loops, spacings))
-    out.append(_rate_record(store, opts, lattices[0] if not opts.full or len(lattices) < 2 else lattices[1]))
-    out.append(_agreement_record(opts, lattices[0]))
+    out.append(_convergence_record(done, loops, spacings, law))
+    out.append(_rate_record(store, opts, lattices[0] if not opts.full or len(lattices) < 2 else lattices[1], law))
+    out.append(_agreement_record(opts, lattices[0], law))
     return out
 
 
-STAIRCASE_CHECKS = {"staircase": staircase}
+def slider(opts: VerifyOptions) -> list[Record]:
+    """The slider law (the plastic scene's): loops, 10× rate, convergence over lattices, agreement of back ends."""
+    return _yielding(opts, "slider")
+
+
+def staircase(opts: VerifyOptions) -> list[Record]:
+    """The staircase law: loops, 10× rate, convergence over lattices, agreement of back ends."""
+    return _yielding(opts, "staircase")
+
+
+STAIRCASE_CHECKS = {"slider": slider, "staircase": staircase}
