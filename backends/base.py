@@ -344,6 +344,10 @@ class Backend(abc.ABC):
     def _prepare(self) -> None:
         """Compile or set up (timed separately from the run)."""
 
+    def slip_state(self):
+        """The slider law's committed bond slip λ (units of l, a copy), or None for the other laws."""
+        return None
+
     @abc.abstractmethod
     def _start(self, q, v, t: float, theta: float) -> None:
         """Take the initial state."""
@@ -431,6 +435,8 @@ class Backend(abc.ABC):
             t_start = 0.0
         else:
             cs, q0, v0, t_start = start.restart_state(model)
+        # the slider law's plastic slip to start from (None: zero, a fresh run)
+        self.start_slip = None if start is None else start.slip
         self._start(q0, v0, t_start, cs.theta0)
         self.snapshots = []
 

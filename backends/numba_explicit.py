@@ -350,8 +350,8 @@ class NumbaExplicit(Backend):
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = q.copy(), v.copy(), t
-        if self.cm.has_slip:  # slider law: the bonds' slip starts at zero at this state
-            self.cm.reset_slip(self.q, theta)
+        if self.cm.has_slip:  # slider law: the bonds' slip starts at zero at this state, or at a restart's
+            self.cm.reset_slip(self.q, theta, getattr(self, "start_slip", None))
         self.pairs = self.cm.neighbours
         self.pos_build = self.cm._pos_build.copy()
         self.a = np.zeros_like(self.q)
@@ -363,6 +363,9 @@ class NumbaExplicit(Backend):
         self.counters = np.zeros(3, dtype=np.int64)
         self._omega = 0.0
         self.stats.force_evaluations += 1
+
+    def slip_state(self):
+        return self.cm.slip if self.cm.has_slip else None
 
     def _measure(self, theta, omega):
         Q, aux = self._force(theta, omega, True)

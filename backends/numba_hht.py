@@ -217,8 +217,8 @@ class NumbaHHT(Backend):
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = q.copy(), v.copy(), t
         self._slip = getattr(self.ev, "has_slip", False)
-        if self._slip:  # slider law: the bonds' slip starts at zero at this state
-            self.ev.reset_slip(self.q, theta)
+        if self._slip:  # slider law: the bonds' slip starts at zero at this state, or at a restart's
+            self.ev.reset_slip(self.q, theta, getattr(self, "start_slip", None))
         self.Q, self.aux = self.ev.forces(self.q, self.v, theta, 0.0)
         self.stats.force_evaluations += 1
         self.a = self.Q / self.M
@@ -232,6 +232,9 @@ class NumbaHHT(Backend):
         self._err_prev = 1.0
         self._newton_iters = 1
         self._fail = "newton"
+
+    def slip_state(self):
+        return self.ev.slip if getattr(self, "_slip", False) else None
 
     def _measure(self, theta, omega):
         Q, aux = self.ev.forces(self.q, self.v, theta, omega)

@@ -249,7 +249,8 @@ class RunWriter:
         """Rewrite ``state.parquet`` with every snapshot so far (called at each mode end and at the end)."""
         from .state import STATE_FILE, write_states
 
-        write_states(self.folder / STATE_FILE, snapshots, self.backend.model.lattice.shape)
+        model = self.backend.model
+        write_states(self.folder / STATE_FILE, snapshots, model.lattice.shape, getattr(model, "bonds", None))
 
     def _write_json(self, payload):
         # who writes and when it last did (issue 21): a reader tells a run killed with SIGKILL,

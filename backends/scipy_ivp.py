@@ -336,9 +336,11 @@ class _ScipyBackend(Backend):
 
     def _start(self, q, v, t, theta):
         self.q, self.v, self.t = np.array(q, float), np.array(v, float), float(t)
-        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK + self.nb)])
+        # slider law: the bonds' slip starts at zero, or at a restart's
+        start_slip = getattr(self, "start_slip", None)
+        self.lam = np.zeros(self.nb) if start_slip is None or not self.nb else np.array(start_slip, dtype=float)
+        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK), self.lam])
         self.work = self.y[2 * self.n:2 * self.n + N_WORK].copy()
-        self.lam = np.zeros(self.nb)  # slider law: the bonds' slip starts at zero
         self.solver = None
         self._theta_ref, self._t_ref, self._omega = float(theta), float(t), None
         self._bound = math.inf
@@ -398,6 +400,9 @@ class _ScipyBackend(Backend):
         self._own_evals += 1
         _first_order_rhs(self.sys, t, y, np.empty(self.N))
         return self._sys_aux
+
+    def slip_state(self):
+        return self.lam.copy() if self.nb else None
 
     def _measure(self, theta, omega):
         c = self._cached

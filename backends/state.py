@@ -5,7 +5,10 @@ angles and rates, the time and the schedule position (segment index, its start t
 angle) — enough to look at the lattice (which bonds changed basin, where a layer slipped)
 and to restart the run from there (:meth:`Snapshot.restart_state`, ``Backend.run(start=)``).
 :func:`write_states` / :func:`read_states` store a list of them as ``state.parquet``, one row
-per (snapshot, particle), columns :data:`STATE_COLUMNS` (docs/outputs.md). Writing is atomic.
+per (snapshot, particle), columns :data:`STATE_COLUMNS` (docs/outputs.md). With the slider law
+the bonds' plastic slip λ is part of the state: it goes to ``slip.parquet`` beside it, one row
+per (snapshot, bond), columns :data:`SLIP_COLUMNS`, written atomically before ``state.parquet``
+and read back with it. Writing is atomic.
 """
 from __future__ import annotations
 
@@ -15,10 +18,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["Snapshot", "STATE_COLUMNS", "STATE_FILE", "snapshot_from_backend", "states_frame",
+__all__ = ["Snapshot", "STATE_COLUMNS", "STATE_FILE", "SLIP_COLUMNS", "SLIP_FILE", "snapshot_from_backend", "states_frame",
            "write_states", "read_states"]
 
 STATE_FILE = "state.parquet"
+#: the slider law's bond slip beside the particle state (core.slider)
+SLIP_FILE = "slip.parquet"
+SLIP_COLUMNS = ("snapshot", "bond", "j", "k", "distance_l", "slip_l")
 
 #: one row per (snapshot, particle); the first twelve repeat the snapshot's own values
 STATE_COLUMNS = (
@@ -53,6 +59,8 @@ class Snapshot:
         Every particle, glued ones included (they follow their grip).
     free : ndarray of bool, shape (N,)
         Which particles are degrees of freedom.
+    slip : ndarray, shape (B,), or None
+        Slider law only: every bond's plastic slip λ (units of l, the order of ``model.bonds``).
     """
 
     kind: str
@@ -69,6 +77,7 @@ class Snapshot:
     positions: np.ndarray
     velocities: np.ndarray
     free: np.ndarray
+    slip: np.ndarray | None = None
 
     def restart_state(self, model):
         """(controller state, q, v, t) to continue ``model``'s schedule from this snapshot.
@@ -90,6 +99,12 @@ class Snapshot:
         if not np.array_equal(free, self.free):
             raise ValueError("state snapshot free particles do not match the model's: "
                              "allowed: a snapshot of a run with the same grips (socket or glued) and depth")
+        bonds = getattr(model, "bonds", None)
+        if bonds is not None and (self.slip is None or len(self.slip) != len(bonds)):
+            got = "none" if self.slip is None else f"{len(self.slip)} bonds"
+            raise ValueError(f"state snapshot slip = {got} is not allowed for this model: the slider law's restart needs "
+                             f"the plastic slip of its {len(bonds)} bonds (slip.parquet beside state.parquet, written by "
+                             f"runs of this law); allowed: a snapshot of a slider-law run of the same lattice")
         if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.velocities))):
             raise ValueError(f"state snapshot at t = {self.t:.6g} s holds NaN or infinite values: "
                              f"allowed: a snapshot of a finite state (not a diverged run's last one)")
@@ -110,9 +125,10 @@ def snapshot_from_backend(backend, kind: str, mode: int, state, theta_R: float, 
     free = np.zeros(model.lattice.n, dtype=bool)
     free[model.free] = True
     omega_L = float(v[model.rotor_dof]) if model.rotor is not None else 0.0
+    slip = backend.slip_state() if getattr(model, "bonds", None) is not None else None
     return Snapshot(kind, int(mode), float(backend.t), float(theta_R), float(omega_R), model.left_angle(q), omega_L,
                     int(state.index), float(state.t0), float(state.theta0), bool(state.finished),
-                    model.positions(q, theta_R), model.velocities(v, theta_R, omega_R), free)
+                    model.positions(q, theta_R), model.velocities(v, theta_R, omega_R), free, slip)
 
 
 def states_frame(snapshots, lattice_shape) -> pd.DataFrame:
@@ -136,10 +152,23 @@ def states_frame(snapshots, lattice_shape) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)[list(STATE_COLUMNS)]
 
 
-def write_states(path, snapshots, lattice_shape) -> None:
-    """Write snapshots to ``path`` (Parquet) through a temporary file and ``os.replace``."""
+def write_states(path, snapshots, lattice_shape, bonds=None) -> None:
+    """Write snapshots to ``path`` (Parquet) through a temporary file and ``os.replace``.
+
+    With ``bonds`` (the model's :class:`~macromol.core.slider.SlipBonds`) and snapshots that
+    hold a slip, the slip goes to :data:`SLIP_FILE` in the same folder first (so a reader that
+    finds the new state also finds its slip).
+    """
     from .results import _atomic_write_bytes
 
+    if bonds is not None and any(s.slip is not None for s in snapshots):
+        B = len(bonds)
+        parts = [pd.DataFrame({"snapshot": np.full(B, i, dtype=np.int32), "bond": np.arange(B, dtype=np.int32),
+                               "j": bonds.pairs[:, 0].astype(np.int32), "k": bonds.pairs[:, 1].astype(np.int32),
+                               "distance_l": bonds.distance, "slip_l": np.asarray(s.slip, dtype=float)})
+                 for i, s in enumerate(snapshots) if s.slip is not None]
+        slip = pd.concat(parts, ignore_index=True)[list(SLIP_COLUMNS)]
+        _atomic_write_bytes(Path(path).with_name(SLIP_FILE), lambda p: slip.to_parquet(p, index=False))
     df = states_frame(snapshots, lattice_shape)
     _atomic_write_bytes(Path(path), lambda p: df.to_parquet(p, index=False))
 
@@ -157,13 +186,18 @@ def read_states(path) -> list[Snapshot]:
     if missing:
         raise ValueError(f"state file {path} lacks the columns {', '.join(missing)}; allowed: a state.parquet "
                          f"written by macromol (columns {', '.join(STATE_COLUMNS)})")
+    slip_path = Path(path).with_name(SLIP_FILE)
+    slips = {}
+    if slip_path.exists():
+        sl = pd.read_parquet(slip_path)
+        slips = {int(i): g.sort_values("bond")["slip_l"].to_numpy(dtype=float) for i, g in sl.groupby("snapshot")}
     out = []
-    for _, g in df.groupby("snapshot", sort=True):
+    for snap_i, g in df.groupby("snapshot", sort=True):
         g = g.sort_values("particle")
         r = g.iloc[0]
         out.append(Snapshot(str(r["kind"]), int(r["mode"]), float(r["t"]), float(r["theta_R"]), float(r["omega_R"]),
                             float(r["theta_L"]), float(r["omega_L"]), int(r["segment_index"]), float(r["segment_t0"]),
                             float(r["segment_theta0"]), bool(r["finished"]),
                             g[["x", "y", "z"]].to_numpy(dtype=float), g[["vx", "vy", "vz"]].to_numpy(dtype=float),
-                            g["free"].to_numpy(dtype=bool)))
+                            g["free"].to_numpy(dtype=bool), slips.get(int(snap_i))))
     return out

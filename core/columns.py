@@ -79,7 +79,7 @@ UNITS = {
     COL.U_spring: ("J", "grip spring energy, change since the first sample"),
     COL.U_gravity: ("J", "gravity energy, change since the first sample"),
     COL.W_driven: ("J", "work done by the drive since the first sample"),
-    COL.D_pair: ("J", "energy dissipated by pair damping"),
+    COL.D_pair: ("J", "energy dissipated in the pairs: damping, and the slider law's slip"),
     COL.D_contact: ("J", "energy dissipated by contact damping"),
     COL.D_friction: ("J", "energy dissipated by contact friction"),
     COL.D_grip: ("J", "energy dissipated by the grip damper"),

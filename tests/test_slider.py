@@ -16,7 +16,7 @@ from hypothesis import given, settings, strategies as st
 from macromol.core.forcelaw import ForceLaw
 from macromol.core.model import build_model
 from macromol.core.scene import SceneError, load_scene
-from macromol.core.slider import SliderLaw, SlipBonds, bond_slip_terms, shear_classes, slip_jacobian, slip_rate, slip_update
+from macromol.core.slider import SliderLaw, SlipBonds, shear_classes, slip_jacobian, slip_rate, slip_update
 
 
 def _bond(n=8.0, ey=2e-3, d=np.sqrt(2), eta=0.0):
@@ -290,6 +290,11 @@ def test_a_twist_past_yield_leaves_a_rate_independent_residual_and_the_ledger_cl
 
     runs = {ts: _clamped(ts) for ts in (1, 10)}
     figs = {ts: curve_figures(r.samples) for ts, r in runs.items()}
+    # the slip dissipates most of the driven work at any rate: not the elastic law's rate warning
+    from macromol.cli import rate_warnings
+
+    model = build_model(load_scene("clamped-torsion", ["material.law=slider", "load.angles_deg=[3]"]))
+    assert rate_warnings(runs[1], model) == []
     for ts, r in runs.items():
         assert r.ok, r.message
         assert 1.5 < figs[ts]["residual_twist_deg"][3] < 2.9, figs[ts]
@@ -312,3 +317,49 @@ def test_explicit_and_scipy_agree_with_hht_on_the_slider(backend, options):
     assert f["peak_torque_Nm"][2] == pytest.approx(ref["peak_torque_Nm"][2], rel=1e-2)
     assert f["residual_twist_deg"][3] == pytest.approx(ref["residual_twist_deg"][3], rel=1e-2, abs=0.011)
     assert other.energy_residual_rel() < 1e-3
+
+
+def test_show_describes_the_slider(capsys):
+    from macromol.cli import main
+
+    assert main(["show", "reversed-torsion-plastic", "--lattice", "63"]) == 0
+    out = capsys.readouterr().out
+    assert "rate-independent slider" in out and "τ_y = 90 MPa" in out
+    assert "l·1.414: 144 bonds" in out and "l·1.732: 96 bonds" in out
+
+
+def test_a_restart_carries_the_slip_and_continues_the_plastic_history(tmp_path):
+    import dataclasses
+
+    from macromol.backends import get_backend
+    from macromol.backends.state import SLIP_COLUMNS, SLIP_FILE, read_states, write_states
+    from macromol.core.curves import curve_figures
+
+    ov = ["material.law=slider", "load.angles_deg=[3]", "load.time_scale=10"]
+    m = build_model(load_scene("clamped-torsion", ov))
+    first = get_backend("numba-hht")(m)
+    whole = first.run()
+    assert whole.ok
+    snap = first.snapshots[0]  # the end of the torsion mode: the slip is there, the unloading next
+    assert snap.slip is not None and len(snap.slip) == len(m.bonds) and np.max(np.abs(snap.slip)) > 1e-4
+    # written beside state.parquet and read back with it
+    write_states(tmp_path / "state.parquet", first.snapshots, m.lattice.shape, m.bonds)
+    back = read_states(tmp_path / "state.parquet")
+    np.testing.assert_array_equal(back[0].slip, snap.slip)
+    import pandas as pd
+
+    assert list(pd.read_parquet(tmp_path / SLIP_FILE).columns) == list(SLIP_COLUMNS)
+    res = {}
+    for name in ("numba-hht", "numba-explicit", "scipy-bdf"):
+        again = get_backend(name)(m).run(start=back[0])
+        assert again.ok, (name, again.message)
+        res[name] = again
+    ref = curve_figures(whole.samples)["residual_twist_deg"][3]
+    for name, again in res.items():
+        # the unloading springs back from the plastic state: the residual of the uninterrupted run
+        twist_end = np.degrees(again.samples["twist_rad"].iloc[-1])
+        assert twist_end == pytest.approx(np.degrees(whole.samples["twist_rad"].iloc[-1]), abs=0.02), name
+        assert twist_end > 0.5 * ref
+    # without the slip (a snapshot of another law's run, or an old file) the restart is refused
+    with pytest.raises(ValueError, match="slip = none is not allowed.*plastic slip of its"):
+        dataclasses.replace(snap, slip=None).restart_state(m)

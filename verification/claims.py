@@ -725,8 +725,8 @@ def claim_11(data: ClaimData) -> Record:
     figures["measured"] = ("residual twist after the unloadings (modes 3, 6, 9): " + "; ".join(parts)
                            + f" — control resolution {resolution:.3g}°" + onset)
     note = ("the paper's law is elastic at (+30°, −20°, +10°): every residual twist is the controller's resolution, so there "
-            "is no hysteresis to compare with the experiment's. The staircase law (scene reversed-torsion-plastic, not the "
-            "paper's) yields: macromol verify staircase" if elastic else "criterion: residual twists above the control resolution")
+            "is no hysteresis to compare with the experiment's. The slider law (scene reversed-torsion-plastic, not the "
+            "paper's) yields at AlMg6's τ_y and gives rate-independent loops: macromol verify slider" if elastic else "criterion: residual twists above the control resolution")
     if not data.plasticity:
         note += "; the onset map waits for `macromol verify plasticity` (or `verify claims --full`)"
     return _rec(11, figures, "not reproduced" if elastic else "confirmed", note)
