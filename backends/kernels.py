@@ -798,7 +798,6 @@ def _slider_jacobian(m, rows, cols, index, valsK, valsC, t, B):
     """The sliders' stiffness blocks ``B = −[u k uᵀ + ΔF (I − uuᵀ)/x]`` with the step's consistent
     tangent ``k = (1 − η) A0 l [φ'(ξ − λ)(1 − dλ/dξ) − φ'(ξ)]`` (no velocity terms: the flow
     rule's λ₁ depends on the positions only). Diagonal blocks go to m.jdiag; returns t."""
-    st = m.state
     slot = m.slot
     dg = m.jdiag
     w = 1.0 - m.sl_eta

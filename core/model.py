@@ -290,7 +290,6 @@ class Model:
 
     def _bond_stiffness(self, u, x, terms):
         """The sliders' ∂Q/∂q at fixed λ: blocks ``−[u k uᵀ + ΔF (I − uuᵀ)/x]`` (as a pair without damping)."""
-        n3 = 3 * self.n_free
         I3 = np.eye(3)
         Pu = I3[None] - u[:, :, None] * u[:, None, :]
         B = -(terms["stiffness"][:, None, None] * u[:, :, None] * u[:, None, :] + (terms["force"] / x)[:, None, None] * Pu)
