@@ -48,7 +48,8 @@ from .core.columns import COL
 
 __all__ = ["CSV_REQUIRED", "CSV_OPTIONAL", "Branch", "Experiment", "read_experiment", "check_units",
            "branch_of_mode", "model_branches", "Objective", "precalibrate", "evaluate", "calibrate",
-           "plot_overlay", "synthesize_experiment", "PARAMETERS"]
+           "plot_overlay", "synthesize_experiment", "PARAMETERS", "YIELD_PARAMETERS", "YIELDING_LAWS",
+           "parameters_for", "yield_limit_ratio", "precalibrate_yield"]
 
 CSV_REQUIRED = ("twist_deg", "torque_Nm")
 CSV_OPTIONAL = ("specimen", "mode", "time_s")
@@ -62,8 +63,25 @@ _WRONG_UNIT_HEADERS = {
     "twist_rad": "twist in radians: convert to degrees and name the column twist_deg",
     "twist_mrad": "twist in milliradians: convert to degrees and name the column twist_deg",
 }
-#: the fitted parameters (lattice-independent: A0 [Pa], eta0 [Pa·s])
+#: the fitted parameters of the paper's law (lattice-independent: A0 [Pa], eta0 [Pa·s])
 PARAMETERS = ("A0", "eta0")
+#: the pair laws that yield (``material.law``): their yield stress τ_y is fitted beside A0, eta0
+YIELDING_LAWS = ("slider", "staircase")
+#: the fitted parameters of a law that yields: τ_y = ``material.yield_shear`` [Pa] added
+YIELD_PARAMETERS = ("A0", "eta0", "yield_shear")
+#: every parameter name any law may fit (what ``--fix`` accepts before the scene is known)
+ALL_PARAMETERS = YIELD_PARAMETERS
+#: SI unit suffix of each parameter's report key (``A0_Pa``, ``eta0_Pa_s``, ``yield_shear_Pa``)
+_UNIT = {"A0": "Pa", "eta0": "Pa_s", "yield_shear": "Pa"}
+#: default bounds: start ×/÷ this factor. A0: the elastic pre-calibration is good to ~20 %, so
+#: 100 is generous; eta0: its start may be orders of magnitude off (it hardly shows in the
+#: curve); yield_shear: the pre-calibration reads it off the measured peak torque through the
+#: lattice's own plastic torque (within a factor 2 of the truth on the twins), so 10 is generous
+_BOUND_FACTOR = {"A0": 100.0, "eta0": 1e4, "yield_shear": 10.0}
+#: the command-line option that sets each parameter's bounds (for the error messages)
+_BOUNDS_OPTION = {"A0": "--A0-bounds", "eta0": "--eta0-bounds", "yield_shear": "--yield-shear-bounds"}
+#: a τ_y the fit may take stays this fraction below the law's refusal limit κ·A0
+_LIMIT_MARGIN = 1e-3
 #: mode → branch: the stretches of monotone twist between two reversals of the drive
 #: (1, 2 | 3, 4, 5 | 6, 7, 8 | 9 for the nine-mode schedule; 1, 2 | 3 for one-way)
 _BRANCH = {1: 0, 2: 0, 3: 1, 4: 1, 5: 1, 6: 2, 7: 2, 8: 2, 9: 3}
@@ -79,6 +97,68 @@ PROFILE_FACTOR = 10.0
 CLUSTER_MIN_RUN_S = 2.0
 #: the unit check accepts an initial slope within this factor of the part's Saint-Venant stiffness
 _UNIT_WINDOW = 30.0
+
+
+def parameters_for(scene) -> tuple:
+    """The parameters :func:`calibrate` fits for a scene's pair law.
+
+    Parameters
+    ----------
+    scene : Scene
+
+    Returns
+    -------
+    tuple of str
+        ``("A0", "eta0")`` for the paper's law (``material.law = "paper"``);
+        ``("A0", "eta0", "yield_shear")`` for a law that yields (``"slider"``, ``"staircase"``).
+    """
+    return YIELD_PARAMETERS if scene.material.law in YIELDING_LAWS else PARAMETERS
+
+
+def _report_key(name: str) -> str:
+    """Report/log key of a parameter with its SI unit: ``A0_Pa``, ``eta0_Pa_s``, ``yield_shear_Pa``."""
+    return f"{name}_{_UNIT[name]}"
+
+
+def yield_limit_ratio(scene) -> float | None:
+    """κ = the largest yield stress the scene's law accepts, per unit A0 (None for the paper's law).
+
+    The slider refuses a τ_y whose bond yield stretch would reach a quarter of its basin, the
+    staircase one that leaves fewer than two teeth in a basin (:mod:`macromol.core.slider`,
+    :class:`macromol.core.forcelaw.StaircaseLaw`). Both depend on τ_y only through the yield
+    strain γ_y = τ_y / C44 with C44 ∝ A0, so the limit is exactly κ·A0 with κ fixed by (p, s, R)
+    and the law's other constants. κ is found by bisection on the law's own constructor, so
+    the refusal rule is stated once (in the law), not copied here.
+
+    Parameters
+    ----------
+    scene : Scene
+
+    Returns
+    -------
+    float or None
+        κ [dimensionless: Pa of τ_y per Pa of A0], to a relative 1e-9.
+    """
+    if scene.material.law not in YIELDING_LAWS:
+        return None
+    from .core.model import force_law
+    from .core.units import SceneError
+
+    def accepted(ratio: float) -> bool:
+        try:
+            force_law(dataclasses.replace(scene.material, yield_shear=ratio), 1.0, 1.0)
+            return True
+        except SceneError:
+            return False
+
+    lo, hi = 1e-12, 10.0  # γ_y of 1e-12 is accepted by any law; a τ_y of 10 A0 by none
+    if not accepted(lo) or accepted(hi):
+        raise ValueError(f"material.law = {scene.material.law!r}: no yield-stress limit found between "
+                         f"{lo:g} and {hi:g} × A0 (the law's refusal rule changed?)")
+    while hi / lo > 1.0 + 1e-9:
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if accepted(mid) else (lo, mid)
+    return lo
 
 
 def branch_of_mode(mode: int) -> int:
@@ -555,13 +635,19 @@ class Objective:
 
 
 # ======================================================================== model evaluations
-def _with_material(scene, A0: float, eta0: float):
-    """The scene with the lattice-independent pair constants replaced (validated again)."""
-    return scene.replace(material=dataclasses.replace(scene.material, A0=float(A0), eta0=float(eta0)))
+def _with_material(scene, A0: float, eta0: float, yield_shear: float | None = None):
+    """The scene with the lattice-independent pair constants replaced (validated again).
+
+    ``yield_shear`` [Pa] replaces ``material.yield_shear`` when given (laws that yield).
+    """
+    changes = {"A0": float(A0), "eta0": float(eta0)}
+    if yield_shear is not None:
+        changes["yield_shear"] = float(yield_shear)
+    return scene.replace(material=dataclasses.replace(scene.material, **changes))
 
 
 def evaluate(task: dict) -> dict:
-    """One model run at (A0, eta0): the computed curve's branches and the run's figures.
+    """One model run at (A0, eta0[, yield_shear]): the computed curve's branches and the run's figures.
 
     A module-level function of one picklable argument, so the Dask workers of
     :func:`macromol.sweeps.run_tasks` can run it.
@@ -570,22 +656,27 @@ def evaluate(task: dict) -> dict:
     ----------
     task : dict
         ``scene`` (a Scene with the lattice set), ``backend`` (name), ``options`` (back-end
-        options), ``A0`` [Pa], ``eta0`` [Pa·s], ``max_wall_s`` (None or a cap per run).
+        options), ``A0`` [Pa], ``eta0`` [Pa·s], optional ``yield_shear`` [Pa] (laws that yield;
+        absent: the scene's), ``max_wall_s`` (None or a cap per run).
 
     Returns
     -------
     dict
-        ``status``, ``message``, ``wall_s``, ``steps``, ``branches`` {b: (twist_deg, torque)}.
+        ``status``, ``message``, ``wall_s``, ``steps``, ``branches`` {b: (twist_deg, torque)},
+        and the parameters run.
     """
     from .backends import get_backend
     from .core.model import build_model
 
     t0 = time.perf_counter()
-    model = build_model(_with_material(task["scene"], task["A0"], task["eta0"]))
+    model = build_model(_with_material(task["scene"], task["A0"], task["eta0"], task.get("yield_shear")))
     result = get_backend(task["backend"])(model, **task["options"]).run(max_wall_s=task.get("max_wall_s"))
-    return {"status": result.status, "message": result.message, "wall_s": time.perf_counter() - t0,
-            "steps": int(result.statistics["steps"]), "branches": model_branches(result.samples),
-            "A0": task["A0"], "eta0": task["eta0"]}
+    out = {"status": result.status, "message": result.message, "wall_s": time.perf_counter() - t0,
+           "steps": int(result.statistics["steps"]), "branches": model_branches(result.samples),
+           "A0": task["A0"], "eta0": task["eta0"]}
+    if task.get("yield_shear") is not None:
+        out["yield_shear"] = task["yield_shear"]
+    return out
 
 
 # ======================================================================== pre-calibration
@@ -660,6 +751,78 @@ def precalibrate(exp: Experiment, scene, damping_ratio: float = 0.1) -> dict:
             "A0_saint_venant": float(A0_sv), "lattice_to_saint_venant": float(k_lat / k), "damping_ratio": float(damping_ratio)}
 
 
+def precalibrate_yield(exp: Experiment, scene, A0: float, eta0: float, run=None, *, backend: str = "numba-hht",
+                       backend_options: dict | None = None) -> dict:
+    """Start value of the yield stress τ_y: the measured peak torque through the lattice's plastic torque.
+
+    The continuum's relations are the wrong scale on a coarse lattice: a fully plastic square
+    a×a bar carries T_p = τ_y a³/3 (sand-heap analogy), and it first yields at
+    T_y = α τ_y a³ (α = 0.208, :func:`macromol.core.grips.first_yield_twist`); but on the 16
+    lattice (2×2 particles in the section) the slider's first-loading peak at +3° is 4.1 ×
+    τ_y a³/3 (96.7 N·m at τ_y = 70 MPa), so either relation would start τ_y ~4× too high.
+    What does hold on the lattice is proportionality: every slider bond's yield force is
+    k_d e_y ∝ A0 γ_y = τ_y / (C44/A0), independent of A0, so past yield the torque scales with
+    τ_y (measured on 16: peaks 96.68 / 124.30 N·m at 70 / 90 MPa, ratio 0.7778 = 70/90).
+    One probe run at the start A0, eta0 and the scene's τ_y therefore gives
+
+        τ_y,start = τ_probe × T_peak,measured / T_peak,probe
+
+    with T_peak the largest |torque| of the first loading (median over specimens). The peak is
+    used rather than the point where the first loading departs from its initial slope: with
+    0.5 % torque noise the peak moves by 0.5 %, a departure threshold by far more. This is
+    the same device as the A0 start (Saint-Venant corrected by the lattice's own stiffness);
+    ``plastic_torque_factor`` = T_peak,probe / (τ_probe a³/3) is the lattice's correction to
+    the continuum. Data that never yields gives a start that is too low (a lower bound): the
+    fit, or its profile check, says so.
+
+    Parameters
+    ----------
+    exp : Experiment
+    scene : Scene
+        With the lattice set and a law that yields.
+    A0, eta0 : float
+        Start values of the other parameters [Pa, Pa·s].
+    run : callable, optional
+        ``run(A0, eta0, yield_shear) -> dict`` as :func:`evaluate` returns (the fit passes its
+        logged runner); None runs :func:`evaluate` here.
+    backend : str
+    backend_options : dict, optional
+
+    Returns
+    -------
+    dict
+        ``yield_shear`` [Pa], ``probe_yield_shear_Pa``, ``peak_measured_Nm``, ``peak_probe_Nm``,
+        ``plastic_torque_factor``, ``probe_status`` and ``note`` (None, or why the probe's
+        τ_y was kept).
+    """
+    if scene.material.law not in YIELDING_LAWS:
+        raise ValueError(f"material.law = {scene.material.law!r} has no yield stress to pre-calibrate; "
+                         f"allowed: one of {', '.join(YIELDING_LAWS)}")
+    kappa = yield_limit_ratio(scene)
+    # the scene's τ_y, or half the law's limit at this A0 when the scene's is refused there
+    probe = min(scene.material.yield_shear, 0.5 * kappa * A0)
+    if run is None:
+        task = {"scene": scene, "backend": backend, "options": dict(backend_options or {}), "A0": A0, "eta0": eta0,
+                "yield_shear": probe}
+        r = evaluate(task)
+    else:
+        r = run(A0, eta0, probe)
+    measured = float(np.median([np.max(np.abs(exp.of(s)[0].torque)) for s in exp.specimens]))
+    a = scene.specimen.width
+    out = {"yield_shear": probe, "probe_yield_shear_Pa": probe, "peak_measured_Nm": measured, "peak_probe_Nm": None,
+           "plastic_torque_factor": None, "probe_status": r["status"], "note": None}
+    if r["status"] != "completed" or 0 not in r["branches"]:
+        out["note"] = f"the probe run did not complete ({r['message']}): τ_y starts at the probe's {probe / 1e6:.4g} MPa"
+        return out
+    peak = float(np.max(np.abs(r["branches"][0][1])))
+    out.update(peak_probe_Nm=peak, plastic_torque_factor=peak / (probe * a**3 / 3.0))
+    if not (peak > 0 and measured > 0):
+        out["note"] = f"no first-loading peak to compare: τ_y starts at the probe's {probe / 1e6:.4g} MPa"
+        return out
+    out["yield_shear"] = probe * measured / peak
+    return out
+
+
 # ======================================================================== the fit
 class _Log:
     """The evaluation log in the output folder, rewritten atomically after every evaluation."""
@@ -699,10 +862,14 @@ def _jsonable(o):
 class _Runner:
     """Model evaluations through the Dask sweep runner (or serially), cached by parameters."""
 
-    def __init__(self, base: dict, objective: Objective, log: _Log, scheduler, progress: bool):
+    def __init__(self, base: dict, objective: Objective, log: _Log, scheduler, progress: bool,
+                 names: Sequence[str] = PARAMETERS):
         self.base, self.obj, self.log = base, objective, log
+        self.names = tuple(names)  # the order of the parameter tuples given to run()
         self.cache: dict[tuple, dict] = {}
         self.count = {"point": 0, "jacobian": 0, "profile": 0}
+        if "yield_shear" in self.names:
+            self.count["precalibration"] = 0  # the probe run of precalibrate_yield
         self.wall = 0.0
         self.scheduler = scheduler
         self._cluster = None
@@ -761,11 +928,14 @@ class _Runner:
             self.bar.close()
 
     def run(self, params: Sequence[tuple], kind: str) -> list[dict]:
-        """Evaluate [(A0, eta0), ...]; returns the evaluation dicts with ``residual`` added."""
-        key = lambda p: (float(f"{p[0]:.12e}"), float(f"{p[1]:.12e}"))
+        """Evaluate [(A0, eta0[, yield_shear]), ...] (the order of ``names``); returns the
+        evaluation dicts with ``residual`` added."""
+        # 12 significant digits: the same point reached by two routes (x and a profile step
+        # back, say) is one run, and ulp differences of exp(ln p) do not make a new one
+        key = lambda p: tuple(float(f"{v:.12e}") for v in p)
         todo = [p for p in dict.fromkeys(key(p) for p in params) if p not in self.cache]
         if todo:
-            tasks = [{**self.base, "A0": a, "eta0": e} for a, e in todo]
+            tasks = [{**self.base, **dict(zip(self.names, p))} for p in todo]
             t0 = time.perf_counter()
             if self.dask and (self.scheduler is not None or (len(tasks) > 1 and self._worth_a_cluster())):
                 from .sweeps import run_tasks
@@ -781,26 +951,78 @@ class _Runner:
                 r["rms_rel"] = float(np.linalg.norm(r["residual"]))
                 self.cache[p] = r
                 self.count[kind] += 1
-                self.log.add({"index": sum(self.count.values()), "kind": kind, "A0_Pa": p[0], "eta0_Pa_s": p[1],
+                self.log.add({"index": sum(self.count.values()), "kind": kind,
+                              **{_report_key(n): v for n, v in zip(self.names, p)},
                               "rms_rel": r["rms_rel"], "status": r["status"], "wall_s": r["wall_s"], "steps": r["steps"]})
                 if self.bar is not None:
                     self.bar.update(1)
-                    self.bar.set_postfix_str(f"A0 = {p[0]:.4g} Pa, eta0 = {p[1]:.4g} Pa·s, distance {r['rms_rel']:.3g}")
+                    shown = {"A0": f"A0 = {p[0]:.4g} Pa", "eta0": f"eta0 = {p[1]:.4g} Pa·s"}
+                    if len(p) > 2:
+                        shown["yield_shear"] = f"τ_y = {p[2] / 1e6:.4g} MPa"
+                    self.bar.set_postfix_str(", ".join(shown.values()) + f", distance {r['rms_rel']:.3g}")
         return [self.cache[key(p)] for p in params]
 
 
-def _parse_bounds(bounds, start: dict) -> dict:
-    """Bounds {name: (lo, hi)} in SI; default A0 start ×/÷ 100, eta0 start ×/÷ 1e4."""
-    default = {"A0": (start["A0"] / 100.0, start["A0"] * 100.0), "eta0": (start["eta0"] / 1e4, start["eta0"] * 1e4)}
-    out = dict(default)
-    for name, (lo, hi) in (bounds or {}).items():
-        if name not in PARAMETERS:
-            raise ValueError(f"bounds: unknown parameter {name!r}; allowed: {', '.join(PARAMETERS)}")
+def _parse_bounds(bounds, start: dict, names: Sequence[str] = PARAMETERS, law: str = "paper",
+                  kappa: float | None = None, fixed: Sequence[str] = ()) -> dict:
+    """Bounds {name: (lo, hi)} in SI for every parameter in ``names``.
+
+    Default: start ×/÷ 100 (A0), ×/÷ 1e4 (eta0), ×/÷ 10 (yield_shear). A law that yields
+    refuses τ_y > κ·A0 (:func:`yield_limit_ratio`): the upper bound of yield_shear is at most
+    that limit at the largest A0 the fit may take (A0's upper bound, or A0 itself when fixed);
+    below that A0 the limit moves with A0 and the fit projects τ_y onto it (see
+    :func:`calibrate`). A given upper bound above it is refused, the default is cut to it.
+    With yield_shear held (``fixed``) and A0 free, the lower bound of A0 is at least
+    τ_y / κ in the same way.
+
+    Raises
+    ------
+    ValueError
+        An unknown parameter or one the law does not have, bounds that are not
+        0 < low < high finite, that do not contain the start, or a yield_shear bound the law
+        refuses: one line naming the parameter, the value and what is allowed.
+    """
+    out = {n: (start[n] / _BOUND_FACTOR[n], start[n] * _BOUND_FACTOR[n]) for n in names}
+    given = {}
+    for name, value in (bounds or {}).items():
+        if name not in names:
+            what = (f"{name} is not a parameter of material.law = {law!r}" if name in ALL_PARAMETERS
+                    else f"unknown parameter {name!r}")
+            raise ValueError(f"bounds: {what}; allowed: {', '.join(names)}")
+        unit = _UNIT[name].replace("_", "·")
+        try:
+            lo, hi = (float(v) for v in value)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds of {name} = {value!r} are not allowed: (low, high), two numbers in {unit}") from None
         if not (0 < lo < hi and math.isfinite(hi)):
-            raise ValueError(f"bounds of {name} = ({lo!r}, {hi!r}) are not allowed: 0 < low < high, finite")
+            raise ValueError(f"bounds of {name} = ({lo!r}, {hi!r}) {unit} are not allowed: 0 < low < high, finite")
         if not lo <= start[name] <= hi:
-            raise ValueError(f"bounds of {name} = ({lo:g}, {hi:g}) do not contain the start {start[name]:g}")
-        out[name] = (float(lo), float(hi))
+            raise ValueError(f"bounds of {name} = ({lo:g}, {hi:g}) {unit} do not contain the start {start[name]:g} {unit}; "
+                             f"allowed: low ≤ start ≤ high")
+        given[name] = out[name] = (lo, hi)
+    if "yield_shear" in names and kappa is not None:
+        A0_max = start["A0"] if "A0" in fixed else out["A0"][1]
+        limit = kappa * A0_max * (1.0 - _LIMIT_MARGIN)
+        lo, hi = out["yield_shear"]
+        if hi > limit:
+            if "yield_shear" in given:
+                raise ValueError(
+                    f"bounds of yield_shear = ({lo:g}, {hi:g}) Pa are not allowed for material.law = {law!r}: the law "
+                    f"refuses τ_y above {kappa:.4g} × A0 (the bonds' yield stretch would leave their basins), i.e. above "
+                    f"{kappa * A0_max:.4g} Pa at A0 = {A0_max:.4g} Pa (A0's {'value' if 'A0' in fixed else 'upper bound'}); "
+                    f"allowed: high ≤ {limit:.4g} Pa ({limit / 1e6:.4g} MPa)")
+            out["yield_shear"] = (lo, limit)
+        if "yield_shear" in fixed and "A0" not in fixed:
+            # a held τ_y needs A0 ≥ τ_y / κ: the lower bound of A0 is cut up to it
+            A0_min = start["yield_shear"] / (kappa * (1.0 - _LIMIT_MARGIN))
+            lo, hi = out["A0"]
+            if lo < A0_min:
+                if "A0" in given:
+                    raise ValueError(
+                        f"bounds of A0 = ({lo:g}, {hi:g}) Pa are not allowed with yield_shear held at "
+                        f"{start['yield_shear']:.4g} Pa: material.law = {law!r} refuses τ_y above {kappa:.4g} × A0; "
+                        f"allowed: low ≥ {A0_min:.4g} Pa ({A0_min / 1e9:.4g} GPa)")
+                out["A0"] = (A0_min, hi)
     return out
 
 
@@ -809,12 +1031,19 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
               bounds: dict | None = None, damping_ratio: float = 0.1, points: int = 400, max_evals: int = 30,
               fd_step: float = 0.03, scheduler: str | None = None, out=None, progress: bool = True,
               plot: bool = True, unit_check: bool = True, max_wall_s: float | None = None) -> dict:
-    """Fit (A0, eta0) so that the computed reversed-torsion curve matches the measured ones.
+    """Fit (A0, eta0) — and τ_y for a law that yields — so that the computed curve matches the measured ones.
 
     Minimises ‖(T_model − T_exp)/T_peak‖ over the common twist grid of :class:`Objective`
     (the paper's "as close as possible", Fig. 11) with :func:`scipy.optimize.least_squares`
     (trust-region reflective, bounds) in x = ln(p / p_start). The Jacobian is forward
     differences of step ``fd_step`` in x, its columns run together on the Dask sweep runner.
+
+    The parameters are :func:`parameters_for` the scene: (A0, eta0) for the paper's law,
+    (A0, eta0, yield_shear) when ``material.law`` is "slider" or "staircase". Such a law
+    refuses τ_y > κ·A0 (:func:`yield_limit_ratio`); the box bounds keep τ_y below the limit at
+    the largest A0, and a point below that A0 whose τ_y would pass the limit is run with τ_y
+    on the limit (1e-3 below it): the distance is flat past it, so the limit acts as a bound
+    that moves with A0, and the report says when the fit ends there.
 
     Parameters
     ----------
@@ -829,11 +1058,13 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     backend_options : dict, optional
         Back-end options (e.g. ``{"tol": 1e-5}``).
     start : dict, optional
-        ``{"A0": Pa, "eta0": Pa·s}``; missing entries come from :func:`precalibrate`.
+        ``{"A0": Pa, "eta0": Pa·s, "yield_shear": Pa}``; missing entries come from
+        :func:`precalibrate` (A0, eta0) and :func:`precalibrate_yield` (yield_shear, one probe run).
     fix : sequence of str
-        Parameters held at their start values ("A0", "eta0").
+        Parameters held at their start values (names from :func:`parameters_for`).
     bounds : dict, optional
-        ``{name: (lo, hi)}`` in SI; default start ×/÷ 100 (A0) and ×/÷ 1e4 (eta0).
+        ``{name: (lo, hi)}`` in SI; default start ×/÷ 100 (A0), ×/÷ 1e4 (eta0) and ×/÷ 10
+        (yield_shear, its upper end cut to the law's limit).
     damping_ratio : float
         ζ for the eta0 pre-calibration.
     points : int
@@ -871,21 +1102,36 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     from .core.model import build_model
 
     t_start = time.perf_counter()
-    for name in fix:
-        if name not in PARAMETERS:
-            raise ValueError(f"fix = {name!r} is not allowed: one of {', '.join(PARAMETERS)}")
-    free = [p for p in PARAMETERS if p not in fix]
-    if not free:
-        raise ValueError("fix: both A0 and eta0 are fixed; nothing to calibrate")
-    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
-        raise ValueError(f"max_evals = {max_evals!r} is not allowed: an integer ≥ 1")
-    if not (0 < fd_step < 1):
-        raise ValueError(f"fd_step = {fd_step!r} is not allowed: a number in (0, 1)")
     if lattice is not None:
         from .core.scene import parse_lattice
 
         shape = tuple(lattice) if not isinstance(lattice, str) else parse_lattice(lattice, scene.specimen.length, scene.specimen.width, "--lattice")
         scene = scene.replace(lattice=shape)
+    law_name = scene.material.law
+    names = parameters_for(scene)
+    kappa = yield_limit_ratio(scene)
+    fix = list(fix)
+    for name in fix:
+        if name not in names:
+            why = f" for material.law = {law_name!r}" if name in ALL_PARAMETERS else ""
+            raise ValueError(f"fix = {name!r} is not allowed{why}: one of {', '.join(names)}")
+    free = [p for p in names if p not in fix]
+    if not free:
+        raise ValueError(f"fix: all of {', '.join(names)} are fixed; nothing to calibrate")
+    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
+        raise ValueError(f"max_evals = {max_evals!r} is not allowed: an integer ≥ 1")
+    if not (0 < fd_step < 1):
+        raise ValueError(f"fd_step = {fd_step!r} is not allowed: a number in (0, 1)")
+    for p in (bounds or {}):  # names only here, before any run; the values once the start is known
+        if p not in names:
+            what = (f"{p} is not a parameter of material.law = {law_name!r}" if p in ALL_PARAMETERS
+                    else f"unknown parameter {p!r}")
+            raise ValueError(f"bounds: {what}; allowed: {', '.join(names)}")
+    start = dict(start or {})
+    for p in start:
+        if p not in names:
+            why = f" for material.law = {law_name!r}" if p in ALL_PARAMETERS else ""
+            raise ValueError(f"start {p} is not allowed{why}: start values of {', '.join(names)}")
     warnings = []
     unit_ratio = check_units(experiment, scene) if unit_check else None
     first_angle = math.degrees(scene.load.angles[0])
@@ -903,7 +1149,6 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     log = _Log(folder)
 
     pre = None
-    start = dict(start or {})
     source = {p: "given" for p in start}
     if any(p not in start for p in PARAMETERS):
         pre = precalibrate(experiment, scene, damping_ratio)
@@ -911,35 +1156,84 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
             if p not in start:
                 start[p] = pre[p]
                 source[p] = "pre-calibration"
-    for p in PARAMETERS:
+    for p in start:
         if not (start[p] > 0 and math.isfinite(start[p])):
             raise ValueError(f"start {p} = {start[p]!r} is not allowed: a finite number > 0")
-    bnd = _parse_bounds(bounds, start)
+    if "yield_shear" in start:
+        limit0 = kappa * start["A0"] * (1.0 - _LIMIT_MARGIN)
+        if start["yield_shear"] > limit0:
+            raise ValueError(f"start yield_shear = {start['yield_shear']:.4g} Pa is not allowed for material.law = "
+                             f"{law_name!r} at the start A0 = {start['A0']:.4g} Pa: the law refuses τ_y above "
+                             f"{kappa:.4g} × A0; allowed: below {limit0:.4g} Pa ({limit0 / 1e6:.4g} MPa)")
     objective = Objective(experiment, points)
     base = {"scene": scene, "backend": backend, "options": dict(backend_options or {}), "max_wall_s": max_wall_s}
     # validate the back end and its options here, not in a worker
     from .backends import get_backend
 
     get_backend(backend)._validate(base["options"])
-    runner = _Runner(base, objective, log, scheduler, progress)
-
-    def params(x) -> tuple:
-        v = dict(start)
-        for name, xi in zip(free, x):
-            v[name] = start[name] * math.exp(float(xi))
-        return v["A0"], v["eta0"]
-
+    runner = _Runner(base, objective, log, scheduler, progress, names)
+    pre_yield = None
+    try:
+        if "yield_shear" in names and "yield_shear" not in start:
+            pre_yield = precalibrate_yield(experiment, scene, start["A0"], start["eta0"],
+                                           run=lambda a, e, y: runner.run([(a, e, y)], "precalibration")[0])
+            if pre_yield["note"]:
+                warnings.append(f"yield_shear pre-calibration: {pre_yield['note']}")
+            cap = 0.9 * kappa * start["A0"]
+            if pre_yield["yield_shear"] > cap:
+                # the data is stronger than the law can be at this A0: start inside the limit
+                warnings.append(f"yield_shear pre-calibration: {pre_yield['yield_shear'] / 1e6:.4g} MPa is above 0.9 × the "
+                                f"law's limit at the start A0 ({kappa * start['A0'] / 1e6:.4g} MPa); starting at {cap / 1e6:.4g} MPa")
+            start["yield_shear"] = min(pre_yield["yield_shear"], cap)
+            source["yield_shear"] = "pre-calibration"
+        bnd = _parse_bounds(bounds, start, names, law_name, kappa, fix)
+    except BaseException:
+        runner.close()
+        raise
+    i_A0 = names.index("A0")
+    i_y = names.index("yield_shear") if "yield_shear" in names else None
     lo = np.array([math.log(bnd[n][0] / start[n]) for n in free])
     hi = np.array([math.log(bnd[n][1] / start[n]) for n in free])
 
+    def raw_params(x) -> dict:
+        v = dict(start)
+        for name, xi in zip(free, x):
+            v[name] = start[name] * math.exp(float(xi))
+        return v
+
+    def x_limit(x) -> float:
+        """The largest x of yield_shear the law accepts at this point's A0 (+inf: none)."""
+        if i_y is None or "yield_shear" not in free:
+            return math.inf
+        return math.log(kappa * raw_params(x)["A0"] * (1.0 - _LIMIT_MARGIN) / start["yield_shear"])
+
+    def project(x):
+        # a τ_y past the law's limit at this A0 (reachable only when A0 is below its upper
+        # bound) is run on the limit: the refusal acts as a bound that moves with A0
+        x = np.array(x, dtype=float)
+        if i_y is not None and "yield_shear" in free:
+            j = free.index("yield_shear")
+            x[j] = min(x[j], x_limit(x))
+        return x
+
+    def params(x) -> tuple:
+        v = raw_params(project(x))
+        return tuple(v[n] for n in names)
+
     def steps(x):
-        # forward step, backward where the forward one would leave the bounds
-        return np.array([fd_step if x[i] + fd_step <= hi[i] else -fd_step for i in range(len(x))])
+        # forward step, backward where the forward one would leave the bounds (or, for
+        # yield_shear, pass the law's limit, where the distance is flat)
+        top = hi.copy()
+        if i_y is not None and "yield_shear" in free:
+            j = free.index("yield_shear")
+            top[j] = min(top[j], x_limit(x))
+        return np.array([fd_step if x[i] + fd_step <= top[i] else -fd_step for i in range(len(x))])
 
     def fun(x):
         return runner.run([params(x)], "point")[0]["residual"]
 
     def jac(x):
+        x = project(x)
         h = steps(x)
         pts = [params(x)]
         for i in range(len(x)):
@@ -960,6 +1254,7 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
             for sign in (-1.0, 1.0):
                 xi = np.array(x, dtype=float)
                 xi[i] = min(max(xi[i] + sign * math.log(PROFILE_FACTOR), lo[i]), hi[i])
+                xi = project(xi)
                 pts.append(xi)
                 keys.append((name, sign, float(math.exp(xi[i] - x[i]))))
         return pts, keys
@@ -971,11 +1266,12 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                                 ftol=1e-6, xtol=1e-4, gtol=1e-8, max_nfev=max_evals - nfev)
             nfev += int(res.nfev)
             njev += int(res.njev or 0)
-            J = jac(res.x)  # at the solution (cached runs when res.jac was taken there)
-            best = runner.run([params(res.x)], "point")[0]
+            x_fit = project(res.x)  # the point actually run (τ_y on the law's limit if past it)
+            J = jac(x_fit)  # at the solution (cached runs when res.jac was taken there)
+            best = runner.run([params(x_fit)], "point")[0]
             # profile check, robust where the finite-difference Jacobian only sees integrator
             # noise: the distance with one parameter ×/÷ PROFILE_FACTOR (the others at the fit)
-            prof_x, prof_keys = profile_points(res.x)
+            prof_x, prof_keys = profile_points(x_fit)
             prof_runs = runner.run([params(x) for x in prof_x], "profile")
             # a profile point clearly better than the fit: the optimiser stopped on a plateau
             # (d(curve)/d(ln eta0) → 0 as eta0 → 0, so a start far below the damping that
@@ -985,15 +1281,16 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                      for pr in prof_runs]
             j = int(np.argmax(gains))
             if gains[j] > 4.0 and len(restarts) < 2 and max_evals - nfev >= 3:
-                restarts.append({"from_x": res.x.tolist(), "to_x": prof_x[j].tolist(), "delta_chi2_gain": gains[j],
-                                 "A0_Pa": params(prof_x[j])[0], "eta0_Pa_s": params(prof_x[j])[1]})
+                restarts.append({"from_x": x_fit.tolist(), "to_x": prof_x[j].tolist(), "delta_chi2_gain": gains[j],
+                                 **{_report_key(n): v for n, v in zip(names, params(prof_x[j]))}})
                 x_from = prof_x[j]
                 continue
             break
-        A0_fit, eta0_fit = params(res.x)
+        fit = dict(zip(names, params(x_fit)))
         first = runner.run([params(x0)], "point")[0]
     finally:
         runner.close()
+    A0_fit, eta0_fit = fit["A0"], fit["eta0"]
     r = best["residual"]
     n, k = len(r), len(free)
     # Gauss–Newton covariance of x = ln p: s² (JᵀJ)⁻¹, s² = Σr²/(N − k), inflated where the
@@ -1008,10 +1305,12 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     except np.linalg.LinAlgError:
         cov = np.full((k, k), np.inf)
     std = {name: float(math.sqrt(cov[i, i])) if math.isfinite(cov[i, i]) else float("inf") for i, name in enumerate(free)}
-    corr = None
-    if k == 2:
-        denom = math.sqrt(cov[0, 0] * cov[1, 1]) if np.all(np.isfinite(np.diag(cov))) else float("inf")
-        corr = float(cov[0, 1] / denom) if math.isfinite(denom) and denom > 0 else None
+    corr_matrix = None
+    if k >= 2 and np.all(np.isfinite(np.diag(cov))) and np.all(np.diag(cov) > 0):
+        d = np.sqrt(np.diag(cov))
+        corr_matrix = {a: {b: float(cov[i, j] / (d[i] * d[j])) for j, b in enumerate(free)} for i, a in enumerate(free)}
+    # the one correlation of a two-parameter fit (the report's key since issue 9)
+    corr = corr_matrix[free[0]][free[1]] if (k == 2 and corr_matrix is not None) else None
     # Δχ² < 4: the data cannot tell the parameter apart over a factor PROFILE_FACTOR (2σ)
     rb2 = float(r @ r)
     profile = {}
@@ -1022,12 +1321,19 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                                                 "status": pr["status"]}
     identifiable = {name: bool(std[name] < 0.5 and min(profile[name]["low"]["delta_chi2"],
                                                        profile[name]["high"]["delta_chi2"]) > 4.0) for name in free}
+    on_limit = (i_y is not None and "yield_shear" in free
+                and fit["yield_shear"] >= kappa * A0_fit * (1.0 - 2 * _LIMIT_MARGIN))
     for name in free:
         if not identifiable[name]:
             other = [o for o in free if o != name]
             ratio = f"; d(curve)/d(ln {name}) is {sens[name] / sens[other[0]]:.2g}× d(curve)/d(ln {other[0]})" if other and sens[other[0]] > 0 else ""
-            why = (" — the pair damping acts only through velocities: at a quasi-static rate the curve hardly depends on it; "
-                   "fix it (--fix eta0) or fit data taken at a rate where the damping shows") if name == "eta0" else ""
+            why = {"eta0": " — the pair damping acts only through velocities: at a quasi-static rate the curve hardly depends "
+                           "on it; fix it (--fix eta0) or fit data taken at a rate where the damping shows",
+                   "yield_shear": (" — it ended on the law's limit, where the distance is flat by construction (next warning)"
+                                   if on_limit else
+                                   " — the yield stress shows only where the curve yields: the test must twist past the "
+                                   "point where the first loading leaves its initial slope; otherwise fix it (--fix yield_shear)"),
+                   }.get(name, "")
             dch = min(profile[name]["low"]["delta_chi2"], profile[name]["high"]["delta_chi2"])
             warnings.append(f"{name} is not identifiable from these curves: std of ln {name} = {std[name]:.3g}, "
                             f"Δχ² = {dch:.3g} for {name} ×/÷ {PROFILE_FACTOR:g}{ratio}{why}")
@@ -1038,13 +1344,32 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                 warnings.append(f"the fit is not at a minimum: {name} × {e['factor']:.3g} lowers the distance to "
                                 f"{e['rms_rel']:.4g} (Δχ² = {e['delta_chi2']:.3g}); start {name} nearer that value "
                                 f"or allow more evaluations")
+    yield_limit = None
+    if i_y is not None:
+        at_fit = kappa * A0_fit
+        yield_limit = {"ratio_to_A0": kappa, "at_fitted_A0_Pa": at_fit, "reached": bool(on_limit),
+                       "note": "the law refuses yield_shear above ratio_to_A0 × A0 (material.law = "
+                               f"{law_name!r}: the bonds' yield stretch would leave their basins)"}
+        if on_limit:
+            warnings.append(f"yield_shear ended on the law's limit ({at_fit / 1e6:.4g} MPa = {kappa:.4g} × A0): the data asks "
+                            f"for a larger yield stress than material.law = {law_name!r} can carry at this A0")
     if best["status"] != "completed":
         warnings.append(f"the run at the fitted values did not complete: {best['message']}")
     if res.status == 0 or nfev >= max_evals:
         warnings.append(f"the optimiser stopped at the evaluation budget (max_evals = {max_evals}) before converging")
 
-    fitted_model = build_model(_with_material(scene, A0_fit, eta0_fit))
+    fitted_model = build_model(_with_material(scene, A0_fit, eta0_fit, fit.get("yield_shear")))
     law = fitted_model.law
+    fitted = {"A0_Pa": A0_fit, "A0_GPa": A0_fit / 1e9, "eta0_Pa_s": eta0_fit,
+              "raw": {"A": law.A, "A_unit": f"N/m^{7 + law.p}", "f_N_s_per_m": law.f, "p": law.p},
+              "shear_modulus_C44_Pa": law.elastic_constants()["C44"]}
+    start_report = {"A0_Pa": start["A0"], "eta0_Pa_s": start["eta0"], "source": source, "precalibration": pre}
+    bounds_report = {"A0_Pa": list(bnd["A0"]), "eta0_Pa_s": list(bnd["eta0"])}
+    if i_y is not None:
+        fitted.update(yield_shear_Pa=fit["yield_shear"], yield_shear_MPa=fit["yield_shear"] / 1e6,
+                      yield_strain=fit["yield_shear"] / fitted["shear_modulus_C44_Pa"])
+        start_report.update(yield_shear_Pa=start["yield_shear"], precalibration_yield=pre_yield)
+        bounds_report["yield_shear_Pa"] = list(bnd["yield_shear"])
     report = {
         "status": "completed" if res.success else "stopped",
         "fitted_run_status": best["status"],
@@ -1052,12 +1377,12 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
         "backend": backend, "backend_options": base["options"],
         "experiment": experiment.summary(),
         "unit_check_slope_to_saint_venant": unit_ratio,
+        "law": law_name, "parameters": list(names),
         "fitted_parameters": free, "fixed_parameters": list(fix),
-        "start": {"A0_Pa": start["A0"], "eta0_Pa_s": start["eta0"], "source": source, "precalibration": pre},
-        "bounds": {"A0_Pa": list(bnd["A0"]), "eta0_Pa_s": list(bnd["eta0"])},
-        "fitted": {"A0_Pa": A0_fit, "A0_GPa": A0_fit / 1e9, "eta0_Pa_s": eta0_fit,
-                   "raw": {"A": law.A, "A_unit": f"N/m^{7 + law.p}", "f_N_s_per_m": law.f, "p": law.p},
-                   "shear_modulus_C44_Pa": law.elastic_constants()["C44"]},
+        "start": start_report,
+        "bounds": bounds_report,
+        "fitted": fitted,
+        "yield_limit": yield_limit,
         "residual": {"rms_rel": float(np.linalg.norm(r)), "rms_Nm": float(np.linalg.norm(r)) * objective.scale,
                      "start_rms_rel": first["rms_rel"], "grid_points": n, "per_specimen": objective.per_specimen(best["branches"])},
         "scatter": objective.scatter(),
@@ -1065,7 +1390,8 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                                   "s² = residual variance × grid/data inflation; assumes independent errors",
                         "std_ln": std, "rel_std_pct": {n_: 100.0 * (math.exp(v) - 1.0) if math.isfinite(v) and v < 50 else float("inf")
                                                        for n_, v in std.items()},
-                        "correlation": corr, "sensitivity_rms_rel_per_ln": sens, "identifiable": identifiable,
+                        "correlation": corr, "correlation_matrix": corr_matrix,
+                        "sensitivity_rms_rel_per_ln": sens, "identifiable": identifiable,
                         "inflation": objective.inflation, "profile": profile,
                         "profile_note": f"distance with one parameter ×/÷ {PROFILE_FACTOR:g} (others at the fit); "
                                         "Δχ² = change of the residual sum of squares / s²; identifiable: std of ln p < 0.5 "
@@ -1086,9 +1412,10 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
         _write_curve(folder / "fitted_curve.csv", best["branches"])
         outputs["fitted_curve"] = str(folder / "fitted_curve.csv")
         if plot:
+            tau = f", τ_y = {fit['yield_shear'] / 1e6:.4g} MPa" if i_y is not None else ""
             plot_overlay(experiment, best["branches"], folder / "overlay.png", start_branches=first["branches"],
                          title=f"{scene.name} [{'x'.join(map(str, scene.lattice))}]: A0 = {A0_fit / 1e9:.4g} GPa, "
-                               f"eta0 = {eta0_fit:.3g} Pa·s, distance {np.linalg.norm(r):.3g}")
+                               f"eta0 = {eta0_fit:.3g} Pa·s{tau}, distance {np.linalg.norm(r):.3g}")
             outputs["overlay"] = str(folder / "overlay.png")
     report["outputs"] = outputs
     report["wall_s"] = time.perf_counter() - t_start
@@ -1149,12 +1476,14 @@ def plot_overlay(exp: Experiment, branches: dict, path, start_branches: dict | N
 
 # ======================================================================== twin experiments
 def synthesize_experiment(scene, A0: float, eta0: float, path, *, noise_rel: float = 0.0, seed: int = 0,
-                          specimen: str = "twin", backend: str = "numba-hht", backend_options: dict | None = None) -> dict:
-    """Write a CSV of a computed curve at known (A0, eta0), optionally with torque noise.
+                          specimen: str = "twin", backend: str = "numba-hht", backend_options: dict | None = None,
+                          yield_shear: float | None = None) -> dict:
+    """Write a CSV of a computed curve at known (A0, eta0[, yield_shear]), optionally with torque noise.
 
     The twin experiment of the tests: the model plays the testing machine. All samples are
     written with their paper mode (backlash modes included, so the reader removes them);
     Gaussian noise of standard deviation ``noise_rel`` × peak |torque| is added to the torque.
+    ``yield_shear`` [Pa] replaces the scene's τ_y (a law that yields; None: the scene's).
 
     Returns
     -------
@@ -1165,7 +1494,7 @@ def synthesize_experiment(scene, A0: float, eta0: float, path, *, noise_rel: flo
     from .backends import get_backend
     from .core.model import build_model
 
-    model = build_model(_with_material(scene, A0, eta0))
+    model = build_model(_with_material(scene, A0, eta0, yield_shear))
     res = get_backend(backend)(model, **(backend_options or {})).run()
     s = res.samples.sort_values(COL.t, kind="stable")
     T = s[COL.torque].to_numpy()
@@ -1197,12 +1526,20 @@ def add_arguments(p) -> None:
     p.add_argument("--start-eta0", type=float, metavar="PA_S", help="start eta0 [Pa·s] (default: from --damping-ratio)")
     p.add_argument("--damping-ratio", type=float, default=0.1,
                    help="damping ratio of the highest lattice mode for the eta0 start (default %(default)s)")
-    p.add_argument("--fix", action="append", default=[], choices=list(PARAMETERS), help="hold a parameter at its start (repeatable)")
+    p.add_argument("--start-yield-shear", type=float, metavar="MPA",
+                   help="start yield stress τ_y [MPa] (laws that yield, material.law = slider or staircase; default: "
+                        "pre-calibrated from the measured peak torque with one probe run at the scene's value)")
+    p.add_argument("--fix", action="append", default=[], choices=list(ALL_PARAMETERS),
+                   help="hold a parameter at its start (repeatable); the fitted set is A0, eta0 for the paper's law "
+                        "and A0, eta0, yield_shear for a law that yields")
     p.add_argument("--A0-bounds", metavar="LO,HI", help="bounds of A0 [GPa] (default: start ×/÷ 100)")
     p.add_argument("--eta0-bounds", metavar="LO,HI", help="bounds of eta0 [Pa·s] (default: start ×/÷ 1e4)")
+    p.add_argument("--yield-shear-bounds", metavar="LO,HI",
+                   help="bounds of yield_shear [MPa] (laws that yield; default: start ×/÷ 10, the upper end cut to the "
+                        "largest τ_y the law accepts, which is proportional to A0)")
     p.add_argument("--points", type=int, default=400, help="twist-grid points per specimen (default %(default)s)")
     p.add_argument("--max-evals", type=int, default=30, help="objective evaluations of the optimiser (default %(default)s)")
-    p.add_argument("--fd-step", type=float, default=0.03, help="finite-difference step in ln A0, ln eta0 (default %(default)s)")
+    p.add_argument("--fd-step", type=float, default=0.03, help="finite-difference step in ln p of every fitted parameter (default %(default)s)")
     p.add_argument("--scheduler", help="Dask scheduler address, 'local' (a LocalCluster), or 'serial' "
                                        "(default: a LocalCluster when one run takes 2 s or more, else serial)")
     p.add_argument("--max-wall", type=float, help="wall-time cap of one model run [s]")
@@ -1216,13 +1553,14 @@ def add_arguments(p) -> None:
 
 
 def _bounds_arg(text: str | None, name: str, unit_factor: float):
+    """``LO,HI`` of a ``--NAME-bounds`` option in its command-line unit → (lo, hi) in SI (None: not given)."""
     if text is None:
         return None
     parts = text.split(",")
     try:
         lo, hi = (float(x) * unit_factor for x in parts)
     except ValueError:
-        raise ValueError(f"--{name}-bounds {text!r} is not allowed: LO,HI (two numbers)") from None
+        raise ValueError(f"{_BOUNDS_OPTION[name]} {text!r} is not allowed: LO,HI (two numbers)") from None
     return lo, hi
 
 
@@ -1247,8 +1585,11 @@ def run_command(args, print_json) -> int:
         start["A0"] = args.start_A0 * 1e9
     if args.start_eta0 is not None:
         start["eta0"] = args.start_eta0
+    if args.start_yield_shear is not None:
+        start["yield_shear"] = args.start_yield_shear * 1e6
     bounds = {}
-    for name, text, factor in (("A0", args.A0_bounds, 1e9), ("eta0", args.eta0_bounds, 1.0)):
+    for name, text, factor in (("A0", args.A0_bounds, 1e9), ("eta0", args.eta0_bounds, 1.0),
+                               ("yield_shear", args.yield_shear_bounds, 1e6)):
         b = _bounds_arg(text, name, factor)
         if b is not None:
             bounds[name] = b
@@ -1279,6 +1620,9 @@ def _default_folder_name(scene, args, options) -> str:
     ident = {"scene_hash": scene.hash(), "experiment": data, "backend": args.backend, "options": options,
              **{k: getattr(args, k, None) for k in ("backlash", "twist_factor", "start_A0", "start_eta0", "damping_ratio",
                                                      "fix", "A0_bounds", "eta0_bounds", "points", "max_evals", "fd_step")}}
+    # the yield parameter's options only when given: the paper's law keeps its folder names
+    ident.update({k: getattr(args, k) for k in ("start_yield_shear", "yield_shear_bounds")
+                  if getattr(args, k, None) is not None})
     key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=_jsonable).encode()).hexdigest()[:12]
     return f"calibrate-{scene.name}-{'x'.join(map(str, scene.lattice))}-{key}"
 
@@ -1304,8 +1648,12 @@ def _print_report(rep: dict) -> None:
     lat = "x".join(map(str, rep["lattice"]))
     print(f"calibrate {rep['scene']} [{lat}] with {rep['backend']} against {rep['experiment']['path']} "
           f"({len(rep['experiment']['specimens'])} specimen(s)): {rep['status']} — {rep['optimizer']['message']}")
-    print(f"  start : A0 = {st['A0_Pa'] / 1e9:.6g} GPa ({st['source']['A0']}), eta0 = {st['eta0_Pa_s']:.6g} Pa·s ({st['source']['eta0']})")
-    print(f"  fitted: A0 = {f['A0_GPa']:.6g} GPa, eta0 = {f['eta0_Pa_s']:.6g} Pa·s   (lattice-independent)")
+    tau_st = (f", τ_y = {st['yield_shear_Pa'] / 1e6:.6g} MPa ({st['source']['yield_shear']})"
+              if "yield_shear_Pa" in st else "")
+    tau_fit = f", τ_y = {f['yield_shear_MPa']:.6g} MPa" if "yield_shear_MPa" in f else ""
+    print(f"  start : A0 = {st['A0_Pa'] / 1e9:.6g} GPa ({st['source']['A0']}), eta0 = {st['eta0_Pa_s']:.6g} Pa·s "
+          f"({st['source']['eta0']}){tau_st}")
+    print(f"  fitted: A0 = {f['A0_GPa']:.6g} GPa, eta0 = {f['eta0_Pa_s']:.6g} Pa·s{tau_fit}   (lattice-independent)")
     print(f"          A = {f['raw']['A']:.6g} {f['raw']['A_unit']}, f = {f['raw']['f_N_s_per_m']:.6g} N·s/m   "
           f"(raw eq. 3, l = {rep['spacing_mm']:.4g} mm); lattice C44 = {f['shear_modulus_C44_Pa'] / 1e9:.4g} GPa")
     g = lambda v, fmt=".3g": "undetermined" if v is None else format(v, fmt)
@@ -1315,14 +1663,21 @@ def _print_report(rep: dict) -> None:
               f"{u['sensitivity_rms_rel_per_ln'][name]:.3g} per ln, Δχ² ×/÷{PROFILE_FACTOR:g} = "
               f"{g(prof['low']['delta_chi2'])} / {g(prof['high']['delta_chi2'])}, "
               f"{'identifiable' if u['identifiable'][name] else 'NOT identifiable'}")
-    if u["correlation"] is not None:
-        print(f"  correlation of ln A0, ln eta0: {u['correlation']:.3f}")
+    cm, names = u.get("correlation_matrix"), rep["fitted_parameters"]
+    if cm is not None:
+        pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+        print("  correlation of " + "; ".join(f"ln {a}, ln {b}: {cm[a][b]:.3f}" for a, b in pairs))
+    if rep.get("yield_limit"):
+        yl = rep["yield_limit"]
+        print(f"  yield_shear limit of the law at the fitted A0: {yl['at_fitted_A0_Pa'] / 1e6:.4g} MPa "
+              f"({yl['ratio_to_A0']:.4g} × A0){' — reached' if yl['reached'] else ''}")
     print(f"  distance (RMS / peak torque): {res['rms_rel']:.4g} ({res['rms_Nm']:.4g} N·m), start {res['start_rms_rel']:.4g}; "
           + ", ".join(f"specimen {s}: {v:.4g}" for s, v in res["per_specimen"].items()))
     sc = rep["scatter"]
     if sc.get("rms_rel") is not None:
         print(f"  specimen scatter: {sc['rms_rel']:.4g} of the peak torque ({sc['rms_Nm']:.4g} N·m) on branches {sc['branches']}")
-    print(f"  {ev['total']} model runs ({ev['point']} points, {ev['jacobian']} Jacobian, {ev['profile']} profile), "
+    pre_runs = f", {ev['precalibration']} pre-calibration" if "precalibration" in ev else ""
+    print(f"  {ev['total']} model runs ({ev['point']} points, {ev['jacobian']} Jacobian, {ev['profile']} profile{pre_runs}), "
           f"{rep['wall_s']:.3g} s wall ({rep['parallel']})")
     for k, v in rep["outputs"].items():
         print(f"  {k}: {v}")

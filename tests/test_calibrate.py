@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -267,3 +268,172 @@ def test_dask_evaluations_reproduce_the_serial_fit(tmp_path):
     assert C.calibrate(scene, exp, scheduler=None, **kw)["parallel"].startswith("serial")
     assert dask["fitted"]["A0_Pa"] == serial["fitted"]["A0_Pa"]
     assert dask["fitted"]["eta0_Pa_s"] == serial["fitted"]["eta0_Pa_s"]
+
+
+# ---------------------------------------------------------------------------- the yield parameter (issue 16 §3)
+#: the yield twin's schedule: the plastic scene (slider law, 90 MPa) at +3/−2/+1°, ten times the
+#: paper's rate (one run ≈ 0.25 s on 16 with numba-hht), without backlash: with it, the switch
+#: from the backlash mode to contact falls on a control instant, which moves the whole curve by
+#: a fraction of a control interval and makes the distance jump 0.004 → 0.0095 for A0 × 1.001
+#: (measured; without backlash it is a smooth parabola around the truth, docs/calibration.md)
+YIELD_TWIN = ("load.angles_deg=[3,-2,1]", "load.time_scale=10", "grips.backlash_deg=0", "load.initial_backlash=false")
+#: truth of the yield twin: A0 of the other twins, τ_y 70 MPa where the scene says 90
+TAU_TRUE = 70e6
+ETA_PLASTIC = 5e3  # the plastic scene's eta0; held: at this rate the damping does not show
+
+
+@pytest.fixture(scope="module")
+def yield_twin(tmp_path_factory):
+    """The slider law as the testing machine: (A0, τ_y) = (2e13 Pa, 70 MPa), 0.5 % torque noise."""
+    scene = load_scene("reversed-torsion-plastic", overrides=list(YIELD_TWIN), lattice="16")
+    path = tmp_path_factory.mktemp("yield") / "twin.csv"
+    info = C.synthesize_experiment(scene, A_TRUE, ETA_PLASTIC, path, noise_rel=0.005, seed=1, yield_shear=TAU_TRUE)
+    assert info["status"] == "completed"
+    return scene, path
+
+
+def test_the_parameter_list_follows_the_law():
+    paper = load_scene("reversed-torsion", lattice="16")
+    assert C.parameters_for(paper) == C.PARAMETERS == ("A0", "eta0")
+    assert C.yield_limit_ratio(paper) is None
+    for law in ("slider", "staircase"):
+        scene = load_scene("reversed-torsion-plastic", overrides=[f"material.law={law}"], lattice="16")
+        assert C.parameters_for(scene) == ("A0", "eta0", "yield_shear")
+        # the limit κ·A0 is the law's own: 0.1 % below it is built, 0.1 % above it is refused
+        kappa = C.yield_limit_ratio(scene)
+        for A0 in (2e13, 5e12):
+            build_model(C._with_material(scene, A0, 5e3, 0.999 * kappa * A0))
+            with pytest.raises(ValueError, match="too large"):
+                build_model(C._with_material(scene, A0, 5e3, 1.001 * kappa * A0))
+    with pytest.raises(ValueError, match="material.law = 'paper' has no yield stress"):
+        C.precalibrate_yield(None, paper, A_TRUE, 5e3)
+
+
+def test_yield_precalibration_reads_the_peak_through_the_lattice(yield_twin):
+    """One probe run at the scene's 90 MPa: the measured peak gives τ_y within 2 % (measured +1.0 %),
+    where the continuum's fully plastic torque τ_y a³/3 is 4.1× off on the 16 lattice."""
+    scene, path = yield_twin
+    exp = C.read_experiment(path)
+    pre = C.precalibrate_yield(exp, scene, A_TRUE / 1.5, ETA_PLASTIC)
+    assert pre["probe_yield_shear_Pa"] == 90e6 and pre["probe_status"] == "completed" and pre["note"] is None
+    assert pre["yield_shear"] == pytest.approx(TAU_TRUE, rel=0.02)
+    assert pre["plastic_torque_factor"] == pytest.approx(4.1, rel=0.05)
+
+
+def test_twin_experiment_recovers_the_yield_stress_and_A(yield_twin, tmp_path, capsys):
+    """Issue 16 §3: known (A0, τ_y), start A0/1.5 and the scene's 90 MPa, eta0 held: both within
+    0.5 % (measured: A0 +0.03 %, τ_y −0.03 %, 23 runs, ~8 s serial). Through the command line."""
+    scene, path = yield_twin
+    argv = ["calibrate", "reversed-torsion-plastic", "--lattice", "16", "--experiment", str(path),
+            "--start-A0", str(A_TRUE / 1.5 / 1e9), "--start-eta0", str(ETA_PLASTIC), "--start-yield-shear", "90",
+            "--fix", "eta0", "--scheduler", "serial", "--out", str(tmp_path / "out"), "--json"]
+    for o in YIELD_TWIN:
+        argv += ["--set", o]
+    code = main(argv)
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0, rep["warnings"]
+    assert rep["law"] == "slider" and rep["parameters"] == ["A0", "eta0", "yield_shear"]
+    assert rep["fitted_parameters"] == ["A0", "yield_shear"] and rep["fixed_parameters"] == ["eta0"]
+    f = rep["fitted"]
+    assert f["yield_shear_Pa"] == pytest.approx(TAU_TRUE, rel=0.005)
+    assert f["A0_Pa"] == pytest.approx(A_TRUE, rel=0.005)
+    assert f["yield_shear_MPa"] == pytest.approx(f["yield_shear_Pa"] / 1e6, rel=1e-12)
+    assert f["eta0_Pa_s"] == ETA_PLASTIC
+    assert rep["start"]["yield_shear_Pa"] == 90e6 and rep["start"]["source"]["yield_shear"] == "given"
+    u = rep["uncertainty"]
+    assert u["identifiable"] == {"A0": True, "yield_shear": True}
+    assert u["correlation"] == u["correlation_matrix"]["A0"]["yield_shear"]
+    # the fit reaches the noise floor (0.5 % noise, interpolated on the grid: 0.0036 at the truth)
+    assert rep["residual"]["rms_rel"] < 0.005 < 0.1 < rep["residual"]["start_rms_rel"]
+    # the default bounds: start ×/÷ 10, below the law's limit at A0's upper bound
+    assert rep["bounds"]["yield_shear_Pa"] == pytest.approx([9e6, 9e8], rel=1e-12)
+    assert rep["yield_limit"]["reached"] is False
+    rows = [json.loads(line) for line in (tmp_path / "out" / "evaluations.jsonl").read_text().splitlines()]
+    assert len(rows) == rep["evaluations"]["total"] and all("yield_shear_Pa" in r for r in rows)
+
+
+def test_fix_yield_shear_fits_A0_alone(yield_twin, tmp_path, capsys):
+    """``--fix yield_shear`` at the truth: A0 alone from A0/1.5, within 0.5 %; the yield stress
+    stays exactly where it was put, and A0's lower bound keeps it inside the law's limit."""
+    scene, path = yield_twin
+    argv = ["calibrate", "reversed-torsion-plastic", "--lattice", "16", "--experiment", str(path),
+            "--start-A0", str(A_TRUE / 1.5 / 1e9), "--start-eta0", str(ETA_PLASTIC), "--start-yield-shear", "70",
+            "--fix", "eta0", "--fix", "yield_shear", "--scheduler", "serial", "--no-plot", "--max-evals", "12",
+            "--out", str(tmp_path / "out"), "--json"]
+    for o in YIELD_TWIN:
+        argv += ["--set", o]
+    code = main(argv)
+    rep = json.loads(capsys.readouterr().out)
+    assert code == 0, rep["warnings"]
+    assert rep["fitted_parameters"] == ["A0"]
+    assert rep["fitted"]["yield_shear_Pa"] == TAU_TRUE
+    assert rep["fitted"]["A0_Pa"] == pytest.approx(A_TRUE, rel=0.005)
+    kappa = C.yield_limit_ratio(scene)
+    assert rep["bounds"]["A0_Pa"][0] == pytest.approx(max(A_TRUE / 1.5 / 100, TAU_TRUE / kappa / (1 - 1e-3)), rel=1e-12)
+
+
+def test_the_law_s_limit_is_a_bound_not_a_crash(yield_twin):
+    """A0 held where the slider refuses τ_y above 65 MPa, data at 70 MPa: the fit ends on the
+    limit with a warning that says so, every run completes."""
+    scene, path = yield_twin
+    kappa = C.yield_limit_ratio(scene)
+    A0 = 65e6 / kappa
+    rep = C.calibrate(scene, C.read_experiment(path), start={"A0": A0, "eta0": ETA_PLASTIC, "yield_shear": 30e6},
+                      fix=["A0", "eta0"], scheduler="serial", progress=False, plot=False, max_evals=6, unit_check=False)
+    assert rep["bounds"]["yield_shear_Pa"][1] == pytest.approx(65e6 * (1 - 1e-3), rel=1e-12)
+    assert rep["fitted"]["yield_shear_Pa"] == pytest.approx(65e6, rel=2e-3)
+    assert rep["yield_limit"]["reached"] is True and rep["fitted_run_status"] == "completed"
+    assert any("ended on the law's limit" in w for w in rep["warnings"])
+
+
+@pytest.mark.parametrize("kw,needle", [
+    (dict(bounds={"yield_shear": (1e9, 5e9)}),
+     r"bounds of yield_shear = \(1e\+09, 5e\+09\) Pa do not contain the start 9e\+07 Pa; allowed: low ≤ start ≤ high"),
+    (dict(bounds={"yield_shear": (1e6, 5e9)}, fix=["A0", "eta0"]),
+     r"bounds of yield_shear = \(1e\+06, 5e\+09\) Pa are not allowed for material.law = 'slider': the law refuses "
+     r"τ_y above 9.334e-05 × A0 .* at A0 = 1.333e\+13 Pa \(A0's value\); allowed: high ≤ 1.243e\+09 Pa \(1243 MPa\)"),
+    (dict(bounds={"yield_shear": (1e6, 5e11)}),  # A0 free: the limit at A0's upper bound, start × 100
+     r"at A0 = 1.333e\+15 Pa \(A0's upper bound\); allowed: high ≤ 1.243e\+11 Pa"),
+    (dict(bounds={"yield_shear": (5e7, 1e7)}), r"bounds of yield_shear = \(50000000.0, 10000000.0\) Pa are not allowed: 0 < low < high"),
+    (dict(bounds={"yield_shear": (1e7,)}), r"bounds of yield_shear = \(10000000.0,\) are not allowed: \(low, high\), two numbers in Pa"),
+    (dict(bounds={"tau": (1e7, 1e8)}), r"bounds: unknown parameter 'tau'; allowed: A0, eta0, yield_shear"),
+    (dict(fix=["A0", "eta0", "yield_shear"]), r"fix: all of A0, eta0, yield_shear are fixed; nothing to calibrate"),
+    (dict(start={"A0": 1e12, "eta0": 5e3, "yield_shear": 2e8}),
+     r"start yield_shear = 2e\+08 Pa is not allowed for material.law = 'slider' at the start A0 = 1e\+12 Pa: .*allowed: below 9.32\d*e\+07 Pa"),
+])
+def test_bad_yield_settings_are_one_line_errors(yield_twin, kw, needle):
+    scene, path = yield_twin
+    kw = {"start": {"A0": A_TRUE / 1.5, "eta0": ETA_PLASTIC, "yield_shear": 90e6}, **kw}
+    with pytest.raises(ValueError) as e:
+        C.calibrate(scene, C.read_experiment(path), scheduler="serial", progress=False, plot=False, max_evals=1,
+                    unit_check=False, **kw)
+    assert re.search(needle, str(e.value)) and "\n" not in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--fix", "yield_shear"], "fix = 'yield_shear' is not allowed for material.law = 'paper': one of A0, eta0"),
+    (["--yield-shear-bounds", "10,100"], "bounds: yield_shear is not a parameter of material.law = 'paper'; allowed: A0, eta0"),
+    (["--start-yield-shear", "70"], "start yield_shear is not allowed for material.law = 'paper': start values of A0, eta0"),
+    (["--yield-shear-bounds", "10"], "--yield-shear-bounds '10' is not allowed: LO,HI (two numbers)"),
+])
+def test_the_paper_law_has_no_yield_parameter_on_the_command_line(tmp_path, capsys, extra, needle):
+    code = main(["calibrate", "reversed-torsion", "--experiment", str(DATA / "sample_experiment.csv"), "--scheduler", "serial",
+                 "--out", str(tmp_path / "o"), *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and err == f"macromol: error: {needle}\n"
+    assert not (tmp_path / "o" / "evaluations.jsonl").exists()  # refused before any model run
+
+
+def test_the_paper_law_still_fits_only_A0_and_eta0(tmp_path):
+    """The paper's law: the parameter set, the report's and the log's keys are those of issue 9."""
+    scene = load_scene("reversed-torsion", overrides=list(PHYSICAL), lattice="16")
+    C.synthesize_experiment(scene, A_TRUE, 5e3, tmp_path / "phys.csv", noise_rel=0.005, seed=3)
+    rep = C.calibrate(scene, C.read_experiment(tmp_path / "phys.csv"), start={"A0": A_TRUE / 2, "eta0": 5e3},
+                      scheduler="serial", out=tmp_path / "out", progress=False, plot=False, max_evals=3)
+    assert rep["law"] == "paper" and rep["parameters"] == ["A0", "eta0"] and rep["fitted_parameters"] == ["A0", "eta0"]
+    assert set(rep["fitted"]) == {"A0_Pa", "A0_GPa", "eta0_Pa_s", "raw", "shear_modulus_C44_Pa"}
+    assert set(rep["bounds"]) == {"A0_Pa", "eta0_Pa_s"} and "yield_shear_Pa" not in rep["start"]
+    assert set(rep["evaluations"]) == {"total", "point", "jacobian", "profile", "optimizer_nfev", "optimizer_njev"}
+    assert rep["yield_limit"] is None and set(rep["uncertainty"]["std_ln"]) == {"A0", "eta0"}
+    row = json.loads((tmp_path / "out" / "evaluations.jsonl").read_text().splitlines()[0])
+    assert set(row) == {"index", "kind", "A0_Pa", "eta0_Pa_s", "rms_rel", "status", "wall_s", "steps"}
