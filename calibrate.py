@@ -1,4 +1,4 @@
-"""Calibration of the material pair (A, f) against measured reversed-torsion curves (issue 9).
+"""Calibration of the material pair (A, f) — and a yielding law's τ_y — against measured reversed-torsion curves.
 
 The paper selects the force factor A and the damping factor f of eq. (3) "under condition
 that the experiment curves and the calculation curves are as close as possible" (Fig. 11).
@@ -20,6 +20,12 @@ This module makes that a procedure:
    the residual, a Gauss–Newton uncertainty with the correlation and the sensitivities
    d(curve)/d(ln A0), d(curve)/d(ln eta0), the evaluations used and the wall time, and writes
    an evaluation log, the report and an overlay plot as it goes.
+
+A scene whose pair law yields (``material.law = "slider"`` or ``"staircase"``, issue 16 §3) adds
+its yield stress τ_y (``material.yield_shear``, Pa) to the fitted set (:func:`parameters_for`),
+fitted in ln like the others, started by :func:`precalibrate_yield` (the measured peak torque
+through one probe run of the lattice), bounded by start ×/÷ 10 and by the largest τ_y the law
+accepts, κ·A0 (:func:`yield_limit_ratio`). The paper's law fits (A0, eta0) exactly as before.
 
 Parameters are fitted in the lattice-independent form of DESIGN §2 (force = A0·l²·φ(x/l),
 f = eta0·l), so a value fitted on one lattice means the same material on another; the raw

@@ -552,7 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help=JSON_HELP + " (one record per case; no progress bars)")
     s.add_argument("--no-progress", action="store_true", help="no progress bars (the line per finished check stays)")
     s.set_defaults(func=_cmd_verify)
-    s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV)")
+    s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV), "
+                       "and the yield stress τ_y (yield_shear) when the scene's law yields (material.law = slider or staircase)")
     _scene_args(s)
     from .calibrate import add_arguments as _calibrate_arguments
 

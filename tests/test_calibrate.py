@@ -282,14 +282,19 @@ TAU_TRUE = 70e6
 ETA_PLASTIC = 5e3  # the plastic scene's eta0; held: at this rate the damping does not show
 
 
-@pytest.fixture(scope="module")
-def yield_twin(tmp_path_factory):
+def _yield_twin(folder: Path, lattice: str):
     """The slider law as the testing machine: (A0, τ_y) = (2e13 Pa, 70 MPa), 0.5 % torque noise."""
-    scene = load_scene("reversed-torsion-plastic", overrides=list(YIELD_TWIN), lattice="16")
-    path = tmp_path_factory.mktemp("yield") / "twin.csv"
+    scene = load_scene("reversed-torsion-plastic", overrides=list(YIELD_TWIN), lattice=lattice)
+    path = folder / f"twin-{lattice}.csv"
     info = C.synthesize_experiment(scene, A_TRUE, ETA_PLASTIC, path, noise_rel=0.005, seed=1, yield_shear=TAU_TRUE)
     assert info["status"] == "completed"
     return scene, path
+
+
+@pytest.fixture(scope="module")
+def yield_twin(tmp_path_factory):
+    """The 16 yield twin, shared by the tests below (one synthesis, ~1.5 s)."""
+    return _yield_twin(tmp_path_factory.mktemp("yield"), "16")
 
 
 def test_the_parameter_list_follows_the_law():
@@ -320,11 +325,13 @@ def test_yield_precalibration_reads_the_peak_through_the_lattice(yield_twin):
     assert pre["plastic_torque_factor"] == pytest.approx(4.1, rel=0.05)
 
 
-def test_twin_experiment_recovers_the_yield_stress_and_A(yield_twin, tmp_path, capsys):
+@pytest.mark.parametrize("lattice", ["16", pytest.param("63", marks=pytest.mark.slow)])
+def test_twin_experiment_recovers_the_yield_stress_and_A(request, tmp_path, capsys, lattice):
     """Issue 16 §3: known (A0, τ_y), start A0/1.5 and the scene's 90 MPa, eta0 held: both within
-    0.5 % (measured: A0 +0.03 %, τ_y −0.03 %, 23 runs, ~8 s serial). Through the command line."""
-    scene, path = yield_twin
-    argv = ["calibrate", "reversed-torsion-plastic", "--lattice", "16", "--experiment", str(path),
+    0.5 % (measured on 16: A0 +0.007 %, τ_y −0.04 %, 22 runs, 7–11 s serial; on 63: −0.03 %,
+    −0.001 %, 22 runs, 29 s). Through the command line, as a researcher would run it."""
+    scene, path = request.getfixturevalue("yield_twin") if lattice == "16" else _yield_twin(tmp_path, lattice)
+    argv = ["calibrate", "reversed-torsion-plastic", "--lattice", lattice, "--experiment", str(path),
             "--start-A0", str(A_TRUE / 1.5 / 1e9), "--start-eta0", str(ETA_PLASTIC), "--start-yield-shear", "90",
             "--fix", "eta0", "--scheduler", "serial", "--out", str(tmp_path / "out"), "--json"]
     for o in YIELD_TWIN:
