@@ -82,7 +82,8 @@ _UNIT = {"A0": "Pa", "eta0": "Pa_s", "yield_shear": "Pa"}
 #: default bounds: start ×/÷ this factor. A0: the elastic pre-calibration is good to ~20 %, so
 #: 100 is generous; eta0: its start may be orders of magnitude off (it hardly shows in the
 #: curve); yield_shear: the pre-calibration reads it off the measured peak torque through the
-#: lattice's own plastic torque (within a factor 2 of the truth on the twins), so 10 is generous
+#: lattice's own plastic torque (within 1 % of the truth on the slider and staircase twins, 16
+#: lattice), so 10 covers a scene value that is far off
 _BOUND_FACTOR = {"A0": 100.0, "eta0": 1e4, "yield_shear": 10.0}
 #: the command-line option that sets each parameter's bounds (for the error messages)
 _BOUNDS_OPTION = {"A0": "--A0-bounds", "eta0": "--eta0-bounds", "yield_shear": "--yield-shear-bounds"}
@@ -748,10 +749,20 @@ def precalibrate(exp: Experiment, scene, damping_ratio: float = 0.1) -> dict:
     A0_sv = G / shear_stiffness_factor(mat.interaction_range, mat.p, mat.s)
     glued = scene.replace(grips=dataclasses.replace(scene.grips, kind="glued", backlash=0.0),
                           load=dataclasses.replace(scene.load, initial_backlash=False))
-    k_lat = static_torsional_stiffness(build_model(_with_material(glued, A0_sv, mat.eta0)))
+    kappa = yield_limit_ratio(scene)
+
+    def at_rest(sc, A0_probe, eta0_probe):
+        # the figures taken here are of the lattice at rest, which does not depend on τ_y; a
+        # law that yields refuses τ_y > κ·A0, and the probe's A0 may be far below the scene's
+        # (the staircase's sawtooth curve on 16 gives an A0 start 70× below the truth, which
+        # refused the scene's 90 MPa), so the probe takes at most half that limit
+        y = None if kappa is None else min(sc.material.yield_shear, 0.5 * kappa * A0_probe)
+        return build_model(_with_material(sc, A0_probe, eta0_probe, y))
+
+    k_lat = static_torsional_stiffness(at_rest(glued, A0_sv, mat.eta0))
     A0 = A0_sv * k / k_lat
     probe_eta = mat.eta0 if mat.eta0 > 0 else 1.0
-    zeta = _top_mode_damping_ratio(build_model(_with_material(scene, A0, probe_eta)))
+    zeta = _top_mode_damping_ratio(at_rest(scene, A0, probe_eta))
     eta0 = probe_eta * damping_ratio / zeta
     return {"A0": float(A0), "eta0": float(eta0), "slope_Nm_per_deg": k_deg, "shear_modulus_apparent_Pa": float(G),
             "A0_saint_venant": float(A0_sv), "lattice_to_saint_venant": float(k_lat / k), "damping_ratio": float(damping_ratio)}

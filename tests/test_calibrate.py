@@ -314,6 +314,20 @@ def test_the_parameter_list_follows_the_law():
         C.precalibrate_yield(None, paper, A_TRUE, 5e3)
 
 
+def test_elastic_precalibration_of_a_yielding_law_far_below_its_limit(tmp_path):
+    """A soft start A0 at which the scene's 90 MPa is refused (staircase: κ·A0 = 13 MPa at
+    A0 = 5e11): the elastic probes take a τ_y the law accepts, and the stiffness at rest does
+    not depend on it, so A0 is found as for the paper's law (this raised SceneError before)."""
+    scene = load_scene("reversed-torsion-plastic", overrides=["material.law=staircase"], lattice="16")
+    glued = scene.replace(grips=dataclasses.replace(scene.grips, kind="glued", backlash=0.0),
+                          load=dataclasses.replace(scene.load, initial_backlash=False))
+    A_soft = 5e11
+    assert C.yield_limit_ratio(scene) * A_soft < scene.material.yield_shear
+    k = static_torsional_stiffness(build_model(C._with_material(glued, A_soft, 5e3, 1e6)))
+    exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=k * math.pi / 180)))
+    assert C.precalibrate(exp, scene)["A0"] == pytest.approx(A_soft, rel=1e-6)
+
+
 def test_yield_precalibration_reads_the_peak_through_the_lattice(yield_twin):
     """One probe run at the scene's 90 MPa: the measured peak gives τ_y within 2 % (measured +1.0 %),
     where the continuum's fully plastic torque τ_y a³/3 is 4.1× off on the 16 lattice."""
