@@ -407,6 +407,25 @@ def test_the_law_s_limit_is_a_bound_not_a_crash(yield_twin):
     assert any("ended on the law's limit" in w for w in rep["warnings"])
 
 
+def test_a_point_past_the_moving_limit_is_run_on_it(yield_twin, tmp_path):
+    """Start on A0's upper bound with τ_y just under the law's limit there: the Jacobian's A0
+    column steps A0 down (3 %), which moves the limit below τ_y; that point is run with τ_y on
+    the limit (1e-3 under it), not refused."""
+    scene, path = yield_twin
+    kappa = C.yield_limit_ratio(scene)
+    A0 = 65e6 / kappa
+    rep = C.calibrate(scene, C.read_experiment(path), start={"A0": A0, "eta0": ETA_PLASTIC, "yield_shear": 0.998 * kappa * A0},
+                      bounds={"A0": (A0 / 2, A0)}, fix=["eta0"], scheduler="serial", out=tmp_path / "out",
+                      progress=False, plot=False, max_evals=1, unit_check=False)
+    rows = [json.loads(line) for line in (tmp_path / "out" / "evaluations.jsonl").read_text().splitlines()]
+    assert all(r["status"] == "completed" for r in rows)
+    assert all(r["yield_shear_Pa"] <= (1 - 1e-3) * kappa * r["A0_Pa"] * (1 + 1e-12) for r in rows)
+    projected = [r for r in rows if r["kind"] == "jacobian" and r["A0_Pa"] < A0
+                 and r["yield_shear_Pa"] == pytest.approx((1 - 1e-3) * kappa * r["A0_Pa"], rel=1e-9)]
+    assert projected and projected[0]["A0_Pa"] == pytest.approx(A0 * math.exp(-0.03), rel=1e-9)
+    assert rep["fitted_run_status"] == "completed"
+
+
 @pytest.mark.parametrize("kw,needle", [
     (dict(bounds={"yield_shear": (1e9, 5e9)}),
      r"bounds of yield_shear = \(1e\+09, 5e\+09\) Pa do not contain the start 9e\+07 Pa; allowed: low ≤ start ≤ high"),
