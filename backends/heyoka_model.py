@@ -68,7 +68,7 @@ import heyoka as hy
 from ..core.forcelaw import lattice_distances
 
 __all__ = ["HeyokaSystem", "build_system", "parameter_values", "time_unit", "lattice_coordinates",
-           "SCALAR_PARS", "PAIR_FLAGS", "CONTACT_FLAGS", "EPS_DELTA", "HYSTERESIS"]
+           "SCALAR_PARS", "PAIR_FLAGS", "CONTACT_FLAGS", "BOND_FLAGS", "EPS_DELTA", "HYSTERESIS"]
 
 #: scalar runtime parameters, in this order at the start of ``par[]``
 SCALAR_PARS = (
@@ -94,6 +94,7 @@ SCALAR_PARS = (
 )
 PAIR_FLAGS = ("inside", "envelope")             # ξ < R, ξ > R s
 CONTACT_FLAGS = ("pen", "push", "full", "slip")  # δ > 0, raw > 0, δ ≥ d, |v_t| ≥ v_s
+BOND_FLAGS = ("load",)                           # slider law: ξ̇ e > 0 (the bond's slip is loading)
 EPS_DELTA = 1e-15  # l units; see the module docstring
 #: half-width of the hysteresis band of each switch, in the units of its switch function h
 #: (flag 1 where h > 0): a flag flips only once h is past the switch by this much. Without
@@ -101,7 +102,10 @@ EPS_DELTA = 1e-15  # l units; see the module docstring
 #: bar) keeps its switch function at round-off level and fires an event at every step; the
 #: band is ~100× the round-off of h, and the law inside it differs from the kernels' by
 #: less than the band (1e-13 l of penetration, damping switched 1e-13 l late).
-HYSTERESIS = {"inside": 1e-13, "envelope": 1e-13, "pen": 1e-13, "push": 1e-12, "full": 1e-12, "slip": 1e-12}
+HYSTERESIS = {"inside": 1e-13, "envelope": 1e-13, "pen": 1e-13, "push": 1e-12, "full": 1e-12, "slip": 1e-12,
+              # ξ̇ e in (l/T0)·l: a loading bond's is ~1e-12 at 5 °/s (ξ̇ ~ 1e-9, e ~ e_y ~ 1e-3), its
+              # round-off ~1e-25; the band flips the flag 1e-18 past the switch
+              "load": 1e-18}
 
 
 def time_unit(model) -> float:
@@ -176,6 +180,14 @@ class HeyokaSystem:
     R: float = 2.0
     sentinel: bool = False
     n_pars_used: int = 0
+    #: slider law (core.slider): its bonds (particle pairs), lattice distance d and yield stretch e_y [l]
+    bond_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64), repr=False)
+    bond_distance: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    bond_yield: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    @property
+    def n_bonds(self) -> int:
+        return len(self.bond_pairs)
 
     # ---- state layout -----------------------------------------------------------------
     @property
@@ -185,11 +197,19 @@ class HeyokaSystem:
 
     @property
     def dim(self) -> int:
-        return 2 * self.n_pos + 5 + (1 if self.sentinel else 0)
+        return 2 * self.n_pos + 5 + self.n_bonds + (1 if self.sentinel else 0)
 
     @property
     def sentinel_index(self) -> int | None:
-        return 2 * self.n_pos + 5 if self.sentinel else None
+        return 2 * self.n_pos + 5 + self.n_bonds if self.sentinel else None
+
+    @property
+    def slip_slice(self) -> slice:
+        """The slider bonds' λ (units of l), after the work integrals."""
+        return slice(2 * self.n_pos + 5, 2 * self.n_pos + 5 + self.n_bonds)
+
+    def bond_flag_index(self, bond: int, kind: str = "load") -> int:
+        return self.par["bond_flags"] + bond
 
     @property
     def work_slice(self) -> slice:
@@ -202,8 +222,9 @@ class HeyokaSystem:
         return self.par["contact_flags"] + 4 * contact + CONTACT_FLAGS.index(kind)
 
     # ---- core arrays <-> scaled state ---------------------------------------------------
-    def to_state(self, q, v, work) -> np.ndarray:
-        """Scaled state from the core's (q, v) [SI, positions not displacements] and work [J]."""
+    def to_state(self, q, v, work, slip=None) -> np.ndarray:
+        """Scaled state from the core's (q, v) [SI, positions not displacements], work [J] and,
+        for the slider law, the bonds' slip λ [l] (zeros when None)."""
         n3 = 3 * self.n_free
         y = np.zeros(self.dim)
         rest = self.coords[self.free].ravel()
@@ -213,6 +234,8 @@ class HeyokaSystem:
             y[n3] = q[n3]
             y[self.n_pos + n3] = v[n3] * self.T0
         y[self.work_slice] = np.asarray(work) / self.E0
+        if self.n_bonds and slip is not None:
+            y[self.slip_slice] = np.asarray(slip, dtype=float)
         return y
 
     def from_state(self, y):
@@ -286,6 +309,15 @@ class HeyokaSystem:
         else:
             z = np.zeros(0)
             out.update(pen=z, push=z, full=z, slip=z, delta_dot=z, normal=z, slip_speed=z)
+        if self.n_bonds:
+            bj, bk = self.bond_pairs[:, 0], self.bond_pairs[:, 1]
+            d = p[bj] - p[bk]
+            xb = np.linalg.norm(d, axis=1)
+            xdot = np.einsum("ij,ij->i", d, vel[bj] - vel[bk]) / xb
+            e = xb - self.bond_distance - np.asarray(y[self.slip_slice])
+            out["load"] = xdot * e
+        else:
+            out["load"] = np.zeros(0)
         return out
 
     def friction_stiffness(self, y, pars, tau) -> float:
@@ -374,7 +406,10 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     par["gap"] = len(SCALAR_PARS)
     par["pair_flags"] = par["gap"] + n_c
     par["contact_flags"] = par["pair_flags"] + (2 * len(pairs) if events_on else 0)
-    n_pars = par["contact_flags"] + (4 * n_c if events_on else 0)
+    bonds = getattr(model, "bonds", None)
+    n_b = 0 if bonds is None else len(bonds)
+    par["bond_flags"] = par["contact_flags"] + (4 * n_c if events_on else 0)
+    n_pars = par["bond_flags"] + (n_b if events_on else 0)
     P = {name: hy.par[i] for name, i in par.items() if name in SCALAR_PARS}
 
     # ---- variables ----------------------------------------------------------------------
@@ -390,6 +425,10 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     if has_rotor:
         thL, omL = hy.make_vars("theta_L", "omega_L")
     works = list(hy.make_vars("W_driven", "D_pair", "D_contact", "D_friction", "D_grip"))
+    lams = []
+    if n_b:
+        lams = hy.make_vars(*[f"lam_{b}" for b in range(n_b)])
+        lams = [lams] if n_b == 1 else list(lams)
     sentinel_terms = []
 
     # drive: θ_R(τ) = θ_a + ω (τ − τ_a); ω in 1/T0
@@ -424,6 +463,33 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     # product order of eq. (3) as the core and the kernels evaluate it: (ξ−1)^p Π(ξ−α_i)
     roots = [float(a) for a in law._all_roots()]
 
+    # ---- slider law (core.slider): each bond's force at its shifted rest length ----------
+    bond_of = {}
+    rhs_lam = [hy.expression(0.0)] * n_b
+    if n_b:
+        eta = float(bonds.hardening)
+        n_exp = float(bonds.exponent)
+        bond_of = {(int(a), int(b_)): i for i, (a, b_) in enumerate(bonds.pairs)}
+        xs = float(R * law.s)
+        if n_exp != 2 * round(0.5 * n_exp):
+            raise ValueError(f"slider slip_exponent = {n_exp:g}: heyoka runs the slider with an even integer "
+                             f"exponent only (|e/e_y|ⁿ as a product of squares); allowed: 2, 4, 6, 8, …")
+        for dist, ey in zip(bonds.distance, bonds.yield_stretch):
+            # the elastic stretch stays within ~e_y of d: the envelope's branch at ξ − λ is fixed
+            if abs(dist - xs) < 4.0 * ey:
+                raise ValueError(f"slider bonds at l·{dist:.4g} sit within 4 e_y of the envelope start R s = {xs:.4g}: "
+                                 f"their force would cross the envelope's switch, not built for heyoka")
+
+    def bond_phi(x, dist):
+        """φ(x) of eq. (3) near the lattice distance ``dist`` (the envelope's branch fixed there)."""
+        poly = x - roots[0]
+        for a in roots[1:]:
+            poly = poly * (x - a)
+        if dist < float(R * law.s):
+            return poly
+        D = (x - P["xi_s"]) * P["inv_w"]
+        return poly * (1.0 - D * D * (3.0 - 2.0 * D))
+
     # ---- pairs: paper eq. (3) -------------------------------------------------------------
     for ip, (j, k) in enumerate(pairs):
         pj, vj, kj = position(j)
@@ -446,13 +512,36 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
         for a in roots[1:]:
             poly = poly * (xi - a)
         D = (xi - P["xi_s"]) * P["inv_w"]
+        b = bond_of.get((int(j), int(k)), -1) if n_b else -1
+        slip_force = None
+        if b >= 0:
+            # F = A0 l² [η φ(ξ) + (1 − η) φ(ξ − λ)]; the slider part is not gated by the cutoff
+            # flag (the bond's rest length moves with λ); λ̇ = ξ̇ |e/e_y|ⁿ while ξ̇ e > 0
+            lam = lams[b]
+            dist, ey = float(bonds.distance[b]), float(bonds.yield_stretch[b])
+            e_el = xi - dist - lam
+            slip_force = (1.0 - eta) * (P["c_phi"] * bond_phi(xi - lam, dist))
+            # |e/e_y|ⁿ as a product of (e/e_y)²: heyoka's pow() recurrence divides by its base,
+            # which is 0 at rest (an even integer n is required, checked above)
+            q2 = (e_el * e_el) * (1.0 / (ey * ey))
+            flow = xidot
+            for _ in range(int(round(0.5 * n_exp))):
+                flow = flow * q2
+            if events_on:
+                f_load = hy.par[par["bond_flags"] + b]
+                rhs_lam[b] = f_load * flow
+                events.append((_hysteretic(f_load, xidot * e_el, "load"), "load", b))
+            else:
+                rhs_lam[b] = hy.select(hy.gt(xidot * e_el, 0.0), flow, hy.expression(0.0))
+            rate_pair.append(slip_force * rhs_lam[b])
+        c_pos = P["c_phi"] * eta if b >= 0 else P["c_phi"]
         if events_on:
             f_in = hy.par[par["pair_flags"] + 2 * ip]
             f_env = hy.par[par["pair_flags"] + 2 * ip + 1]
             # STEP(ξ, R s, 1, R, 0): 1 below R s, the cubic on [R s, R] (flag), 0 beyond R (f_in)
             env = 1.0 - f_env * (D * D * (3.0 - 2.0 * D))
             cdamp = P["c_f"] * env if damp_step else P["c_f"]  # f, or f·S: the smooth weight (issue 17)
-            F = f_in * (P["c_phi"] * (poly * env) + cdamp * xidot)
+            F = f_in * (c_pos * (poly * env) + cdamp * xidot)
             rate_pair.append(f_in * (cdamp * (xidot * xidot)))
             events.append((_hysteretic(f_in, R - xi, "inside"), "inside", ip))
             events.append((_hysteretic(f_env, xi - P["xi_s"], "envelope"), "envelope", ip))
@@ -460,8 +549,10 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
             env = hy.select(hy.lt(xi, P["xi_s"]), hy.expression(1.0), _step_expr(D, 1.0, 0.0))
             inside = hy.lt(xi, R)
             cdamp = P["c_f"] * env if damp_step else P["c_f"]
-            F = hy.select(inside, P["c_phi"] * (poly * env) + cdamp * xidot, hy.expression(0.0))
+            F = hy.select(inside, c_pos * (poly * env) + cdamp * xidot, hy.expression(0.0))
             rate_pair.append(hy.select(inside, cdamp * (xidot * xidot), hy.expression(0.0)))
+        if slip_force is not None:
+            F = F + slip_force
         Fx = F / xi  # F > 0 is attraction: F_j = −F d/ξ, F_k = +F d/ξ
         for a in range(3):
             force[j][a].append(-(Fx * d[a]))
@@ -570,6 +661,7 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     if has_rotor:
         sys.append((omL, rhs_omL))
     sys += [(works[m], rates[m]) for m in range(5)]
+    sys += [(lams[b], rhs_lam[b]) for b in range(n_b)]
     sentinel = bool(sentinel_terms)
     if sentinel:
         # a component no equation reads: it only puts the clipped contacts' raw force into
@@ -588,7 +680,10 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     return HeyokaSystem(sys=sys, events=events, par=par, n_pars=n_pars, pairs=pairs, switches=switches,
                         n_free=n_free, has_rotor=has_rotor, l=l, T0=T0, E0=E0, coords=coords, free=free,
                         glued_left=gl, glued_right=gr, contacts=cts, R=R, sentinel=sentinel,
-                        n_pars_used=n_used)
+                        n_pars_used=n_used,
+                        bond_pairs=np.zeros((0, 2), dtype=np.int64) if not n_b else np.asarray(bonds.pairs, dtype=np.int64),
+                        bond_distance=np.zeros(0) if not n_b else np.asarray(bonds.distance, dtype=float),
+                        bond_yield=np.zeros(0) if not n_b else np.asarray(bonds.yield_stretch, dtype=float))
 
 
 def parameter_values(model, system: HeyokaSystem, slip_eps: float = 1e-6) -> np.ndarray:

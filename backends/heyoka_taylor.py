@@ -55,7 +55,7 @@ import numpy as np
 import heyoka as hy
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, register
-from .heyoka_model import CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, build_system, parameter_values
+from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
 
@@ -150,6 +150,9 @@ def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
     pf = S.par["pair_flags"]
     put(pf, 2, P, sv["inside"], "inside", f[pf: pf + 2 * P: 2])
     put(pf + 1, 2, P, sv["envelope"], "envelope", f[pf + 1: pf + 2 * P: 2])
+    nb = len(sv.get("load", ()))
+    if nb:
+        put(S.par["bond_flags"], 1, nb, sv["load"], "load", f[S.par["bond_flags"]: S.par["bond_flags"] + nb])
     nc = len(sv["pen"])
     if nc:
         cf = S.par["contact_flags"]
@@ -207,14 +210,12 @@ class HeyokaTaylor(Backend):
                 "heyoka does not run material.law = 'staircase' (its tooth edges need one located event "
                 "per pair and tooth, not built): allowed: material.law = 'paper', or another back end "
                 "(numba-hht, numba-explicit, scipy-*)")
-        if model.bonds is not None:
-            # the slider's flow rule switches between loading and unloading where ξ̇ e = 0 (a kink
-            # of λ̇, C⁰): a Taylor step must not cross it unseen, and each bond's λ would be one
-            # more state variable of the symbolic system; neither is built
-            raise BackendError(
-                "heyoka does not run material.law = 'slider' (the bonds' slip λ is not in its symbolic "
-                "system, and the flow rule's loading/unloading switch needs one located event per bond): "
-                "allowed: material.law = 'paper', or another back end (numba-hht, numba-explicit, scipy-*)")
+        bonds = getattr(model, "bonds", None)
+        if bonds is not None and bonds.exponent != 2 * round(0.5 * bonds.exponent):
+            # |e/e_y|ⁿ is built as a product of squares: heyoka's pow() recurrence divides by
+            # its base, which is zero at rest
+            raise BackendError(f"heyoka runs material.law = 'slider' with an even integer material.slip_exponent only "
+                               f"(now {bonds.exponent:g}); allowed: 2, 4, 6, 8, … (or another back end)")
         super().__init__(model, **options)
         self.stats = HeyokaStatistics()
         self.stats.taylor_order = taylor_order(self.opts["tol"])
@@ -228,6 +229,8 @@ class HeyokaTaylor(Backend):
 
         m = self.model
         self.cm = CompiledModel(m)  # the kernels for _measure (numba compile or cache load)
+        if self.cm.has_slip:
+            self.cm.args.sl_ode[0] = 1  # the kernels take λ from this back end's state
         self._compile(np.asarray(m.pairs, dtype=np.int64))
 
     def _compile(self, pairs):
@@ -240,6 +243,8 @@ class HeyokaTaylor(Backend):
         for expr, kind, idx in S.events:
             if kind in PAIR_FLAGS:
                 cb = _Toggle(S.pair_flag_index(idx, kind), self)
+            elif kind in BOND_FLAGS:
+                cb = _Toggle(S.bond_flag_index(idx, kind), self)
             else:
                 cb = _Toggle(S.contact_flag_index(idx, kind), self)
             events.append(hy.t_event(expr, callback=cb, direction=down, cooldown=EVENT_COOLDOWN))
@@ -267,7 +272,8 @@ class HeyokaTaylor(Backend):
         self.q, self.v, self.t = np.array(q, dtype=float), np.array(v, dtype=float), float(t)
         self.work = np.zeros(5)
         ta = self.ta
-        ta.state[:] = S.to_state(self.q, self.v, self.work)
+        # slider law: the bonds' slip from a restart's snapshot, else zero
+        ta.state[:] = S.to_state(self.q, self.v, self.work, getattr(self, "start_slip", None))
         ta.time = self.t / S.T0
         pars = ta.pars
         pars[:] = self.pars0[: len(pars)]
@@ -324,7 +330,13 @@ class HeyokaTaylor(Backend):
         self.stats.simultaneous_switches += int(np.count_nonzero(new[lo:] != flags[lo:]))
         pars[lo:] = new[lo:]
 
+    def slip_state(self):
+        S = self.system
+        return np.array(self.ta.state[S.slip_slice]) if S.n_bonds else None
+
     def _measure(self, theta, omega):
+        if self.system.n_bonds:
+            self.cm.args.sl_lam1[:] = self.ta.state[self.system.slip_slice]
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)
         self.stats.force_evaluations += 1
         return Q, aux
@@ -459,7 +471,10 @@ def _flag_name(S, w):
     if w < 2 * P:
         return f"pair {w // 2} {PAIR_FLAGS[w % 2]}"
     w -= 2 * P
-    return f"contact {w // 4} {CONTACT_FLAGS[w % 4]}"
+    nc = len(S.contacts.particle)
+    if w < 4 * nc:
+        return f"contact {w // 4} {CONTACT_FLAGS[w % 4]}"
+    return f"bond {w - 4 * nc} load"
 
 
 def _live_mask(S, flags):
@@ -467,7 +482,7 @@ def _live_mask(S, flags):
     P = len(S.pairs)
     live = np.ones(len(flags), bool)
     live[1: 2 * P: 2] = flags[0: 2 * P: 2] > 0.5  # envelope: only inside the cutoff
-    nc = (len(flags) - 2 * P) // 4
+    nc = (len(flags) - 2 * P - S.n_bonds) // 4
     pen = flags[2 * P: 2 * P + 4 * nc: 4] > 0.5
     for m in (1, 2, 3):  # push, full, slip: only while penetrating
         live[2 * P + m: 2 * P + 4 * nc: 4] = pen
@@ -477,12 +492,13 @@ def _live_mask(S, flags):
 def _switch_array(S, sv):
     """The switch functions in flag order (pairs: inside, envelope; contacts: pen, push, full, slip)."""
     P = len(S.pairs)
-    out = np.empty(2 * P + 4 * len(sv["pen"]))
+    nc = len(sv["pen"])
+    out = np.empty(2 * P + 4 * nc + S.n_bonds)
     out[0: 2 * P: 2] = sv["inside"]
     out[1: 2 * P: 2] = sv["envelope"]
-    nc = len(sv["pen"])
     for m, name in enumerate(CONTACT_FLAGS):
         out[2 * P + m: 2 * P + 4 * nc: 4] = sv[name]
+    out[2 * P + 4 * nc:] = sv["load"]
     return out
 
 

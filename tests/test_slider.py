@@ -262,7 +262,7 @@ def test_the_plastic_scene_is_the_slider():
 
 
 @pytest.mark.parametrize("backend,options,match", [
-    ("heyoka", {}, "heyoka does not run material.law = 'slider'.*allowed"),
+    ("heyoka", {"__scene": "material.slip_exponent=7"}, "even integer material.slip_exponent only.*allowed"),
     ("numba-hht", {"evaluator": "reference"}, "evaluator = 'reference' cannot run the slider law.*allowed"),
     ("scipy-radau", {"linalg": "reduced"}, "linalg = 'reduced' cannot run the slider law.*allowed"),
 ])
@@ -270,7 +270,8 @@ def test_back_ends_that_cannot_run_the_slider_say_why(backend, options, match):
     from macromol.backends import get_backend
     from macromol.backends.base import BackendError
 
-    m = build_model(load_scene("reversed-torsion-plastic"))
+    extra = [options.pop("__scene")] if "__scene" in options else []
+    m = build_model(load_scene("reversed-torsion-plastic", extra))
     with pytest.raises(BackendError, match=match):
         b = get_backend(backend)(m, **options)
         b.prepare()
@@ -350,7 +351,7 @@ def test_a_restart_carries_the_slip_and_continues_the_plastic_history(tmp_path):
 
     assert list(pd.read_parquet(tmp_path / SLIP_FILE).columns) == list(SLIP_COLUMNS)
     res = {}
-    for name in ("numba-hht", "numba-explicit", "scipy-bdf"):
+    for name in ("numba-hht", "numba-explicit", "scipy-bdf", "heyoka"):
         again = get_backend(name)(m).run(start=back[0])
         assert again.ok, (name, again.message)
         res[name] = again
@@ -363,3 +364,51 @@ def test_a_restart_carries_the_slip_and_continues_the_plastic_history(tmp_path):
     # without the slip (a snapshot of another law's run, or an old file) the restart is refused
     with pytest.raises(ValueError, match="slip = none is not allowed.*plastic slip of its"):
         dataclasses.replace(snap, slip=None).restart_state(m)
+
+
+@pytest.mark.parametrize("switches", ["events", "select"])
+def test_heyoka_rhs_with_slip_equals_the_kernels(switches):
+    """heyoka's first-order Taylor coefficients at a deformed, moving state with slip: Q/M, λ̇ and the rates."""
+    from macromol.backends import get_backend
+    from macromol.backends.layout import RATE_INDEX
+
+    m = build_model(load_scene("reversed-torsion-plastic", ["contact.stiction_velocity_mm_s=100"]), "16")
+    b = get_backend("heyoka")(m, tol=1e-12, switches=switches)
+    b.prepare()
+    S, ta = b.system, b.ta
+    rng = np.random.default_rng(5)
+    q, v = m.initial_state()
+    l = m.lattice.spacing
+    q[:-1] += 0.003 * l * rng.standard_normal(len(q) - 1)
+    v[:-1] += 0.05 * rng.standard_normal(len(q) - 1)
+    lam = 2e-3 * rng.standard_normal(len(m.bonds))
+    theta, omega = m.controller.theta_start + 0.002, 0.3
+    b.start_slip = lam
+    b._start(q, v, 0.0, theta)
+    ta.pars[S.par["omega"]] = omega * S.T0
+    b._sync_flags(count=False)
+    b.cm.args.sl_lam1[:] = lam
+    Q, aux = b.cm.forces(q, v, theta, omega)
+    rate = b.cm.args.sl_rate.copy()
+    assert np.sum(rate != 0) > 5 and np.sum(rate == 0) > 5  # loading and unloading bonds
+    ta.step(write_tc=True)
+    d1 = ta.tc[:, 1]
+    n3 = 3 * S.n_free
+    acc = d1[S.n_pos: S.n_pos + n3] * l / S.T0**2 * m.lattice.masses[0]
+    np.testing.assert_allclose(acc, Q[:n3], rtol=0, atol=1e-11 * np.max(np.abs(Q[:n3])))
+    np.testing.assert_allclose(d1[S.slip_slice] / S.T0, rate, rtol=1e-9, atol=1e-12 * np.max(np.abs(rate)))
+    np.testing.assert_allclose(d1[S.work_slice] * S.E0 / S.T0, aux[list(RATE_INDEX)], rtol=1e-9,
+                               atol=1e-12 * np.max(np.abs(aux[list(RATE_INDEX)])))
+
+
+def test_heyoka_runs_the_slider_and_agrees_with_hht():
+    """+3° and back on the clamped 16 lattice (no friction: heyoka's practical case): peak, residual, ledger."""
+    from macromol.core.curves import curve_figures
+
+    ref = _clamped(10, "numba-hht", tol=1e-7)
+    r = _clamped(10, "heyoka")
+    assert r.ok, r.message
+    f, g = curve_figures(r.samples), curve_figures(ref.samples)
+    assert f["peak_torque_Nm"][2] == pytest.approx(g["peak_torque_Nm"][2], rel=1e-6)
+    assert f["residual_twist_deg"][3] == pytest.approx(g["residual_twist_deg"][3], abs=1e-6)
+    assert r.energy_residual_rel() < 1e-8
