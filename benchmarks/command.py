@@ -28,6 +28,9 @@ def add_arguments(p) -> None:
     s.add_argument("--reference", metavar="BACKEND:KEY=VALUE", help="reference run (default: heyoka:tol=1e-13)")
     s.add_argument("--check-reference", metavar="BACKEND:KEY=VALUE",
                    help="independent run that checks the reference (default: numba-explicit:dt_factor=0.5)")
+    s.add_argument("--insist", action="store_true",
+                   help="sweep against a reference or check that decides the mode switches elsewhere than the swept "
+                        "points (located events against control instants), which is otherwise refused")
     s.add_argument("--repeats", type=int, default=3, help="timed runs after the warm-up (default: %(default)s)")
     s.add_argument("--timing-budget", type=float, default=60.0,
                    help="no further timed repeat starts after this many seconds of one point (default: %(default)s)")
@@ -102,10 +105,16 @@ def _work_precision(args, print_json) -> int:
                          timing_budget_s=args.timing_budget, max_wall_s=args.max_wall, progress=not args.json,
                          use_sweep_case=not args.scene_as_is,
                          reference=parse_backend_spec(args.reference) if args.reference else None,
-                         check_reference=parse_backend_spec(args.check_reference) if args.check_reference else None)
+                         check_reference=parse_backend_spec(args.check_reference) if args.check_reference else None,
+                         insist=args.insist)
+    import sys
+
+    for w in out["warnings"]:
+        print(f"macromol: warning: {w}", file=sys.stderr)
     if args.json:
         print_json({"records": [{k: v for k, v in r.items() if k != "options"} for r in out["records"]],
-                    "references": out["references"], "cost_to_reach_error": out["cost_to_reach_error"], "outputs": out["outputs"]})
+                    "references": out["references"], "cost_to_reach_error": out["cost_to_reach_error"], "outputs": out["outputs"],
+                    "warnings": out["warnings"]})
         return 0
     for lat, ref in out["references"].items():
         print(f"lattice {lat}: reference {ref['reference']['backend']} {ref['reference']['setting']}, "

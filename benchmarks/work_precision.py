@@ -341,6 +341,72 @@ def parse_backend_spec(text: str) -> tuple[str, dict]:
     return cls.name, opts
 
 
+def switches_at_events(name: str, options: dict) -> bool:
+    """Does this run decide the schedule's contact / zero-torque switches at located events
+    (scipy with ``events = true``, their default) rather than at control instants (every other
+    back end, and scipy with ``events = false``, as the sweep's scipy points run)?"""
+    from macromol.backends import get_backend
+
+    cls = get_backend(name)
+    if "events" not in cls.options:
+        return False
+    resolved = cls._validate({k: v for k, v in options.items() if k in cls.options})
+    return bool(resolved["events"])
+
+
+def _check_switching(runs: dict, swept: dict, insist: bool) -> list[str]:
+    """Refuse a reference or check whose mode switches fall elsewhere than the swept points' (issue 20).
+
+    ``runs``: {label: (back end, options)} of the reference and its check; ``swept``: {back end:
+    fixed options} of the sweep. A run that locates the switches at events while the points
+    switch at control instants (or the reverse) differs from them by up to one control interval
+    at every switch — the 3.9 % floor that hid every point of a sweep against
+    ``scipy-radau:rtol=1e-9``. Raises ValueError unless ``insist``; returns the warnings then.
+    """
+    point_events = {name: switches_at_events(name, fixed) for name, fixed in swept.items()}
+    out = []
+    for label, (name, opts) in runs.items():
+        mine = switches_at_events(name, opts)
+        other = sorted(n for n, ev in point_events.items() if ev != mine)
+        if not other:
+            continue
+        how = "at located events (events = true)" if mine else "at control instants"
+        theirs = "at control instants" if mine else "at located events"
+        spec = f"{name}:" + ",".join(f"{k}={v}" for k, v in {**opts, **({'events': 'false'} if mine else {})}.items())
+        text = (f"--{label} {name} decides the mode switches {how}, the swept points of {', '.join(other)} {theirs}: "
+                f"their curves differ by up to one control interval at every switch, so the sweep would measure that, "
+                f"not the integration error")
+        if not insist:
+            raise ValueError(f"{text}; allowed: the same switching ({spec if mine else 'events=false on the swept scipy back ends'}), "
+                             f"or --insist to sweep anyway")
+        out.append(text + " (--insist)")
+    return out
+
+
+def unresolved_warnings(references: dict, records: list[dict], runs: dict) -> list[str]:
+    """Per lattice: a warning when the reference–check distance exceeds the errors the sweep measured.
+
+    Points below that distance are not resolved: the reference is not known to that accuracy.
+    The likely cause named: the two switch at different places (events on one side only), or
+    the check is not converged.
+    """
+    out = []
+    for lat, ref in references.items():
+        d = ref.get("distance")
+        errs = [r["error"] for r in records if r["lattice"] == str(lat) and r["status"] == "completed"
+                and math.isfinite(r["error"]) and r["error"] > 0]
+        if d is None or not math.isfinite(d) or not errs or d <= min(errs):
+            continue
+        below = sum(e < d for e in errs)
+        (rn, ro), (cn, co) = runs["reference"], runs["check-reference"]
+        cause = ("the reference and its check switch modes differently (events on one side only)"
+                 if switches_at_events(rn, ro) != switches_at_events(cn, co) else
+                 "the check (or the reference) is not converged, or a mode switch falls one control instant apart")
+        out.append(f"lattice {lat}: the reference and its check differ by {d:.3g}, more than {below} of the {len(errs)} "
+                   f"errors measured (down to {min(errs):.3g}): those are not resolved; likely cause: {cause}")
+    return out
+
+
 def _reference_pair(backends_available) -> tuple:
     if "heyoka" in backends_available:
         return REFERENCE, CHECK_REFERENCE
@@ -372,7 +438,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
                    overrides=(), ranges: dict | None = None, scheduler=None, n_workers: int = 2, repeats: int = 3,
                    timing_budget_s: float = 60.0, max_wall_s: float = 900.0, progress: bool = True,
                    use_sweep_case: bool = True, reference: tuple | None = None, check_reference: tuple | None = None,
-                   on_run: Callable[[int, int], None] | None = None) -> dict:
+                   on_run: Callable[[int, int], None] | None = None, insist: bool = False) -> dict:
     """Sweep each back end's knob on each lattice against a checked reference; write tables and figures.
 
     Parameters
@@ -400,13 +466,18 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         Apply :data:`SWEEP_OVERRIDES` (the documented case); False sweeps the scene as it is.
     reference, check_reference : (str, dict), optional
         (back end, options) of the reference and of its independent check; default
-        :data:`REFERENCE` and :data:`CHECK_REFERENCE`.
+        :data:`REFERENCE` and :data:`CHECK_REFERENCE`. One that decides the mode switches
+        elsewhere than the swept points (located events against control instants) is refused
+        (ValueError) unless ``insist``.
+    insist : bool
+        Sweep against such a reference anyway (its warning is in ``warnings``).
 
     Returns
     -------
     dict
         ``records`` (one per point), ``references`` (per lattice: the two reference runs and
-        their distance), ``cost_to_reach_error``, ``outputs``.
+        their distance), ``cost_to_reach_error``, ``outputs``, ``warnings`` (a refused-but-insisted
+        reference; per lattice, a reference–check distance above measured errors).
     """
     from macromol.backends import BACKENDS, get_backend
     from macromol.sweeps import run_tasks
@@ -424,11 +495,13 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
 
     for lat in lattices:  # bad scene, lattice or override: one line here, not a traceback from a worker
         load_scene(scene, overrides=list(case), lattice=str(lat))
+    default_ref, default_chk = _reference_pair(BACKENDS)
+    (ref_name, ref_opts), (chk_name, chk_opts) = reference or default_ref, check_reference or default_chk
+    runs = {"reference": (ref_name, ref_opts), "check-reference": (chk_name, chk_opts)}
+    warnings = _check_switching(runs, {n: knob_range(n, ranges.get(n))[2] for n in names}, insist)
     # only now: a refused command leaves no empty folder behind (issue 21: the test suite left
     # an empty runs/bench/work-precision/ in the checkout)
     folder.mkdir(parents=True, exist_ok=True)
-    default_ref, default_chk = _reference_pair(BACKENDS)
-    (ref_name, ref_opts), (chk_name, chk_opts) = reference or default_ref, check_reference or default_chk
 
     def spec(lattice, backend, knob, value, fixed, reference=None, reps=repeats):
         return PointSpec(scene, str(lattice), tuple(case), backend, knob, float(value), dict(fixed), reps,
@@ -485,16 +558,20 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     order = {s.path(".parquet").as_posix(): i for i, s in enumerate(specs)}
     records.sort(key=lambda r: order.get(Path(r["samples"]).as_posix(), 0))
     outputs.update(_write_tables(folder, records))
+    warnings += unresolved_warnings(references, records, runs)
     for lat in lattices:
         mine = [r for r in records if r["lattice"] == str(lat)]
         title = f"{scene}, lattice {lat} (sweep case: docs/benchmarks.md)"
+        if any(w.startswith(f"lattice {lat}:") for w in warnings):
+            title += "\nWARNING: the reference and its check differ by more than some errors: those are not resolved"
         outputs[f"figure_{lat}"] = plot_work_precision(mine, folder / f"work_precision_{lat}.png", references[str(lat)], title)
         outputs[f"figure_{lat}_cpu"] = plot_work_precision(mine, folder / f"work_precision_{lat}_cpu.png",
                                                            references[str(lat)], title, time_key="cpu_s")
     table = cost_to_reach_error(json.loads((folder / "work_precision.json").read_text()))  # every lattice in the folder
     _atomic_write_text(folder / "cost_to_reach_error.json", json.dumps(table, indent=2, default=str))
     outputs["cost_to_reach_error"] = str(folder / "cost_to_reach_error.json")
-    return {"records": records, "references": references, "cost_to_reach_error": table, "outputs": outputs}
+    return {"records": records, "references": references, "cost_to_reach_error": table, "outputs": outputs,
+            "warnings": warnings}
 
 
 def cost_to_reach_error(records: list[dict], thresholds=(1e-2, 1e-3)) -> list[dict]:

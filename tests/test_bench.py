@@ -183,3 +183,41 @@ def test_compile_time_is_measured_in_a_fresh_process(capsys, tmp_path, cache):
     assert row["status"] == "completed" and row["cache"] == cache and row["cpu_s"] > 0
     assert (row["cpu_s"] > 5.0) if cache == "cold" else (row["cpu_s"] < 5.0)
     assert json.loads((tmp_path / "compile_times.json").read_text()) == json.loads(out)["rows"]
+
+
+def test_a_reference_that_switches_at_events_is_refused_against_control_instant_points(capsys):
+    # issue 20: scipy-radau with events (its default) against the sweep's scipy points without
+    # them put every point at 3.9 % error; now refused before any run, naming the fix
+    code, _, err = run_cli(capsys, "bench", "work-precision", "--lattice", "16", "--backends", "scipy-radau,numba-hht",
+                           "--reference", "scipy-radau:rtol=1e-9", "--check-reference", "numba-hht:dt=2.5e-6")
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "located events (events = true)" in err and "scipy-radau" in err
+    assert "scipy-radau:rtol=1e-09,events=false" in err and "--insist" in err
+
+
+def test_switching_check_accepts_matching_runs_and_warns_when_insisted():
+    from macromol.benchmarks.work_precision import KNOB_RANGES, _check_switching, switches_at_events
+
+    swept = {n: KNOB_RANGES[n][2] for n in ("numba-hht", "scipy-radau", "scipy-bdf")}
+    assert switches_at_events("scipy-radau", {}) and not switches_at_events("scipy-radau", {"events": False})
+    assert not switches_at_events("numba-hht", {}) and not switches_at_events("heyoka", {})
+    ok = {"reference": ("scipy-radau", {"rtol": 1e-9, "events": False}), "check-reference": ("numba-hht", {"dt": 2.5e-6})}
+    assert _check_switching(ok, swept, insist=False) == []
+    bad = {"reference": ("scipy-radau", {"rtol": 1e-9}), "check-reference": ("numba-hht", {"dt": 2.5e-6})}
+    with pytest.raises(ValueError, match="decides the mode switches at located events"):
+        _check_switching(bad, swept, insist=False)
+    (w,) = _check_switching(bad, swept, insist=True)
+    assert "(--insist)" in w
+
+
+def test_a_reference_check_distance_above_the_measured_errors_is_named():
+    from macromol.benchmarks.work_precision import unresolved_warnings
+
+    runs = {"reference": ("heyoka", {"tol": 1e-13}), "check-reference": ("numba-explicit", {"dt_factor": 0.5})}
+    recs = [_record("numba-hht", 1e-3, 5e-2, 1.0), _record("numba-hht", 1e-5, 1e-3, 2.0), _record("numba-hht", 1e-7, 2e-5, 3.0)]
+    assert unresolved_warnings({"16": {"distance": 1e-6}}, recs, runs) == []
+    (w,) = unresolved_warnings({"16": {"distance": 3.9e-2}}, recs, runs)
+    assert "lattice 16" in w and "differ by 0.039" in w and "2 of the 3" in w
+    assert "not converged" in w
+    mixed = {"reference": ("scipy-radau", {"rtol": 1e-9}), "check-reference": ("numba-hht", {"dt": 2.5e-6})}
+    assert "events on one side only" in unresolved_warnings({"16": {"distance": 3.9e-2}}, recs, mixed)[0]
