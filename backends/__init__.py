@@ -7,7 +7,7 @@ def _load_all():
     import importlib
     import importlib.util
 
-    for mod in ("numba_hht", "numba_explicit", "scipy_ivp", "heyoka_taylor"):
+    for mod in ("numba_hht", "numba_explicit", "scipy_ivp", "heyoka_taylor", "lammps"):
         if importlib.util.find_spec(f"{__name__}.{mod}") is None:
             continue
         try:

@@ -250,7 +250,7 @@ BACKENDS: dict[str, type] = {}
 RUN_OBSERVERS: list = []
 #: back ends that need an optional extra (name → the extra of ``pip install "macromol[extra]"``);
 #: without it the name is not registered and :func:`get_backend` says what to install
-OPTIONAL_BACKENDS = {"heyoka": "heyoka"}
+OPTIONAL_BACKENDS = {"heyoka": "heyoka", "lammps": "lammps"}
 
 
 def parse_key_values(items, what: str = "--option") -> dict:

@@ -1,0 +1,528 @@
+"""LAMMPS back end (``lammps``): the same model advanced by LAMMPS between control instants.
+
+Contract
+--------
+The scene's lattice becomes LAMMPS atoms (``units si``, one atom type, ids = particle index + 1),
+the core's pair law of paper eq. (3) a ``pair_style table spline`` of 65536 points written from
+the law itself (force from eq. 3, energy from its exact potential; LAMMPS' spline between the
+nodes differs from the law by ≤ 1e-14 of the force scale, measured with ``pair_write``; an
+analytic ``pair_style lepton`` expression of the same polynomial was exact too but 70 µs per pair
+and step, its symbolic derivative being evaluated unsimplified), and the pair damping ``f ẋ`` along the
+line of centres a ``pair_style dpd/ext/tstat`` at zero temperature with weight exponent 0 —
+``γ w(r)² ẋ`` with ``w = (1 − r/r_c)^0 = 1`` inside the cutoff, the scene's "literal" weight —
+overlaid on it (``pair_style hybrid/overlay``). The grips of the clamped scene are rigid end
+layers: the left layers are not integrated (held at rest), the right ones turn with ``fix move
+rotate`` at the drive rate; the curve torque is the reaction ``Σ (p × F)_x`` of the held layers,
+the drive torque minus that of the driven ones, as in the core (``Model.evaluate``).
+
+Integration: LAMMPS' velocity Verlet (``fix nve``) on the free particles. Its pair damping sees
+the half-step velocity ``v_{n+1/2} = (x_{n+1} − x_n)/h``: the scheme is central difference with
+the lagged damping velocity, i.e. ``numba-explicit`` with ``rho_b = 1`` and
+``damping_velocity = "lagged"``, and the default step is ``safety`` × that scheme's damped
+critical step (:func:`macromol.backends.numba_explicit.damped_stability_limit`, the same rule).
+The step is uniform between two control instants and lands on each exactly (h ≤ dt).
+
+The load controller of the core decides the modes at its control instants; LAMMPS advances
+between them (``run N pre no post no``; ``pre yes`` only where the step or the drive rate
+changes, since ``fix move`` must then be defined anew). Torques, energies and the work
+integrals are read back at each control instant.
+
+Work integrals (the energy ledger, trapezoidal per step as in ``numba-explicit``): the driven
+power ``T_drive ω`` from the forces on the driven layers, and the pair dissipation rate
+``−Σ_i F^D_i · v_i`` with ``F^D_i = f_i − F^C_i`` the damping force on atom i: ``F^C`` comes
+from ``compute force/tally`` (LAMMPS' TALLY package), which sees only the pair styles that
+tally a scalar pair force — the table; the dpd style tallies per component and is not
+seen (checked against ``numba-explicit``'s ledger in tests/test_lammps.py). Each step's rates
+enter a ``fix ave/time ... ave running`` sum, so nothing is sampled in Python per step.
+
+Parallel runs: option ``ranks=K`` starts K MPI ranks of a worker (``mpiexec -n K python -m
+macromol.backends.lammps --worker ADDRESS``) that this process drives over a local socket; rank
+0 answers. Every LAMMPS call the back end makes goes through :class:`_Engine`, in-process for
+``ranks=1``.
+
+Loading: the ``lammps`` wheel links ``libmpi.so.12`` without carrying it; the ``mpich`` wheel
+installs it under the environment's ``lib/``. :func:`load_lammps` loads that library with
+``RTLD_GLOBAL`` before LAMMPS itself, so no system package is needed; a cluster's own LAMMPS
+(its ``python`` module on ``PYTHONPATH``, its ``liblammps.so`` and MPI on ``LD_LIBRARY_PATH``)
+is used as it is when ``MACROMOL_LAMMPS_MPI=system`` (docs/lammps.md).
+
+What the back end refuses at ``prepare()``, one line each (:func:`unsupported`): socket grips
+(contact and friction are not modelled here yet), the staircase law, the "step" damping weight,
+and gravity.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import sys
+
+import numpy as np
+
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .layout import AUX
+
+import importlib.util
+
+if importlib.util.find_spec("lammps") is None:
+    # registered only with the extra (OPTIONAL_BACKENDS: get_backend then says what to install)
+    raise ModuleNotFoundError("No module named 'lammps': pip install \"macromol[lammps]\"", name="lammps")
+
+__all__ = ["LammpsBackend", "load_lammps", "unsupported", "write_pair_table", "TABLE_POINTS", "mpi_library", "mpiexec_path"]
+
+#: ids of the LAMMPS computes, fixes and variables (prefixed: a user's own input cannot clash)
+_RUN_FIX, _INST_FIX = "mm_run", "mm_inst"
+#: the values the run-sum and the last-step fixes hold, in this order (1-based in LAMMPS)
+_RUN_VALUES = ("v_mm_pw", "v_mm_pd")       # h·driven power, h·pair dissipation rate
+_INST_VALUES = ("v_mm_pw", "v_mm_pd", "c_mm_pe", "c_mm_ke", "c_mm_tl", "c_mm_tr")
+
+
+def mpi_library() -> str | None:
+    """Path of the ``libmpi.so.12`` the ``mpich`` wheel installed, or None without it."""
+    import importlib.metadata as md
+
+    try:
+        dist = md.distribution("mpich")
+    except md.PackageNotFoundError:
+        return None
+    for f in dist.files or ():
+        if str(f).endswith("libmpi.so.12"):
+            path = str(dist.locate_file(f))
+            if os.path.exists(path):
+                return path
+    candidate = os.path.join(sys.prefix, "lib", "libmpi.so.12")
+    return candidate if os.path.exists(candidate) else None
+
+
+def mpiexec_path() -> str | None:
+    """The ``mpiexec`` of this environment (the mpich wheel's), else the one on PATH."""
+    import shutil
+
+    here = os.path.join(os.path.dirname(sys.executable), "mpiexec")
+    return here if os.path.exists(here) else shutil.which("mpiexec")
+
+
+_LOADED = {}
+
+
+def load_lammps():
+    """Import the ``lammps`` Python module with its MPI library loaded first.
+
+    The PyPI ``lammps`` wheel links ``libmpi.so.12`` and does not carry it; the ``mpich`` wheel
+    installs it under ``sys.prefix/lib``, which the dynamic loader does not search. Loading it
+    with ``RTLD_GLOBAL`` before ``liblammps.so`` resolves the symbols with no system package.
+    ``MACROMOL_LAMMPS_MPI`` overrides: a path to another ``libmpi``, or ``system`` to load
+    nothing (a cluster's LAMMPS finds its own MPI through ``LD_LIBRARY_PATH``).
+
+    Raises
+    ------
+    ModuleNotFoundError
+        Without the ``lammps`` module (``exc.name == "lammps"``, what the registry skips).
+    """
+    if "module" in _LOADED:
+        return _LOADED["module"]
+    choice = os.environ.get("MACROMOL_LAMMPS_MPI", "").strip()
+    path = None if choice == "system" else (choice or mpi_library())
+    if path:
+        try:
+            ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+        except OSError as exc:
+            raise BackendError(f"MACROMOL_LAMMPS_MPI = {path!r} could not be loaded ({exc}); allowed: the path "
+                               f"of a libmpi.so.12, or 'system'") from None
+    import lammps  # noqa: F401  (ModuleNotFoundError when the extra is not installed)
+
+    _LOADED["module"] = lammps
+    return lammps
+
+
+def unsupported(model) -> str | None:
+    """Why the LAMMPS back end cannot run ``model`` as the core states it (one line), or None.
+
+    Parameters
+    ----------
+    model : macromol.core.Model
+    """
+    from ..core.forcelaw import StaircaseLaw
+
+    scene = model.scene
+    if model.rotor is not None or len(model.contacts.particle):
+        return ("grips.kind = 'socket' (grip contact with friction) is not modelled by the lammps back end yet; "
+                "allowed: grips.kind = 'glued' (the clamped-torsion scene)")
+    if isinstance(model.law, StaircaseLaw):
+        return ("material.law = 'staircase' is not expressible as one LAMMPS pair style (its teeth apply to some pairs "
+                "only); allowed: material.law = 'paper'")
+    if model.law.damping_envelope != "literal":
+        return (f"material.damping_envelope = {model.law.damping_envelope!r}: the LAMMPS damping weight is "
+                f"(1 - r/rc)^ws, which the STEP weight is not; allowed: 'literal'")
+    if model.gravity:
+        return (f"environment.gravity_m_s2 = {model.gravity:g} is not modelled by the lammps back end; allowed: 0")
+    if scene is not None and len(model.glued_left) == 0:
+        return "the clamped scene needs glued end layers (grips.depth_layers ≥ 1)"
+    return None
+
+
+#: points of the pair table (uniform in r², LAMMPS' own spacing, so its nodes are the file's) and
+#: its inner end in units of l: ``pair_style table spline`` then reproduces the core's force to
+#: 1e-14 and its energy to 5e-16 of their scales (measured with ``pair_write``, tests/test_lammps.py)
+TABLE_POINTS = 65536
+TABLE_INNER = 0.4
+
+
+def write_pair_table(law, path, points: int = TABLE_POINTS, inner: float = TABLE_INNER, keyword: str = "MM_LAW") -> None:
+    """Write the core's pair law (paper eq. 3) as a LAMMPS ``pair_style table`` file.
+
+    Energy ``E(r) = A0 l³ u(r/l)`` (the law's exact potential, :meth:`ForceLaw.potential`) and
+    force ``−A0 l² φ(r/l)`` (LAMMPS counts repulsion positive; eq. 3 attraction), at ``points``
+    distances uniform in r² from ``inner·l`` to the cutoff ``R l`` (``RSQ``): the spacing of
+    LAMMPS' internal table, so its nodes are these values and only the spline between them
+    differs from the law (bounded in tests/test_lammps.py).
+
+    Parameters
+    ----------
+    law : macromol.core.forcelaw.ForceLaw
+    path : str or os.PathLike
+    points : int
+    inner : float
+        Inner end in units of l; a pair closer than that stops LAMMPS (a collapsed lattice).
+    keyword : str
+        The section name ``pair_coeff`` refers to.
+    """
+    lo, hi = inner * law.spacing, float(law.cutoff)
+    r = np.sqrt(np.linspace(lo * lo, hi * hi, points))
+    r[-1] = hi
+    table = np.column_stack([np.arange(1, points + 1), r, law.potential(r), -law.positional_force(r)])
+    with open(path, "w") as fh:
+        fh.write(f"# macromol: the pair law of paper eq. (3), SI units (J, N)\n{keyword}\nN {points} RSQ {lo!r} {hi!r}\n\n")
+        np.savetxt(fh, table, fmt=["%d", "%.17g", "%.17g", "%.17g"])
+
+
+class _Engine:
+    """The LAMMPS calls the back end makes, on an in-process instance (one rank)."""
+
+    def __init__(self, lammps_module, threads: int = 1):
+        args = ["-log", "none", "-screen", "none", "-nocite"]
+        self.lmp = lammps_module.lammps(cmdargs=args)
+        from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR, LMP_TYPE_VECTOR
+
+        self._g, self._s, self._v = LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR, LMP_TYPE_VECTOR
+
+    def commands(self, text: str) -> None:
+        self.lmp.commands_string(text)
+
+    def create_atoms(self, positions, types):
+        n = len(positions)
+        ids = list(range(1, n + 1))
+        self.lmp.create_atoms(n, ids, [int(t) for t in types], np.ascontiguousarray(positions, float).ravel().tolist())
+
+    def gather(self, name: str) -> np.ndarray:
+        """Per-atom ``x``, ``v`` or ``f`` of every atom, ordered by id, shape (N, 3)."""
+        data = self.lmp.gather_atoms(name, 1, 3)
+        return np.ctypeslib.as_array(data).reshape(-1, 3).copy()
+
+    def scatter(self, name: str, values) -> None:
+        arr = np.ascontiguousarray(values, dtype=float).ravel()
+        self.lmp.scatter_atoms(name, 1, 3, np.ctypeslib.as_ctypes(arr))
+
+    def compute_scalar(self, compute_id: str) -> float:
+        return float(self.lmp.extract_compute(compute_id, self._g, self._s))
+
+    def fix_vector(self, fix_id: str, n: int) -> np.ndarray:
+        return np.array([self.lmp.extract_fix(fix_id, self._g, self._v, i) for i in range(n)])
+
+    def natoms(self) -> int:
+        return int(self.lmp.get_natoms())
+
+    def close(self):
+        if self.lmp is not None:
+            self.lmp.close()
+            self.lmp = None
+
+
+@register
+class LammpsBackend(Backend):
+    """LAMMPS velocity Verlet between control instants; dt defaults to ``safety`` × the damped
+    critical step of central difference with the lagged damping velocity (module docstring)."""
+
+    name = "lammps"
+    capabilities = Capabilities(kind="explicit", order=2, adaptive=False, native_events=False, uses_jacobian=False, knob="dt")
+    options = {
+        "dt": Option(None, lambda x: x > 0, "a step > 0 s", "time step (default: safety × critical step)"),
+        "safety": Option(0.8, lambda s: 0 < s <= 1, "a number in (0, 1]", "fraction of the critical step used by default"),
+        "unsafe_dt": Option(False, lambda b: isinstance(b, bool), "true or false", "allow a dt above the critical step", convert=bool),
+        "ranks": Option(1, lambda k: k >= 1 and k == int(k), "an integer ≥ 1", "MPI ranks of the one simulation "
+                        "(> 1 starts them with mpiexec)", convert=lambda x: _to_int(x)),
+    }
+
+    # ---- set-up ----------------------------------------------------------------------------
+    def _prepare(self):
+        from .numba_explicit import _damped_limit_table, stability_limit
+
+        m = self.model
+        reason = unsupported(m)
+        if reason is not None:
+            raise BackendError(f"lammps cannot run this scene: {reason}")
+        crit = m.critical_time_step()
+        # central difference (ρ_b = 1) with the lagged damping velocity: what LAMMPS' velocity
+        # Verlet is with a velocity-dependent pair force (module docstring)
+        self.dt_critical = stability_limit(1.0) / crit["omega_max"]
+        self.dt_critical_damped = float(np.min(_damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
+        dt = self.opts["dt"]
+        if dt is None:
+            dt = self.opts["safety"] * self.dt_critical_damped
+        elif dt > self.dt_critical_damped and not self.opts["unsafe_dt"]:
+            raise BackendError(
+                f"lammps option dt = {dt:.4g} s is above the critical step {self.dt_critical_damped:.4g} s "
+                f"(undamped {self.dt_critical:.4g} s); allowed: dt ≤ {self.dt_critical_damped:.4g} s, "
+                f"or pass --option unsafe_dt=true to try it anyway")
+        self.dt = float(dt)
+        self.opts["dt"] = self.dt
+        self._close_engine()
+        self.engine = self._make_engine()
+        self._build()
+
+    def _make_engine(self):
+        ranks = int(self.opts["ranks"])
+        if ranks == 1:
+            return _Engine(load_lammps())
+        from ._lammps_mpi import MPIEngine
+
+        return MPIEngine(ranks)
+
+    def _close_engine(self):
+        eng = getattr(self, "engine", None)
+        if eng is not None:
+            eng.close()
+            self.engine = None
+
+    def __del__(self):
+        try:
+            self._close_engine()
+        except Exception:  # interpreter shutdown: nothing left to close politely
+            pass
+
+    def _build(self):
+        """Atoms, pair styles, groups, integrator and the per-step sums (module docstring)."""
+        m = self.model
+        law = m.law
+        lat = m.lattice
+        pos = lat.positions
+        rc = float(law.cutoff)
+        # a box around the bar however it turns about x (the corners reach h√2), shrink-wrapped
+        # with that minimum ('m'): nothing is lost when the lattice deforms
+        h = 0.5 * lat.width * math.sqrt(2.0) + 2.0 * rc
+        lo = np.array([pos[:, 0].min() - 2 * rc, -h, -h])
+        hi = np.array([pos[:, 0].max() + 2 * rc, h, h])
+        masses = lat.masses
+        if not np.allclose(masses, masses[0], rtol=0, atol=0):
+            raise BackendError("lammps back end: the lattice has unequal masses; allowed: one mass for all particles")
+        e = self.engine
+        e.commands("\n".join([
+            "units si",
+            "atom_style atomic",
+            "atom_modify map array",
+            "boundary m m m",
+            "newton on",
+            "region mm_box block " + " ".join(repr(float(b)) for pair in zip(lo, hi) for b in pair),
+            "create_box 1 mm_box",
+            f"mass 1 {float(masses[0])!r}",
+            # dpd needs the ghost atoms' velocities
+            "comm_modify vel yes",
+        ]))
+        e.create_atoms(pos, np.ones(lat.n, dtype=int))
+        if e.natoms() != lat.n:
+            raise BackendError(f"lammps created {e.natoms()} atoms of {lat.n}: the box does not hold the lattice")
+        f_damp = float(law.f)  # N·s/m, eq. (3)'s f = eta0 l
+        skin = float(max(m.skin, 1e-6 * lat.spacing))
+        import tempfile
+
+        self._tmp = tempfile.TemporaryDirectory(prefix="macromol-lammps-")
+        table = os.path.join(self._tmp.name, "pair.table")
+        write_pair_table(law, table)
+        left = " ".join(str(int(i) + 1) for i in m.glued_left)
+        right = " ".join(str(int(i) + 1) for i in m.glued_right)
+        e.commands("\n".join([
+            f"pair_style hybrid/overlay table spline {TABLE_POINTS} dpd/ext/tstat 0.0 0.0 {rc!r} 4928459",
+            f"pair_coeff * * table {table} MM_LAW {rc!r}",
+            # γ∥ = f, γ⊥ = 0, weight exponents 0: F = −f ẋ r̂ inside the cutoff (the literal weight)
+            f"pair_coeff * * dpd/ext/tstat {f_damp!r} 0.0 0.0 0.0 {rc!r}",
+            f"neighbor {skin!r} bin",
+            "neigh_modify every 1 delay 0 check yes",
+            f"group mm_left id {left}",
+            f"group mm_right id {right}",
+            "group mm_glued union mm_left mm_right",
+            "group mm_free subtract all mm_glued",
+            "fix mm_nve mm_free nve",
+            f"timestep {self.dt!r}",
+            f"variable mm_h equal {self.dt!r}",
+            "variable mm_om equal 0.0",
+            # conservative (table) pair force per atom: only ev_tally's scalar pair forces are tallied
+            "compute mm_fc all force/tally all",
+            "compute mm_pe all pe pair",
+            "compute mm_ke mm_free ke",
+            "variable mm_tq atom y*fz-z*fy",
+            "compute mm_tl mm_left reduce sum v_mm_tq",
+            "compute mm_tr mm_right reduce sum v_mm_tq",
+            # the damping force f − F^C on each atom times the velocity it was computed with:
+            # the half-step velocity of the integrated atoms (v_{n+1} − h/2 f/m at the step's end),
+            # the grip velocity of the driven ones (fix move sets it before the force), 0 for the held
+            "variable mm_vh atom gmask(mm_free)*0.5*v_mm_h/mass",
+            "variable mm_p atom (fx-c_mm_fc[1])*(vx-v_mm_vh*fx)+(fy-c_mm_fc[2])*(vy-v_mm_vh*fy)+(fz-c_mm_fc[3])*(vz-v_mm_vh*fz)",
+            "compute mm_dp all reduce sum v_mm_p",
+            # driven power T_drive ω (T_drive = −Σ_right (p × F)_x) and dissipation rate −Σ F^D·v, times h
+            "variable mm_pw equal -v_mm_om*c_mm_tr*v_mm_h",
+            "variable mm_pd equal -c_mm_dp*v_mm_h",
+            f"fix {_RUN_FIX} all ave/time 1 1 1 {' '.join(_RUN_VALUES)} ave running",
+            f"fix {_INST_FIX} all ave/time 1 1 1 {' '.join(_INST_VALUES)}",
+        ]))
+        self._h = self.dt
+        self._omega = 0.0
+        self._moving = False
+        self._steps_since_fix = None  # the run-sum fix counts from its first sample
+
+    # ---- the interface ---------------------------------------------------------------------
+    def _set_state(self, q, v, theta, omega):
+        m = self.model
+        self.engine.scatter("x", m.positions(q, theta))
+        self.engine.scatter("v", m.velocities(v, theta, omega))
+
+    def _start(self, q, v, t, theta):
+        if getattr(self, "engine", None) is None:
+            self._prepared = False
+            self.prepare()
+        self.q, self.v, self.t = np.array(q, float), np.array(v, float), float(t)
+        self._theta = theta
+        if self._moving:
+            self.engine.commands("unfix mm_move")
+            self._moving = False
+        self._omega = 0.0
+        self.engine.commands(f"variable mm_om equal 0.0\nvariable mm_h equal {self._h!r}")
+        self._set_state(self.q, self.v, theta, 0.0)
+        # forces of the start state, and the sums' first sample (at this step, counted once)
+        self._lmp_run(0, pre=True)
+        e = self.engine
+        self._sum_prev = self._sums()
+        self._drive_torque = -e.compute_scalar("mm_tr")
+        self._rate_prev = np.array([0.0, -e.compute_scalar("mm_dp")])
+        self.stats.force_evaluations += 1
+
+    def _lmp_run(self, n: int, pre: bool):
+        try:
+            self.engine.commands(f"run {int(n)} pre {'yes' if pre else 'no'} post no")
+        except Exception as exc:  # LAMMPS errors come as Python exceptions (lost atoms, NaN boxes)
+            raise Divergence(Status.DIVERGED, self.t, "LAMMPS stopped", str(exc).splitlines()[0][:300]) from None
+        if self._steps_since_fix is None:
+            self._steps_since_fix = 0
+        else:
+            self._steps_since_fix += int(n)
+
+    def _sums(self) -> np.ndarray:
+        """Σ h·rate over every step since the run-sum fix started (the running mean × count)."""
+        mean = self.engine.fix_vector(_RUN_FIX, len(_RUN_VALUES))
+        return mean * (self._steps_since_fix + 1)
+
+    def _read(self, h):
+        inst = self.engine.fix_vector(_INST_FIX, len(_INST_VALUES))
+        self._inst = inst
+        # the last step's rates (driven power, pair dissipation), without the h of the sums
+        self._last_rates = np.array([inst[0], inst[1]]) / h
+
+    def _set_drive(self, h: float, omega: float) -> None:
+        """Step ``h`` and drive rate ``omega`` for the next run (its set-up recomputes the forces).
+
+        ``fix move`` refuses a new timestep and keeps its rate, so it is defined anew; the driven
+        layers get their velocities at the new rate first, for the forces of the set-up (the
+        core's rule at a rate jump: the forces with the new grip velocity).
+        """
+        e = self.engine
+        if self._moving:
+            e.commands("unfix mm_move")
+            self._moving = False
+        if h != self._h:
+            self._h = h
+            e.commands(f"timestep {h!r}\nvariable mm_h equal {h!r}")
+        e.commands(f"variable mm_om equal {omega!r}")
+        if omega != 0.0:
+            x = e.gather("x")
+            vel = e.gather("v")
+            r = self.model.glued_right
+            vel[r, 0] = 0.0
+            vel[r, 1] = -omega * x[r, 2]
+            vel[r, 2] = omega * x[r, 1]
+            e.scatter("v", vel)
+            axis = "1 0 0" if omega > 0 else "-1 0 0"
+            e.commands(f"fix mm_move mm_right move rotate 0.0 0.0 0.0 {axis} {2.0 * math.pi / abs(omega)!r}")
+            self._moving = True
+        self._omega = omega
+
+    def _advance(self, t_end, theta_a, omega):
+        n = int(math.ceil((t_end - self.t) / self.dt - 1e-9))
+        n = max(n, 1)
+        h = (t_end - self.t) / n
+        # the same step to round-off (control instants are sums of floats): keep LAMMPS' own
+        h = self._h if abs(h - self._h) <= 1e-12 * self._h else h
+        pre = h != self._h or omega != self._omega
+        if pre:
+            self._set_drive(h, omega)
+            # the trapezoid's start rate: the driven power at the new rate
+            self._rate_prev[0] = self._drive_torque * omega
+        self._lmp_run(n, pre=pre)
+        self._read(self._h)
+        sums = self._sums()
+        h = self._h
+        # trapezoid per step: Σ_{k=1..n} h r_k − h/2 r_n + h/2 r_0 (the sums hold h r_k at each step's end)
+        inc = (sums - self._sum_prev) - 0.5 * h * self._last_rates + 0.5 * h * self._rate_prev
+        self.work[0] += inc[0]
+        self.work[1] += inc[1]
+        self._sum_prev = sums
+        self._rate_prev = self._last_rates.copy()
+        self._drive_torque = -float(self._inst[5])
+        self.stats.steps += n
+        self.stats.force_evaluations += n
+        self._theta = theta_a + omega * (t_end - self.t)
+        self.t = t_end
+        self._pull_state()
+
+    def _pull_state(self):
+        m = self.model
+        x = self.engine.gather("x")
+        v = self.engine.gather("v")
+        self.q = x[m.free].ravel().copy()
+        self.v = v[m.free].ravel().copy()
+        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.v))):
+            raise Divergence(Status.DIVERGED, self.t, "position or velocity became NaN or infinite",
+                             f"dt = {self._h:.4g} s vs critical {self.dt_critical_damped:.4g} s")
+
+    def _measure(self, theta, omega):
+        m = self.model
+        e = self.engine
+        if omega != self._omega:
+            # forces of this state with the grip at the asked rate (the start, before the first mode)
+            self._set_drive(self._h, omega)
+            self._lmp_run(0, pre=True)
+            self._rate_prev = np.array([-omega * e.compute_scalar("mm_tr"), -e.compute_scalar("mm_dp")])
+        f = e.gather("f")
+        Q = f[m.free].ravel().copy()
+        aux = np.zeros(len(AUX))
+        torque = e.compute_scalar("mm_tl")
+        drive = -e.compute_scalar("mm_tr")
+        self._drive_torque = drive
+        aux[AUX["torque"]] = torque
+        aux[AUX["drive_torque"]] = drive
+        aux[AUX["contact_torque_left"]] = torque
+        aux[AUX["contact_torque_right"]] = -drive
+        aux[AUX["U_pair"]] = e.compute_scalar("mm_pe")
+        aux[AUX["KE"]] = e.compute_scalar("mm_ke")
+        aux[AUX["driven_power"]] = drive * omega
+        aux[AUX["D_pair_rate"]] = -e.compute_scalar("mm_dp")
+        return Q, aux
+
+
+def _to_int(x):
+    """An integer option from an int, an integral float or its text; ValueError otherwise."""
+    if isinstance(x, bool):
+        raise ValueError("a boolean is no rank count")
+    v = float(x)
+    if v != int(v):
+        raise ValueError(f"{x!r} is not an integer")
+    return int(v)
+
