@@ -68,7 +68,7 @@ if importlib.util.find_spec("lammps") is None:
     # registered only with the extra (OPTIONAL_BACKENDS: get_backend then says what to install)
     raise ModuleNotFoundError("No module named 'lammps': pip install \"macromol[lammps]\"", name="lammps")
 
-__all__ = ["LammpsBackend", "load_lammps", "unsupported", "write_pair_table", "TABLE_POINTS", "mpi_library", "mpiexec_path"]
+__all__ = ["LammpsBackend", "load_lammps", "unsupported", "write_pair_table", "TABLE_POINTS", "mpi_library", "mpiexec_path", "MPIEngine"]
 
 #: ids of the LAMMPS computes, fixes and variables (prefixed: a user's own input cannot clash)
 _RUN_FIX, _INST_FIX = "mm_run", "mm_inst"
@@ -238,6 +238,146 @@ class _Engine:
             self.lmp = None
 
 
+def _send(sock, obj) -> None:
+    import pickle
+    import struct
+
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    sock.sendall(struct.pack("!Q", len(data)) + data)
+
+
+def _recv(sock):
+    import pickle
+    import struct
+
+    def exact(n):
+        buf = bytearray()
+        while len(buf) < n:
+            chunk = sock.recv(min(n - len(buf), 1 << 22))
+            if not chunk:
+                raise ConnectionError("the LAMMPS worker closed the connection")
+            buf += chunk
+        return bytes(buf)
+
+    (n,) = struct.unpack("!Q", exact(8))
+    return pickle.loads(exact(n))
+
+
+#: what the driver may ask a worker to run (the methods of :class:`_Engine`)
+_WORKER_CALLS = ("commands", "create_atoms", "gather", "scatter", "compute_scalar", "fix_vector", "natoms")
+
+
+class MPIEngine:
+    """The same calls as :class:`_Engine`, on K MPI ranks of a worker started with ``mpiexec``.
+
+    Every rank connects to a UNIX socket of this process and receives every call (LAMMPS' calls
+    are collective: ``commands``, ``gather``, ``scatter`` run on all ranks with the same data);
+    rank 0's answer is returned, the others only acknowledge (which keeps them in step and
+    reports an error of any rank).
+
+    Parameters
+    ----------
+    ranks : int
+        MPI ranks (≥ 2).
+    timeout_s : float
+        How long to wait for the ranks to connect.
+    """
+
+    def __init__(self, ranks: int, timeout_s: float = 120.0):
+        import socket
+        import subprocess
+        import tempfile
+
+        mpiexec = mpiexec_path()
+        if mpiexec is None:
+            raise BackendError(f"lammps option ranks = {ranks} needs mpiexec, which is not installed: "
+                               f"pip install \"macromol[lammps]\" (the mpich wheel brings one)")
+        self._dir = tempfile.TemporaryDirectory(prefix="macromol-lammps-mpi-")
+        address = os.path.join(self._dir.name, "engine.sock")
+        server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        server.bind(address)
+        server.listen(ranks)
+        server.settimeout(timeout_s)
+        cmd = [mpiexec, "-n", str(int(ranks)), sys.executable, "-m", f"{__package__}.lammps", "--worker", address]
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.socks = [None] * ranks
+        try:
+            for _ in range(ranks):
+                conn, _ = server.accept()
+                rank = _recv(conn)
+                self.socks[int(rank)] = conn
+        except (socket.timeout, OSError, ConnectionError) as exc:
+            err = self._stderr_tail()
+            self.close()
+            raise BackendError(f"lammps option ranks = {ranks}: the MPI ranks did not start ({exc}); {err}") from None
+        finally:
+            server.close()
+
+    def _stderr_tail(self) -> str:
+        if self.proc.poll() is None:
+            return "mpiexec is still running"
+        text = self.proc.stderr.read().decode(errors="replace").strip().splitlines() if self.proc.stderr else []
+        return text[-1] if text else f"mpiexec exited with {self.proc.returncode}"
+
+    def _call(self, name, *args):
+        try:
+            for sock in self.socks:
+                _send(sock, (name, args))
+            replies = [_recv(sock) for sock in self.socks]
+        except (ConnectionError, OSError) as exc:
+            raise RuntimeError(f"LAMMPS under mpiexec stopped: {exc}; {self._stderr_tail()}") from None
+        for status, value in replies:
+            if status == "error":
+                raise RuntimeError(value)
+        return replies[0][1]
+
+    def __getattr__(self, name):
+        if name in _WORKER_CALLS:
+            return lambda *args: self._call(name, *args)
+        raise AttributeError(name)
+
+    def close(self):
+        for sock in getattr(self, "socks", ()):
+            if sock is None:
+                continue
+            try:
+                _send(sock, ("close", ()))
+                sock.close()
+            except OSError:
+                pass
+        self.socks = []
+        proc = getattr(self, "proc", None)
+        if proc is not None:
+            try:
+                proc.wait(timeout=30)
+            except Exception:
+                proc.kill()  # our own child, by its handle
+                proc.wait()
+            self.proc = None
+
+
+def _worker(address: str) -> None:
+    """One MPI rank of :class:`MPIEngine`: run every call the driver sends, answer from rank 0."""
+    import socket
+
+    engine = _Engine(load_lammps())
+    rank = int(engine.lmp.extract_setting("world_rank"))
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    sock.connect(address)
+    _send(sock, rank)
+    while True:
+        name, args = _recv(sock)
+        if name == "close":
+            break
+        try:
+            value = getattr(engine, name)(*args) if name in _WORKER_CALLS else None
+            _send(sock, ("ok", value if rank == 0 else None))
+        except Exception as exc:  # reported to the driver, which raises it
+            _send(sock, ("error", f"rank {rank}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"))
+    engine.close()
+    sock.close()
+
+
 @register
 class LammpsBackend(Backend):
     """LAMMPS velocity Verlet between control instants; dt defaults to ``safety`` × the damped
@@ -284,8 +424,7 @@ class LammpsBackend(Backend):
         ranks = int(self.opts["ranks"])
         if ranks == 1:
             return _Engine(load_lammps())
-        from ._lammps_mpi import MPIEngine
-
+        load_lammps()  # the same error as one rank when the extra is missing
         return MPIEngine(ranks)
 
     def _close_engine(self):
@@ -318,20 +457,26 @@ class LammpsBackend(Backend):
         e = self.engine
         e.commands("\n".join([
             "units si",
-            "atom_style atomic",
+            # spheres: the damping is LAMMPS' granular normal damping (below), which needs radii
+            "atom_style sphere",
             "atom_modify map array",
             "boundary m m m",
             "newton on",
             "region mm_box block " + " ".join(repr(float(b)) for pair in zip(lo, hi) for b in pair),
             "create_box 1 mm_box",
-            f"mass 1 {float(masses[0])!r}",
             # dpd needs the ghost atoms' velocities
             "comm_modify vel yes",
         ]))
         e.create_atoms(pos, np.ones(lat.n, dtype=int))
         if e.natoms() != lat.n:
             raise BackendError(f"lammps created {e.natoms()} atoms of {lat.n}: the box does not hold the lattice")
-        f_damp = float(law.f)  # N·s/m, eq. (3)'s f = eta0 l
+        # diameter R l: two spheres "touch" exactly inside the cutoff, where eq. (3)'s damping acts
+        e.commands(f"set group all diameter {rc!r}\nset group all mass {float(masses[0])!r}")
+        # gran/hooke with kn = 0, no tangential force (γt = 0, μ = 0): F = −m_eff γn ẋ r̂ while the
+        # spheres overlap (r < R l), m_eff = m/2 — eq. (3)'s f ẋ with the literal weight for
+        # γn = f / m_eff; it draws no random numbers (dpd/ext/tstat at T = 0 drew four per pair
+        # and step: 1.6 µs per atom and step of the 2 µs)
+        gamma_n = float(law.f) / (0.5 * float(masses[0]))
         skin = float(max(m.skin, 1e-6 * lat.spacing))
         import tempfile
 
@@ -341,10 +486,9 @@ class LammpsBackend(Backend):
         left = " ".join(str(int(i) + 1) for i in m.glued_left)
         right = " ".join(str(int(i) + 1) for i in m.glued_right)
         e.commands("\n".join([
-            f"pair_style hybrid/overlay table spline {TABLE_POINTS} dpd/ext/tstat 0.0 0.0 {rc!r} 4928459",
+            f"pair_style hybrid/overlay table spline {TABLE_POINTS} gran/hooke 0.0 0.0 {gamma_n!r} 0.0 0.0 0",
             f"pair_coeff * * table {table} MM_LAW {rc!r}",
-            # γ∥ = f, γ⊥ = 0, weight exponents 0: F = −f ẋ r̂ inside the cutoff (the literal weight)
-            f"pair_coeff * * dpd/ext/tstat {f_damp!r} 0.0 0.0 0.0 {rc!r}",
+            "pair_coeff * * gran/hooke",
             f"neighbor {skin!r} bin",
             "neigh_modify every 1 delay 0 check yes",
             f"group mm_left id {left}",
@@ -526,3 +670,9 @@ def _to_int(x):
         raise ValueError(f"{x!r} is not an integer")
     return int(v)
 
+
+if __name__ == "__main__":  # the MPI worker of MPIEngine: python -m macromol.backends.lammps --worker ADDRESS
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        _worker(sys.argv[2])
+    else:
+        sys.exit("usage: python -m macromol.backends.lammps --worker ADDRESS (started by the lammps back end)")
