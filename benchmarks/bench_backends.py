@@ -8,7 +8,7 @@ the step and run timings never include it.
 from __future__ import annotations
 
 from .common import (ALL_BACKENDS, LATTICES, STABILITY_LIMITED, Benchmark, build_model, require_backend,
-                     require_xslow)
+                     require_scene, require_xslow)
 
 #: the case of the accuracy track: the reversed schedule shrunk to +0.06°/−0.04°/+0.02° after
 #: 0.04° backlash at the physical rate (all nine modes, contact, friction; 0.13 s simulated),
@@ -36,6 +36,7 @@ class Compile(Benchmark):
     def setup(self, backend, lattice):
         require_backend(backend)
         self.model = build_model(lattice)
+        require_scene(backend, self.model)
         if backend == "heyoka":
             import heyoka
 
@@ -60,6 +61,7 @@ class CompileFreshProcess(Benchmark):
 
     def setup(self, backend, lattice, cache):
         require_backend(backend)
+        require_scene(backend, build_model(lattice))
         if cache == "cold":
             require_xslow("cold JIT of every kernel")
 
@@ -164,6 +166,7 @@ class Accuracy(Benchmark):
         if backend in STABILITY_LIMITED:
             require_xslow("stability-limited back end: minutes per run")
         self.model = build_model(lattice, overrides=ACCURACY_OVERRIDES)
+        require_scene(backend, self.model)
         self.b = cls(self.model, **ACCURACY_OPTIONS.get(backend, {}))
         self.b.prepare()
 

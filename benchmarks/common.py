@@ -15,7 +15,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # asv runs each benchmark in
 #: every back end the project ships; the optional ones skip where their package is missing.
 #: Fixed here (not read from the registry) so the parameter grid, and with it the result
 #: history, is the same on every machine.
-ALL_BACKENDS = ("numba-explicit", "numba-hht", "scipy-radau", "scipy-bdf", "scipy-lsoda", "scipy-dop853", "heyoka")
+ALL_BACKENDS = ("numba-explicit", "numba-hht", "scipy-radau", "scipy-bdf", "scipy-lsoda", "scipy-dop853", "heyoka", "lammps")
 LATTICES = ("16", "63")
 #: back ends whose step is stability-limited (explicit adaptive, Taylor): their runs take
 #: minutes even on small cases and join only with MACROMOL_BENCH_XSLOW=1
@@ -49,6 +49,18 @@ def require_backend(name: str):
     if name not in BACKENDS:
         raise NotImplementedError(f"back end {name!r} is not available here")
     return BACKENDS[name]
+
+
+def require_scene(name: str, model) -> None:
+    """``NotImplementedError`` (asv: skipped) when back end ``name`` refuses ``model``'s scene at
+    ``prepare()`` — its module's ``unsupported(model)`` gives the reason (lammps: socket grips)."""
+    import sys
+
+    cls = require_backend(name)
+    check = getattr(sys.modules[cls.__module__], "unsupported", None)
+    reason = check(model) if check is not None else None
+    if reason:
+        raise NotImplementedError(f"{name}: {reason}")
 
 
 def require_xslow(reason: str = "") -> None:

@@ -1,0 +1,162 @@
+"""The LAMMPS back end: loading without system packages, its pair table against the core's law,
+the clamped scene against numba-explicit (curve and ledger), one rank against two, refusals and
+option errors.
+
+``lammps`` and ``mpich`` are in the ``test`` extra: under CI (``CI`` set) a missing package is a
+failure, not a skip; elsewhere the module skips and says what to install. Runs are the clamped
+scene time-scaled ×100 (a 16-particle run of 2° is 30 000 steps, a few seconds).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+if os.environ.get("CI"):
+    import lammps  # noqa: F401  (a test dependency: CI must have it)
+else:
+    pytest.importorskip("lammps", reason='the lammps extra is not installed: pip install -e ".[lammps]" (also in ".[test]")')
+
+from macromol.backends import BACKENDS, OPTIONAL_BACKENDS, BackendError, get_backend  # noqa: E402
+from macromol.backends import lammps as L  # noqa: E402
+from macromol.core import build_model, load_scene  # noqa: E402
+from macromol.core.columns import COL  # noqa: E402
+from macromol.core.curves import curve_distance  # noqa: E402
+
+
+def clamped(angle=2.0, time_scale=100.0, lattice="16", extra=()):
+    return build_model(load_scene("clamped-torsion", overrides=[f"load.angles_deg=[{angle}]", f"load.time_scale={time_scale}", *extra]),
+                       lattice)
+
+
+@pytest.fixture(scope="module")
+def runs16():
+    """The clamped scene on 16, 2° and back, by lammps and by numba-explicit's matching scheme at the same dt."""
+    m = clamped()
+    lmp = get_backend("lammps")(m)
+    r_l = lmp.run()
+    ne = get_backend("numba-explicit")(m, rho_b=1.0, damping_velocity="lagged", dt=lmp.dt)
+    r_n = ne.run()
+    return lmp, r_l, ne, r_n
+
+
+def test_registered_as_an_optional_backend():
+    assert "lammps" in BACKENDS and OPTIONAL_BACKENDS["lammps"] == "lammps"
+    assert get_backend("lammps") is L.LammpsBackend
+
+
+def test_loads_the_mpi_library_of_the_mpich_wheel():
+    """The wheel links libmpi.so.12; the mpich wheel's copy is loaded first, no system MPI needed."""
+    path = L.mpi_library()
+    assert path is not None and path.endswith("libmpi.so.12") and os.path.exists(path)
+    mod = L.load_lammps()
+    lmp = mod.lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    try:
+        # the styles the back end uses come with the wheel
+        for kind, style in (("pair", "table"), ("pair", "gran/hooke"), ("pair", "hybrid/overlay"), ("fix", "move"),
+                            ("compute", "force/tally"), ("fix", "ave/time")):
+            assert lmp.has_style(kind, style), f"{kind} {style}"
+    finally:
+        lmp.close()
+
+
+def test_pair_table_reproduces_the_core_law(tmp_path):
+    """LAMMPS' spline between the table's nodes, read back with pair_write, against eq. (3) and its potential."""
+    law = clamped().law
+    table = tmp_path / "law.table"
+    L.write_pair_table(law, table)
+    lmp = L.load_lammps().lammps(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    out = tmp_path / "written.txt"
+    rc = float(law.cutoff)
+    try:
+        lmp.commands_string("\n".join([
+            "units si", "atom_style atomic", "region b block 0 1 0 1 0 1", "create_box 1 b", "mass 1 1.0",
+            f"pair_style table spline {L.TABLE_POINTS}", f"pair_coeff * * {table} MM_LAW {rc!r}",
+            # off the nodes: 100 003 points from 0.5 l to just below the cutoff
+            f"pair_write 1 1 100003 r {0.5 * law.spacing!r} {rc * (1 - 1e-9)!r} {out} LAW"]))
+    finally:
+        lmp.close()
+    d = np.loadtxt(out, skiprows=5)
+    r, e, f = d[:, 1], d[:, 2], d[:, 3]
+    force_err = np.max(np.abs(f + law.positional_force(r))) / law.force_scale
+    energy_err = np.max(np.abs(e - law.potential(r))) / (law.A0 * law.spacing**3)
+    assert force_err < 1e-12, force_err   # measured 1.0e-14
+    assert energy_err < 1e-13, energy_err  # measured 4.8e-16
+    # and a table of the wrong law is seen: the check can fail
+    assert np.max(np.abs(f + 1.001 * law.positional_force(r))) / law.force_scale > 1e-6
+
+
+def test_clamped16_agrees_with_numba_explicit_at_the_same_dt(runs16):
+    lmp, r_l, ne, r_n = runs16
+    assert r_l.ok and r_n.ok, (r_l.message, r_n.message)
+    assert lmp.stats.steps == ne.stats.steps  # the same steps: uniform h landing on each control instant
+    a, b = r_l.samples, r_n.samples
+    assert len(a) == len(b) and np.array_equal(a[COL.mode], b[COL.mode])
+    peak = float(np.max(np.abs(b[COL.torque])))
+    dist = curve_distance(a, b)
+    assert dist <= 1e-6, dist  # measured 2.4e-9 (16, 2°, ×100)
+    # sample by sample, in time
+    assert np.sqrt(np.mean((a[COL.torque].values - b[COL.torque].values) ** 2)) / peak <= 1e-6
+    # the ledger: driven work and pair dissipation as numba-explicit integrates them
+    w = float(np.max(np.abs(b[COL.W_driven])))
+    assert np.max(np.abs(a[COL.W_driven].values - b[COL.W_driven].values)) <= 1e-6 * w
+    d_end = float(b[COL.D_pair].iloc[-1])
+    assert d_end > 0 and abs(float(a[COL.D_pair].iloc[-1]) - d_end) <= 1e-3 * d_end
+    # it closes to the same order as numba-explicit's (both ~1e-9 of the driven work)
+    res_l, res_n = (float(np.max(np.abs(s[COL.residual]))) for s in (a, b))
+    assert res_l <= max(10 * res_n, 1e-8 * w), (res_l, res_n)
+
+
+def test_default_dt_follows_the_critical_step_rule(runs16):
+    lmp, _, ne, _ = runs16
+    # central difference with the lagged damping velocity: numba-explicit's rule for that scheme
+    ref = get_backend("numba-explicit")(lmp.model, rho_b=1.0, damping_velocity="lagged")
+    ref.prepare()
+    assert lmp.dt == pytest.approx(ref.dt, rel=1e-12)
+    assert lmp.dt_critical_damped == pytest.approx(ref.dt_critical_damped, rel=1e-12)
+
+
+def test_two_ranks_give_the_curve_of_one():
+    m = clamped(angle=0.5)
+    one = get_backend("lammps")(m).run()
+    b2 = get_backend("lammps")(m, ranks=2)
+    two = b2.run()
+    b2._close_engine()
+    assert one.ok and two.ok, (one.message, two.message)
+    peak = float(np.max(np.abs(one.samples[COL.torque])))
+    diff = np.max(np.abs(one.samples[COL.torque].values - two.samples[COL.torque].values))
+    # round-off only: the sums over atoms run in another order on two ranks (measured 2e-14)
+    assert diff <= 1e-10 * peak, diff / peak
+    assert np.max(np.abs(one.samples[COL.W_driven].values - two.samples[COL.W_driven].values)) <= 1e-10 * peak
+
+
+@pytest.mark.parametrize("scene,overrides,words", [
+    ("reversed-torsion", (), "grips.kind = 'socket'"),
+    ("clamped-torsion", ("material.law=staircase",), "material.law = 'staircase'"),
+    ("clamped-torsion", ("material.damping_envelope=step",), "material.damping_envelope = 'step'"),
+    ("clamped-torsion", ("environment.gravity_m_s2=9.81",), "environment.gravity_m_s2 = 9.81"),
+], ids=["socket", "staircase", "step-damping", "gravity"])
+def test_refuses_what_it_cannot_express_at_prepare(scene, overrides, words):
+    m = build_model(load_scene(scene, overrides=list(overrides)), "16")
+    b = get_backend("lammps")(m)  # options are fine: the refusal is prepare()'s
+    with pytest.raises(BackendError) as err:
+        b.prepare()
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("lammps cannot run this scene: ") and words in msg and "allowed" in msg
+
+
+@pytest.mark.parametrize("option,value,allowed", [("ranks", 0, "an integer ≥ 1"), ("ranks", 1.5, "an integer ≥ 1"),
+                                                  ("ranks", "two", "an integer ≥ 1"), ("dt", -1e-7, "a step > 0 s"),
+                                                  ("safety", 2.0, "(0, 1]")])
+def test_bad_option_names_key_value_and_allowed(option, value, allowed):
+    with pytest.raises(BackendError) as err:
+        get_backend("lammps")(clamped(), **{option: value})
+    msg = str(err.value)
+    assert f"option {option} = {value!r}" in msg and allowed in msg and "\n" not in msg
+
+
+def test_dt_above_the_critical_step_is_refused_with_the_limit():
+    b = get_backend("lammps")(clamped(), dt=1e-5)
+    with pytest.raises(BackendError, match=r"lammps option dt = 1e-05 s is above the critical step .* allowed: dt ≤"):
+        b.prepare()
