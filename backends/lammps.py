@@ -336,6 +336,32 @@ class MPIEngine:
             return lambda *args: self._call(name, *args)
         raise AttributeError(name)
 
+    def peak_rss_bytes(self) -> int:
+        """Sum of the peak resident memory (VmHWM) of every process under this engine's mpiexec."""
+        if self.proc is None:
+            return 0
+        children: dict[int, list[int]] = {}
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    with open(f"/proc/{entry}/stat") as fh:
+                        ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+                children.setdefault(ppid, []).append(int(entry))
+        total, todo = 0, [self.proc.pid]
+        while todo:
+            pid = todo.pop()
+            todo.extend(children.get(pid, ()))
+            try:
+                with open(f"/proc/{pid}/status") as fh:
+                    for line in fh:
+                        if line.startswith("VmHWM:"):
+                            total += int(line.split()[1]) * 1024
+            except OSError:
+                continue
+        return total
+
     def close(self):
         for sock in getattr(self, "socks", ()):
             if sock is None:
@@ -388,7 +414,8 @@ class LammpsBackend(Backend):
     options = {
         "dt": Option(None, lambda x: x > 0, "a step > 0 s", "time step (default: safety × critical step)"),
         "safety": Option(0.8, lambda s: 0 < s <= 1, "a number in (0, 1]", "fraction of the critical step used by default"),
-        "unsafe_dt": Option(False, lambda b: isinstance(b, bool), "true or false", "allow a dt above the critical step", convert=bool),
+        "unsafe_dt": Option(False, lambda b: isinstance(b, bool), "true or false",
+                            "take dt as given: no critical-step check (nor its eigenvalue problem)", convert=bool),
         "ranks": Option(1, lambda k: k >= 1 and k == int(k), "an integer ≥ 1", "MPI ranks of the one simulation "
                         "(> 1 starts them with mpiexec)", convert=lambda x: _to_int(x)),
     }
@@ -401,12 +428,17 @@ class LammpsBackend(Backend):
         reason = unsupported(m)
         if reason is not None:
             raise BackendError(f"lammps cannot run this scene: {reason}")
-        crit = m.critical_time_step()
-        # central difference (ρ_b = 1) with the lagged damping velocity: what LAMMPS' velocity
-        # Verlet is with a velocity-dependent pair force (module docstring)
-        self.dt_critical = stability_limit(1.0) / crit["omega_max"]
-        self.dt_critical_damped = float(np.min(_damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
         dt = self.opts["dt"]
+        if dt is not None and self.opts["unsafe_dt"]:
+            # the step is the caller's: the eigenvalue problem of the critical step is skipped (at
+            # 10⁶ particles it needs more memory than the stepping: 57 kB per particle, docs/benchmarks.md)
+            self.dt_critical = self.dt_critical_damped = math.nan
+        else:
+            crit = m.critical_time_step()
+            # central difference (ρ_b = 1) with the lagged damping velocity: what LAMMPS' velocity
+            # Verlet is with a velocity-dependent pair force (module docstring)
+            self.dt_critical = stability_limit(1.0) / crit["omega_max"]
+            self.dt_critical_damped = float(np.min(_damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
         if dt is None:
             dt = self.opts["safety"] * self.dt_critical_damped
         elif dt > self.dt_critical_damped and not self.opts["unsafe_dt"]:
@@ -483,8 +515,7 @@ class LammpsBackend(Backend):
         self._tmp = tempfile.TemporaryDirectory(prefix="macromol-lammps-")
         table = os.path.join(self._tmp.name, "pair.table")
         write_pair_table(law, table)
-        left = " ".join(str(int(i) + 1) for i in m.glued_left)
-        right = " ".join(str(int(i) + 1) for i in m.glued_right)
+        left, right = _id_ranges(m.glued_left), _id_ranges(m.glued_right)
         e.commands("\n".join([
             f"pair_style hybrid/overlay table spline {TABLE_POINTS} gran/hooke 0.0 0.0 {gamma_n!r} 0.0 0.0 0",
             f"pair_coeff * * table {table} MM_LAW {rc!r}",
@@ -659,6 +690,17 @@ class LammpsBackend(Backend):
         aux[AUX["driven_power"]] = drive * omega
         aux[AUX["D_pair_rate"]] = -e.compute_scalar("mm_dp")
         return Q, aux
+
+
+def _id_ranges(indices) -> str:
+    """LAMMPS ids (index + 1) of ``indices`` as ``a:b`` ranges (the glued layers are runs of indices)."""
+    idx = np.sort(np.asarray(indices, dtype=np.int64)) + 1
+    if not len(idx):
+        return ""
+    breaks = np.flatnonzero(np.diff(idx) != 1)
+    starts = np.concatenate([[idx[0]], idx[breaks + 1]])
+    ends = np.concatenate([idx[breaks], [idx[-1]]])
+    return " ".join(f"{a}:{b}" if b > a else f"{a}" for a, b in zip(starts, ends))
 
 
 def _to_int(x):

@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
     s.add_argument("--sizes", help="comma-separated lattices (default: 16 … 97x33x33 = 105633 particles)")
     s.add_argument("--steps", type=int, default=300, help="steps per timed stretch (default: %(default)s)")
     s.add_argument("--repeats", type=int, default=3, help="timed stretches per lattice (default: %(default)s)")
+    s.add_argument("--backends", default="numba-explicit",
+                   help="comma-separated back ends: numba-explicit, lammps (default: %(default)s)")
+    s.add_argument("--ranks", default="1", help="comma-separated MPI rank counts of the lammps back end (default: %(default)s)")
     s.add_argument("--out", default="runs/bench/scaling", help="output folder (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     s = sub.add_parser("compile", help="compile time of each back end in a fresh process, cold and warm caches")
@@ -124,23 +127,40 @@ def _scaling(args, print_json) -> int:
     _positive("steps", args.steps, integer=True)
     _positive("repeats", args.repeats, integer=True)
     sizes = [x.strip() for x in args.sizes.split(",")] if args.sizes else list(DEFAULT_SIZES)
-    out = scaling(sizes, args.steps, args.repeats, args.out, progress=not args.json)
+    backends = [x.strip() for x in args.backends.split(",") if x.strip()]
+    allowed = ("numba-explicit", "lammps")
+    for b in backends:
+        if b not in allowed:
+            raise ValueError(f"--backends {b!r} is not allowed: {', '.join(allowed)} (the explicit back ends on the clamped scene)")
+    if "lammps" in backends:
+        from ..backends import get_backend
+
+        get_backend("lammps")  # a missing extra says what to install, before any lattice is built
+    try:
+        ranks = [int(x) for x in args.ranks.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"--ranks {args.ranks!r} is not allowed: comma-separated integers ≥ 1") from None
+    if not ranks or min(ranks) < 1:
+        raise ValueError(f"--ranks {args.ranks!r} is not allowed: comma-separated integers ≥ 1")
+    out = scaling(sizes, args.steps, args.repeats, args.out, progress=not args.json, backends=backends, ranks=ranks)
     if args.json:
         print_json(out)
         return 0
-    print(f"{'lattice':<10} {'particles':>9} {'µs/step':>10} {'ns/particle/step':>17} {'peak RSS MB':>12}  status")
+    print(f"{'lattice':<10} {'particles':>9} {'backend':<15} {'ranks':>5} {'µs/step':>10} {'ns/particle/step':>17} "
+          f"{'peak RSS MB':>12}  status")
     for r in out["rows"]:
         if r.get("status") == "completed":
-            print(f"{r['lattice']:<10} {r['particles']:>9d} {r['step_us']:>10.4g} {r['ns_per_particle_step']:>17.4g} "
-                  f"{r['peak_rss_bytes'] / 2**20:>12.1f}  completed")
+            print(f"{r['lattice']:<10} {r['particles']:>9d} {r['backend']:<15} {r['ranks']:>5d} {r['step_us']:>10.4g} "
+                  f"{r['ns_per_particle_step']:>17.4g} {r['peak_rss_bytes'] / 2**20:>12.1f}  completed")
         else:
-            print(f"{r['lattice']:<10} {'':>9} {'':>10} {'':>17} {'':>12}  {r['status']}")
-    fit = out["fit"]
-    if fit:
-        print(f"cost ∝ N^{fit['cost_exponent_large']:.3f} (N ≥ 1000), memory ≈ {fit['memory_base_bytes'] / 2**20:.0f} MB + "
-              f"{fit['memory_bytes_per_particle']:.0f} B/particle; largest lattice that fits in "
-              f"{fit['memory_available_bytes'] / 2**30:.1f} GB available: {fit.get('largest_fitting_lattice')} "
-              f"({fit.get('largest_fitting_particles', 0):,} particles)")
+            print(f"{r['lattice']:<10} {'':>9} {r.get('backend', ''):<15} {r.get('ranks', 1):>5} {'':>10} {'':>17} {'':>12}  "
+                  f"{r['status']}")
+    for key, fit in out["fits"].items():
+        if fit:
+            print(f"{key}: cost ∝ N^{fit['cost_exponent_large']:.3f} (N ≥ 1000), memory ≈ {fit['memory_base_bytes'] / 2**20:.0f} MB + "
+                  f"{fit['memory_bytes_per_particle']:.0f} B/particle; largest lattice that fits in "
+                  f"{fit['memory_available_bytes'] / 2**30:.1f} GB available: {fit.get('largest_fitting_lattice')} "
+                  f"({fit.get('largest_fitting_particles', 0):,} particles)")
     print(f"outputs: {out['outputs']['json']}")
     return 0
 

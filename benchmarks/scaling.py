@@ -18,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["DEFAULT_SIZES", "cubic_lattice", "measure_size", "scaling", "fit_scaling", "available_memory_bytes"]
+__all__ = ["SCALED_DT_ABOVE", "scaled_dt", "DEFAULT_SIZES", "cubic_lattice", "measure_size", "scaling", "fit_scaling", "available_memory_bytes"]
 
 #: cubic lattices of the 30×10×10 mm part (nx = 3(ny − 1) + 1), 16 … 105 633 particles
 DEFAULT_SIZES = ("16", "63", "160", "13x5x5", "19x7x7", "28x10x10", "43x15x15", "64x22x22", "97x33x33")
@@ -40,11 +40,30 @@ def cubic_lattice(text: str) -> tuple[str, int]:
     return f"{nx}x{ny}x{nz}", nx * ny * nz
 
 
-def measure_size(lattice: str, steps: int = 300, repeats: int = 3) -> dict:
+#: above this many particles the step is not found from the model's own eigenvalue problem
+#: (its sparse matrices and ``eigsh`` need ~57 kB per particle, docs/benchmarks.md) but scaled
+#: from the 16-particle lattice's: the stiffest mode's frequency goes as 1/l for one material
+SCALED_DT_ABOVE = 200_000
+
+
+def scaled_dt(model, backend: str) -> float:
+    """The back end's default step on the 16-particle lattice times l / l₁₆ (see :data:`SCALED_DT_ABOVE`)."""
+    from macromol.backends import get_backend
+    from macromol.core import build_model, load_scene
+
+    small = build_model(load_scene("clamped-torsion", lattice="16"))
+    b = get_backend(backend)(small)
+    b.prepare()
+    return float(b.dt) * model.lattice.spacing / small.lattice.spacing
+
+
+def measure_size(lattice: str, steps: int = 300, repeats: int = 3, backend: str = "numba-explicit", ranks: int = 1) -> dict:
     """Build, prepare and step one lattice in this process; figures of this process only.
 
     Call it in a fresh process (as :func:`scaling` does): the peak RSS it reports is the
-    process's, imports included.
+    process's, imports included — and, for ``lammps`` on ``ranks`` > 1, the sum of its MPI
+    ranks' peaks. Step time is the stepping thread's CPU time, except with MPI ranks (the work
+    is in other processes): wall time there (``clock`` says which).
     """
     import resource
     import statistics
@@ -57,44 +76,58 @@ def measure_size(lattice: str, steps: int = 300, repeats: int = 3) -> dict:
     t0 = time.perf_counter()
     model = build_model(load_scene("clamped-torsion", lattice=lattice))
     build_s = time.perf_counter() - t0
-    b = get_backend("numba-explicit")(model)
+    options = {"ranks": int(ranks)} if backend == "lammps" else {}
+    if ranks != 1 and backend != "lammps":
+        raise ValueError(f"--ranks {ranks}: only the lammps back end runs on MPI ranks; allowed: 1 for {backend}")
+    scaled = model.lattice.n > SCALED_DT_ABOVE
+    if scaled:
+        options.update(dt=scaled_dt(model, backend), unsafe_dt=True)
+    b = get_backend(backend)(model, **options)
     t0 = time.perf_counter()
     b.prepare()
     prepare_s = time.perf_counter() - t0
     q0, v0 = model.initial_state()
     b._start(q0, v0, 0.0, 0.0)
     omega = model.controller.rate
+    b._advance(b.t + 2 * b.dt, omega * b.t, omega)  # the drive's rate set (lammps: its set-up run) before timing
+    wall = ranks > 1
+    clock = time.perf_counter if wall else time.thread_time
     per_step = []
     for _ in range(repeats):
         # thread CPU time: the kernels are single-threaded, and wall time on a shared machine
         # also counts the time the scheduler gave to other processes
-        c0, s0 = time.thread_time(), b.stats.steps
+        c0, s0 = clock(), b.stats.steps
         b._advance(b.t + steps * b.dt, omega * b.t, omega)
-        per_step.append((time.thread_time() - c0) / max(b.stats.steps - s0, 1))
+        per_step.append((clock() - c0) / max(b.stats.steps - s0, 1))
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # Linux reports kB
+    engine = getattr(b, "engine", None)
+    if engine is not None and hasattr(engine, "peak_rss_bytes"):
+        rss += engine.peak_rss_bytes()
     us = statistics.median(per_step) * 1e6
     n = int(model.lattice.n)
-    return {"lattice": "x".join(map(str, model.lattice.shape)), "particles": n, "pair_candidates": int(len(model.pairs)),
+    return {"backend": backend, "ranks": int(ranks), "clock": "wall" if wall else "thread CPU", "dt_scaled": scaled,
+            "lattice": "x".join(map(str, model.lattice.shape)), "particles": n, "pair_candidates": int(len(model.pairs)),
             "build_s": build_s, "prepare_s": prepare_s, "dt_s": float(b.dt), "steps_per_repeat": steps, "repeats": repeats,
             "step_us": us, "ns_per_particle_step": us * 1e3 / n, "ns_per_pair_step": us * 1e3 / max(len(model.pairs), 1),
             "peak_rss_bytes": int(rss), "neighbour_rebuilds": int(b.stats.neighbour_rebuilds)}
 
 
-def _child(lattice: str, steps: int, repeats: int, timeout_s: float) -> dict:
+def _child(lattice: str, steps: int, repeats: int, timeout_s: float, backend: str = "numba-explicit", ranks: int = 1) -> dict:
     code = ("import json, sys; from macromol.benchmarks.scaling import measure_size; "
-            f"print('RESULT ' + json.dumps(measure_size({lattice!r}, {steps}, {repeats})))")
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+            f"print('RESULT ' + json.dumps(measure_size({lattice!r}, {steps}, {repeats}, {backend!r}, {int(ranks)})))")
+    # a lattice past the memory estimate is what this measures: MACROMOL_ALLOW_LARGE tries it
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "MACROMOL_ALLOW_LARGE": "1"}
     try:
         proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s, env=env)
     except subprocess.TimeoutExpired:
-        return {"lattice": lattice, "status": f"timeout after {timeout_s:g} s"}
+        return {"backend": backend, "ranks": int(ranks), "lattice": lattice, "status": f"timeout after {timeout_s:g} s"}
     for line in proc.stdout.splitlines():
         if line.startswith("RESULT "):
             return {**json.loads(line[7:]), "status": "completed"}
     tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
     # a child killed by the kernel's OOM killer ends with SIGKILL (-9) and no traceback
     status = "out of memory (killed)" if proc.returncode == -9 else f"failed (exit {proc.returncode}): {tail}"
-    return {"lattice": lattice, "status": status}
+    return {"backend": backend, "ranks": int(ranks), "lattice": lattice, "status": status}
 
 
 def available_memory_bytes() -> int:
@@ -142,15 +175,18 @@ def fit_scaling(rows: list[dict]) -> dict:
 
 
 def scaling(sizes=DEFAULT_SIZES, steps: int = 300, repeats: int = 3, folder="runs/bench/scaling", progress: bool = True,
-            timeout_s: float = 1800.0) -> dict:
+            timeout_s: float = 1800.0, backends=("numba-explicit",), ranks=(1,)) -> dict:
     """Measure every lattice (one child process each, one after the other) and fit the scaling.
 
-    Returns ``rows`` (one per lattice), ``fit`` (:func:`fit_scaling`) and ``outputs``; the
-    JSON table is rewritten atomically after each lattice.
+    Returns ``rows`` (one per lattice, back end and rank count), ``fit`` (:func:`fit_scaling`,
+    of the first back end on one rank) and ``fits`` (one per back end and rank count, keyed
+    ``backend@ranks``) and ``outputs``; the JSON table is rewritten atomically after each row.
+    Rank counts other than 1 apply to ``lammps`` only.
     """
     from macromol.backends.results import _atomic_write_bytes
 
     names = [cubic_lattice(s)[0] for s in sizes]
+    combos = [(b, k) for b in backends for k in ranks if k == 1 or b == "lammps"]
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
@@ -158,17 +194,24 @@ def scaling(sizes=DEFAULT_SIZES, steps: int = 300, repeats: int = 3, folder="run
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(names), desc="scaling", unit="lattice")
+        bar = tqdm(total=len(names) * len(combos), desc="scaling", unit="run")
+
+    def fits():
+        return {f"{b}@{k}": fit_scaling([r for r in rows if r.get("backend") == b and r.get("ranks") == k]) for b, k in combos}
+
     path = folder / "scaling.json"
     try:
         for lat in names:
-            rows.append(_child(lat, steps, repeats, timeout_s))
-            payload = {"rows": rows, "fit": fit_scaling(rows)}
-            _atomic_write_bytes(path, lambda p: Path(p).write_text(json.dumps(payload, indent=2)))
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(f"{lat}: {rows[-1].get('step_us', math.nan):.4g} µs/step")
+            for backend, k in combos:
+                rows.append(_child(lat, steps, repeats, timeout_s, backend, k))
+                f = fits()
+                payload = {"rows": rows, "fit": f[f"{combos[0][0]}@{combos[0][1]}"], "fits": f}
+                _atomic_write_bytes(path, lambda p: Path(p).write_text(json.dumps(payload, indent=2)))
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(f"{lat} {backend}@{k}: {rows[-1].get('step_us', math.nan):.4g} µs/step")
     finally:
         if bar is not None:
             bar.close()
-    return {"rows": rows, "fit": fit_scaling(rows), "outputs": {"json": str(path)}}
+    f = fits()
+    return {"rows": rows, "fit": f[f"{combos[0][0]}@{combos[0][1]}"], "fits": f, "outputs": {"json": str(path)}}
