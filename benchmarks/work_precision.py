@@ -62,6 +62,7 @@ SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017"
 KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
     "numba-hht": ("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {}),
     "numba-explicit": ("dt_factor", (1.0, 0.5), {}),
+    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped scene only)
     "scipy-radau": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
@@ -316,6 +317,24 @@ def knob_range(name: str, override: tuple | None = None) -> tuple[str, tuple, di
     return knob, values, dict(fixed)
 
 
+def _refusal(name: str, scene, lattices, case) -> str | None:
+    """Why back end ``name`` refuses the swept scene at ``prepare()`` (its module's
+    ``unsupported(model)``, lammps), or None; checked on each lattice's model."""
+    import sys
+
+    from macromol.backends import get_backend
+    from macromol.core import build_model, load_scene
+
+    check = getattr(sys.modules[get_backend(name).__module__], "unsupported", None)
+    if check is None:
+        return None
+    for lat in lattices:
+        reason = check(build_model(load_scene(scene, overrides=list(case), lattice=str(lat))))
+        if reason is not None:
+            return f"{name} cannot run this scene: {reason}"
+    return None
+
+
 def _knob_of(name: str, opts: dict) -> str:
     """The accuracy option among a reference's options (its back end's knob, or dt / dt_factor)."""
     from macromol.backends import get_backend
@@ -415,6 +434,13 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     for n in names:
         get_backend(n)
     ranges = ranges or {}
+    case0 = (*(SWEEP_OVERRIDES if use_sweep_case else ()), *overrides)
+    refused = {n: r for n in names if (r := _refusal(n, scene, lattices, case0)) is not None}
+    if backends:
+        for n, reason in refused.items():  # asked for by name: say why not, in one line
+            raise ValueError(f"--backends {n}: {reason}")
+    # every registered one: those that cannot express the scene (lammps: socket grips) stay out
+    names = [n for n in names if n not in refused]
     for n in ranges:
         if n not in names:
             raise ValueError(f"--range {n}=...: back end {n!r} is not in the sweep; swept: {', '.join(names)}")

@@ -160,3 +160,26 @@ def test_dt_above_the_critical_step_is_refused_with_the_limit():
     b = get_backend("lammps")(clamped(), dt=1e-5)
     with pytest.raises(BackendError, match=r"lammps option dt = 1e-05 s is above the critical step .* allowed: dt ≤"):
         b.prepare()
+
+
+def test_work_precision_names_the_refusal_and_leaves_lammps_out_of_the_default(tmp_path):
+    from macromol.benchmarks.work_precision import _refusal, work_precision
+
+    with pytest.raises(ValueError, match=r"^--backends lammps: lammps cannot run this scene: grips.kind = 'socket'"):
+        work_precision("reversed-torsion", lattices=("16",), backends=["lammps"], folder=tmp_path / "wp", progress=False)
+    assert _refusal("lammps", "reversed-torsion", ("16",), ()) is not None  # what keeps it out of "every registered one"
+    assert _refusal("lammps", "clamped-torsion", ("16",), ()) is None
+    assert _refusal("numba-explicit", "reversed-torsion", ("16",), ()) is None
+
+
+def test_bench_scaling_rows_for_lammps_on_one_and_two_ranks(tmp_path):
+    from macromol.benchmarks.scaling import scaling
+
+    out = scaling(["16"], steps=20, repeats=1, folder=tmp_path, progress=False, backends=("lammps",), ranks=(1, 2))
+    rows = out["rows"]
+    assert [(r["backend"], r["ranks"], r["status"]) for r in rows] == [("lammps", 1, "completed"), ("lammps", 2, "completed")]
+    assert all(r["step_us"] > 0 and r["particles"] == 16 for r in rows)
+    assert rows[0]["clock"] == "thread CPU" and rows[1]["clock"] == "wall"
+    # two ranks: the driver and both MPI processes count in the peak
+    assert rows[1]["peak_rss_bytes"] > rows[0]["peak_rss_bytes"]
+    assert set(out["fits"]) == {"lammps@1", "lammps@2"}
