@@ -6,10 +6,11 @@ The scene's lattice becomes LAMMPS atoms (``units si``, one atom type, ids = par
 the core's pair law of paper eq. (3) a ``pair_style table spline`` of 65536 points written from
 the law itself (force from eq. 3, energy from its exact potential; LAMMPS' spline between the
 nodes differs from the law by ≤ 1e-14 of the force scale, measured with ``pair_write``; an
-analytic ``pair_style lepton`` expression of the same polynomial was exact too but 70 µs per pair
-and step, its symbolic derivative being evaluated unsimplified), and the pair damping ``f ẋ`` along the
-line of centres a ``pair_style dpd/ext/tstat`` at zero temperature with weight exponent 0 —
-``γ w(r)² ẋ`` with ``w = (1 − r/r_c)^0 = 1`` inside the cutoff, the scene's "literal" weight —
+analytic ``pair_style lepton`` energy expression of the same piecewise polynomial was tried and
+took 70 µs per pair and step, ~100× the table), and the pair damping ``f ẋ``
+along the line of centres LAMMPS' granular normal damping (``pair_style gran/hooke`` with
+``kn = 0``, no tangential force): ``−m_eff γn ẋ r̂`` while two spheres of diameter ``R l``
+overlap, i.e. inside the cutoff — the scene's "literal" weight — with ``γn = f / m_eff``,
 overlaid on it (``pair_style hybrid/overlay``). The grips of the clamped scene are rigid end
 layers: the left layers are not integrated (held at rest), the right ones turn with ``fix move
 rotate`` at the drive rate; the curve torque is the reaction ``Σ (p × F)_x`` of the held layers,
@@ -31,13 +32,13 @@ Work integrals (the energy ledger, trapezoidal per step as in ``numba-explicit``
 power ``T_drive ω`` from the forces on the driven layers, and the pair dissipation rate
 ``−Σ_i F^D_i · v_i`` with ``F^D_i = f_i − F^C_i`` the damping force on atom i: ``F^C`` comes
 from ``compute force/tally`` (LAMMPS' TALLY package), which sees only the pair styles that
-tally a scalar pair force — the table; the dpd style tallies per component and is not
+tally a scalar pair force — the table; gran/hooke tallies per component and is not
 seen (checked against ``numba-explicit``'s ledger in tests/test_lammps.py). Each step's rates
 enter a ``fix ave/time ... ave running`` sum, so nothing is sampled in Python per step.
 
 Parallel runs: option ``ranks=K`` starts K MPI ranks of a worker (``mpiexec -n K python -m
-macromol.backends.lammps --worker ADDRESS``) that this process drives over a local socket; rank
-0 answers. Every LAMMPS call the back end makes goes through :class:`_Engine`, in-process for
+macromol.backends.lammps --worker ADDRESS``; ``MACROMOL_MPIEXEC`` names another launcher) that
+this process drives over a local UNIX socket; rank 0 answers. Every LAMMPS call the back end makes goes through :class:`_Engine`, in-process for
 ``ranks=1``.
 
 Loading: the ``lammps`` wheel links ``libmpi.so.12`` without carrying it; the ``mpich`` wheel
@@ -288,17 +289,21 @@ class MPIEngine:
         import subprocess
         import tempfile
 
-        mpiexec = mpiexec_path()
+        import shlex
+
+        launcher = os.environ.get("MACROMOL_MPIEXEC", "").strip()
+        mpiexec = shlex.split(launcher) if launcher else ([mpiexec_path()] if mpiexec_path() else None)
         if mpiexec is None:
             raise BackendError(f"lammps option ranks = {ranks} needs mpiexec, which is not installed: "
-                               f"pip install \"macromol[lammps]\" (the mpich wheel brings one)")
+                               f"pip install \"macromol[lammps]\" (the mpich wheel brings one), or name the "
+                               f"launcher in MACROMOL_MPIEXEC (e.g. 'srun')")
         self._dir = tempfile.TemporaryDirectory(prefix="macromol-lammps-mpi-")
         address = os.path.join(self._dir.name, "engine.sock")
         server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         server.bind(address)
         server.listen(ranks)
         server.settimeout(timeout_s)
-        cmd = [mpiexec, "-n", str(int(ranks)), sys.executable, "-m", f"{__package__}.lammps", "--worker", address]
+        cmd = [*mpiexec, "-n", str(int(ranks)), sys.executable, "-m", f"{__package__}.lammps", "--worker", address]
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         self.socks = [None] * ranks
         try:
