@@ -200,7 +200,7 @@ def write_pair_table(law, path, points: int = TABLE_POINTS, inner: float = TABLE
 class _Engine:
     """The LAMMPS calls the back end makes, on an in-process instance (one rank)."""
 
-    def __init__(self, lammps_module, threads: int = 1):
+    def __init__(self, lammps_module):
         args = ["-log", "none", "-screen", "none", "-nocite"]
         self.lmp = lammps_module.lammps(cmdargs=args)
         from lammps import LMP_STYLE_GLOBAL, LMP_TYPE_SCALAR, LMP_TYPE_VECTOR
