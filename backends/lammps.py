@@ -304,7 +304,11 @@ class MPIEngine:
         server.listen(ranks)
         server.settimeout(timeout_s)
         cmd = [*mpiexec, "-n", str(int(ranks)), sys.executable, "-m", f"{__package__}.lammps", "--worker", address]
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # a session of its own: Ctrl-C at the terminal stops the run loop at its next control
+        # instant (which then closes the ranks), not the ranks in the middle of a LAMMPS run;
+        # a driver that dies outright leaves the ranks at EOF on their socket, and they exit
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                     start_new_session=True)
         self.socks = [None] * ranks
         try:
             for _ in range(ranks):
