@@ -307,8 +307,11 @@ class MPIEngine:
         # a session of its own: Ctrl-C at the terminal stops the run loop at its next control
         # instant (which then closes the ranks), not the ranks in the middle of a LAMMPS run;
         # a driver that dies outright leaves the ranks at EOF on their socket, and they exit
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                     start_new_session=True)
+        # stderr to a file: a pipe nobody reads would block the ranks once it fills
+        self._err_path = os.path.join(self._dir.name, "ranks.err")
+        with open(self._err_path, "wb") as err:
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                                         start_new_session=True)
         self.socks = [None] * ranks
         try:
             for _ in range(ranks):
@@ -323,10 +326,16 @@ class MPIEngine:
             server.close()
 
     def _stderr_tail(self) -> str:
-        if self.proc.poll() is None:
-            return "mpiexec is still running"
-        text = self.proc.stderr.read().decode(errors="replace").strip().splitlines() if self.proc.stderr else []
-        return text[-1] if text else f"mpiexec exited with {self.proc.returncode}"
+        if self.proc is None:
+            return "mpiexec was closed"
+        try:
+            with open(self._err_path, "rb") as fh:
+                text = fh.read().decode(errors="replace").strip().splitlines()
+        except OSError:
+            text = []
+        if text:
+            return text[-1]
+        return "mpiexec is still running" if self.proc.poll() is None else f"mpiexec exited with {self.proc.returncode}"
 
     def _call(self, name, *args):
         try:
