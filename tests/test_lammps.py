@@ -128,7 +128,8 @@ def test_two_ranks_give_the_curve_of_one():
     diff = np.max(np.abs(one.samples[COL.torque].values - two.samples[COL.torque].values))
     # round-off only: the sums over atoms run in another order on two ranks (measured 2e-14)
     assert diff <= 1e-10 * peak, diff / peak
-    assert np.max(np.abs(one.samples[COL.W_driven].values - two.samples[COL.W_driven].values)) <= 1e-10 * peak
+    w = float(np.max(np.abs(one.samples[COL.W_driven])))
+    assert np.max(np.abs(one.samples[COL.W_driven].values - two.samples[COL.W_driven].values)) <= 1e-10 * w
 
 
 @pytest.mark.parametrize("scene,overrides,words", [
