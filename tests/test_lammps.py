@@ -184,3 +184,47 @@ def test_bench_scaling_rows_for_lammps_on_one_and_two_ranks(tmp_path):
     # two ranks: the driver and both MPI processes count in the peak
     assert rows[1]["peak_rss_bytes"] > rows[0]["peak_rss_bytes"]
     assert set(out["fits"]) == {"lammps@1", "lammps@2"}
+
+
+def test_cli_run_on_two_ranks_writes_its_files(capsys, tmp_path):
+    """``macromol run … --backend lammps --option ranks=2 --json``: the user's path, outputs and all."""
+    import json
+
+    from macromol.cli import main
+
+    out = tmp_path / "r"
+    code = main(["run", "clamped-torsion", "--lattice", "16", "--backend", "lammps", "--option", "ranks=2",
+                 "--set", "load.angles_deg=[0.5]", "--time-scale", "100", "--out", str(out), "--json", "--no-progress"])
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["status"] == "completed" and summary["backend"] == "lammps"
+    assert abs(summary["energy_residual_rel"]) < 1e-6
+    run = json.loads((out / "run.json").read_text())
+    assert run["metadata"]["options"]["ranks"] == 2
+    assert (out / "samples.parquet").exists() and (out / "state.parquet").exists()
+
+
+def test_cli_bad_ranks_is_one_line(capsys, tmp_path):
+    from macromol.cli import main
+
+    code = main(["run", "clamped-torsion", "--lattice", "16", "--backend", "lammps", "--option", "ranks=-2",
+                 "--out", str(tmp_path / "r"), "--no-progress"])
+    _, err = capsys.readouterr()
+    assert code == 2 and err.count("\n") == 1 and "lammps option ranks = -2 is not allowed: an integer ≥ 1" in err
+
+
+def test_restart_from_a_mode_end_continues_the_curve():
+    """A run restarted from its mode-2 snapshot ends where the uninterrupted one ends."""
+    m = clamped(angle=0.5)
+    whole = get_backend("lammps")(m).run()
+    snap = next(s for s in whole.states if s.kind == "mode_end" and s.mode == 2)
+    rest = get_backend("lammps")(m).run(start=snap)
+    assert whole.ok and rest.ok, (whole.message, rest.message)
+    a = whole.samples[whole.samples[COL.t] >= snap.t - 1e-15]
+    b = rest.samples
+    peak = float(np.max(np.abs(whole.samples[COL.torque])))
+    assert abs(float(a[COL.t].iloc[-1]) - float(b[COL.t].iloc[-1])) < 1e-9
+    # the restart state's velocities of the driven layers are set anew at the switch (the
+    # core's rule): the curve continues to within the first step's difference
+    assert abs(float(a[COL.torque].iloc[-1]) - float(b[COL.torque].iloc[-1])) <= 1e-6 * peak
