@@ -48,8 +48,8 @@ installs it under the environment's ``lib/``. :func:`load_lammps` loads that lib
 is used as it is when ``MACROMOL_LAMMPS_MPI=system`` (docs/lammps.md).
 
 What the back end refuses at ``prepare()``, one line each (:func:`unsupported`): socket grips
-(contact and friction are not modelled here yet), the staircase law, the "step" damping weight,
-and gravity.
+(contact and friction are not modelled here yet), any law but the paper's (staircase, slider),
+the "step" damping weight, and gravity.
 """
 from __future__ import annotations
 
@@ -143,15 +143,18 @@ def unsupported(model) -> str | None:
     ----------
     model : macromol.core.Model
     """
-    from ..core.forcelaw import StaircaseLaw
+    from ..core.forcelaw import ForceLaw
 
     scene = model.scene
     if model.rotor is not None or len(model.contacts.particle):
         return ("grips.kind = 'socket' (grip contact with friction) is not modelled by the lammps back end yet; "
                 "allowed: grips.kind = 'glued' (the clamped-torsion scene)")
-    if isinstance(model.law, StaircaseLaw):
-        return ("material.law = 'staircase' is not expressible as one LAMMPS pair style (its teeth apply to some pairs "
-                "only); allowed: material.law = 'paper'")
+    if type(model.law) is not ForceLaw:
+        # the laws that yield (staircase, slider, …) act on some pairs only, or carry a state of
+        # their own: neither is one LAMMPS pair style of the distance
+        name = getattr(getattr(scene, "material", None), "law", type(model.law).__name__)
+        return (f"material.law = {name!r} is not expressible as one LAMMPS pair style (it acts on some pairs only, "
+                f"or carries a plastic state); allowed: material.law = 'paper'")
     if model.law.damping_envelope != "literal":
         return (f"material.damping_envelope = {model.law.damping_envelope!r}: the LAMMPS damping weight is "
                 f"(1 - r/rc)^ws, which the STEP weight is not; allowed: 'literal'")
