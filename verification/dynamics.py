@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from ..backends import BACKENDS, get_backend
+from ..backends import BACKENDS, BackendError, get_backend
 from ..backends.base import Status
 from ..core.columns import COL
 from ..core.curves import curve_distance
@@ -142,6 +142,28 @@ class RunCache:
 _CACHE = RunCache()
 
 
+def _refusal(name, scene, lattice, overrides) -> str | None:
+    """Why back end ``name`` does not model this case (one line), or None.
+
+    A back end whose module says what it cannot express (``unsupported(model)``: lammps and
+    its socket grips) or that refuses the model on construction (heyoka and the staircase law)
+    is reported as not run, not failed: ``--backend all`` runs every one that can.
+    """
+    import sys
+
+    cls = get_backend(name)
+    m = _CACHE.model(scene, lattice, overrides)
+    check = getattr(sys.modules[cls.__module__], "unsupported", None)
+    reason = check(m) if check is not None else None
+    if reason:
+        return reason
+    try:
+        cls(m)
+    except BackendError as exc:
+        return str(exc)
+    return None
+
+
 def _cases(opts: VerifyOptions):
     """(label, scene, lattice, overrides, back ends allowed) of the dynamic checks."""
     _CACHE.wall_s = opts.run_wall_s
@@ -188,6 +210,10 @@ def energy(opts: VerifyOptions) -> list[Record]:
         for name in _backends(opts):
             if allowed is not None and name not in allowed:
                 continue
+            reason = _refusal(name, scene, lattice, overrides)
+            if reason:
+                out.append(Record("energy", {"case": label, "lattice": lattice, "backend": name}, {}, "info", f"not run: {reason}"))
+                continue
             key, values = _ladder(name, opts.full)
             residuals, statuses = [], []
             for value in values:
@@ -231,6 +257,11 @@ def convergence(opts: VerifyOptions) -> list[Record]:
         ref_self = curve_distance(ref.samples, half.samples) if ref.ok and half.ok else float("nan")
         for name in _backends(opts):
             if allowed is not None and name not in allowed:
+                continue
+            reason = _refusal(name, scene, lattice, overrides)
+            if reason:
+                out.append(Record("convergence", {"kind": "time", "case": label, "lattice": lattice, "backend": name}, {},
+                                  "info", f"not run: {reason}"))
                 continue
             key, values = _ladder(name, opts.full)
             errors, statuses = [], []
@@ -377,6 +408,10 @@ def agreement(opts: VerifyOptions) -> list[Record]:
         scene, overrides = opts.scene, (*SHORT_OVERRIDES, *opts.overrides)
         runs = {}
         for name in _backends(opts):
+            reason = _refusal(name, scene, lattice, overrides)
+            if reason:  # lammps: socket grips; "--backend all" goes on with the others
+                out.append(Record("agreement", {"lattice": lattice, "backend": name}, {}, "info", f"not run: {reason}"))
+                continue
             runs[name] = _CACHE.run(scene, lattice, overrides, name, **_agreement_setting(name, opts.full))
         for name, r in runs.items():
             s = r.summary()
