@@ -819,13 +819,7 @@ def _slider_jacobian(m, rows, cols, index, valsK, valsC, t, B):
         for a in range(3):
             for c in range(3):
                 B[a, c] = -(uu[a] * kb * uu[c] + Fx * ((1.0 if a == c else 0.0) - uu[a] * uu[c]))
-        if sj >= 0:
-            _add_block(dg, j, B, Bv)
-        if sk >= 0:
-            _add_block(dg, k, B, Bv)
-        if sj >= 0 and sk >= 0:
-            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
-            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+        t = _place_pair_blocks(dg, rows, cols, index, valsK, valsC, t, j, k, sj, sk, B, Bv)
     return t
 
 
@@ -1106,6 +1100,23 @@ def _add_block(dg, i, B, Bv):
             dg[i, 9 + 3 * a + b] += Bv[a, b]
 
 
+@njit(**_KERNEL, inline="always")
+def _place_pair_blocks(dg, rows, cols, index, vK, vC, t, j, k, sj, sk, B, Bv):
+    """A central pair's blocks: B at (j, j) and (k, k), −B at (j, k) and (k, j), free particles only.
+
+    The diagonal blocks are summed in place (one emitted block per particle, at the end): half
+    the scattered writes of emitting (j, j) and (k, k) for every pair. Returns the next t.
+    """
+    if sj >= 0:
+        _add_block(dg, j, B, Bv)
+    if sk >= 0:
+        _add_block(dg, k, B, Bv)
+    if sj >= 0 and sk >= 0:
+        t = _put_block(rows, cols, index, vK, vC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
+        t = _put_block(rows, cols, index, vK, vC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+    return t
+
+
 @njit(**_KERNEL)
 def jacobian_triplets(q, v, theta_R, omega_R, m, pairs, rows, cols, valsK, valsC):
     """COO triplets of K = ∂Q/∂q (valsK) and C = ∂Q/∂v (valsC) on one shared pattern.
@@ -1215,15 +1226,7 @@ def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, v
             Bv[2, 0] = -fco * u2 * u0
             Bv[2, 1] = -fco * u2 * u1
             Bv[2, 2] = -fco * u2 * u2
-        # diagonal blocks are summed in place (one emitted block per particle, at the end):
-        # half the scattered writes of emitting (j,j) and (k,k) for every pair
-        if sj >= 0:
-            _add_block(dg, j, B, Bv)
-        if sk >= 0:
-            _add_block(dg, k, B, Bv)
-        if sj >= 0 and sk >= 0:
-            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sj, 3 * sk, -1.0, B, Bv)
-            t = _put_block(rows, cols, index, valsK, valsC, t, 3 * sk, 3 * sj, -1.0, B, Bv)
+        t = _place_pair_blocks(dg, rows, cols, index, valsK, valsC, t, j, k, sj, sk, B, Bv)
     rd = 3 * m.n_free
     if m.sl_n > 0:
         t = _slider_jacobian(m, rows, cols, index, valsK, valsC, t, B)

@@ -20,8 +20,8 @@ from .step import step, step_derivative
 #: weights of the pair damping over the distance (:attr:`ForceLaw.damping_envelope`)
 DAMPING_ENVELOPES = ("literal", "step")
 
-__all__ = ["DAMPING_ENVELOPES", "lattice_distances", "force_roots", "ForceLaw", "shear_stiffness_factor", "StaircaseLaw", "sawtooth",
-           "staircase_pairs"]
+__all__ = ["DAMPING_ENVELOPES", "lattice_distances", "force_roots", "shear_classes", "ForceLaw", "shear_stiffness_factor", "StaircaseLaw",
+           "sawtooth", "staircase_pairs"]
 
 
 def _is_sum_of_three_squares(n: int) -> bool:
@@ -64,6 +64,31 @@ def shear_stiffness_factor(interaction_range: int, p: int, s: float) -> float:
     """
     law = ForceLaw(spacing=1.0, A0=1.0, eta0=0.0, p=p, s=s, interaction_range=interaction_range)
     return law.elastic_constants()["C44"]
+
+
+def shear_classes(interaction_range: int):
+    """Shear-carrying lattice distances below R: (d, c, lower root, upper root) in units of l.
+
+    A class carries shear when one of its integer vectors has two non-zero components:
+    ``c = max|v_i v_j| / d`` is the bond's stretch (units of l) per unit engineering shear
+    strain in its most favourable plane. The bracketing unstable roots of eq. (1) are the
+    edges of its basin.
+    """
+    R = int(interaction_range)
+    d = lattice_distances(R)
+    roots = force_roots(R)
+    rng = np.arange(-R, R + 1)
+    v = np.array(np.meshgrid(rng, rng, rng, indexing="ij")).reshape(3, -1).T
+    n2 = (v**2).sum(axis=1)
+    out = []
+    for dist in d[:-1]:
+        vs = v[n2 == int(round(dist**2))]
+        cross = np.max(np.abs(np.stack([vs[:, 0] * vs[:, 1], vs[:, 1] * vs[:, 2], vs[:, 0] * vs[:, 2]])))
+        if cross == 0:
+            continue  # bonds along the axes only: no first-order stretch in shear
+        i = int(np.argmin(np.abs(roots - dist)))
+        out.append((float(dist), float(cross) / float(dist), float(roots[i - 1]), float(roots[i + 1])))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -408,25 +433,13 @@ class StaircaseLaw(ForceLaw):
     def plastic_classes(self) -> tuple:
         """The :class:`PlasticClass` of every shear-carrying lattice distance below R."""
         R = self.interaction_range
-        d = lattice_distances(R)
-        roots = force_roots(R)
         base = ForceLaw(spacing=1.0, A0=1.0, p=self.p, s=self.s, interaction_range=R)
         # = yield_strain, computed on the paper's law: yield_strain asks this law's own elastic
         # constants, whose stiffness needs these classes
         gamma = self.yield_shear / (self.A0 * shear_stiffness_factor(R, self.p, self.s))
         a = self.rise_half_width
-        rng = np.arange(-R, R + 1)
-        v = np.array(np.meshgrid(rng, rng, rng, indexing="ij")).reshape(3, -1).T
-        n2 = (v**2).sum(axis=1)
         out = []
-        for dist in d[:-1]:
-            vs = v[n2 == int(round(dist**2))]
-            cross = np.max(np.abs(np.stack([vs[:, 0] * vs[:, 1], vs[:, 1] * vs[:, 2], vs[:, 0] * vs[:, 2]])))
-            if cross == 0:
-                continue  # bonds along the axes only: no first-order stretch in shear
-            i = int(np.argmin(np.abs(roots - dist)))
-            lo, hi = float(roots[i - 1]), float(roots[i + 1])
-            c = float(cross) / float(dist)
+        for dist, c, lo, hi in shear_classes(R):
             out.append(PlasticClass(
                 distance=float(dist), lower=lo, upper=hi,
                 ramp_lower=lo + STAIRCASE_RAMP * (dist - lo), ramp_upper=hi - STAIRCASE_RAMP * (hi - dist),

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .forcelaw import ForceLaw, force_roots, lattice_distances, shear_stiffness_factor
+from .forcelaw import ForceLaw, shear_classes, shear_stiffness_factor
 
 __all__ = ["SliderLaw", "SlipBonds", "shear_classes", "slider_bonds", "slip_rate", "slip_update", "bond_slip_terms",
            "slip_jacobian"]
@@ -49,31 +49,6 @@ __all__ = ["SliderLaw", "SlipBonds", "shear_classes", "slider_bonds", "slip_rate
 #: default sharpness n of the elastic–plastic transition: the loading slope is 1 − (e/e_y)ⁿ of
 #: the elastic one, so at half the yield stretch the bond has lost 0.4 % of its stiffness
 DEFAULT_SLIP_EXPONENT = 8.0
-
-
-def shear_classes(interaction_range: int):
-    """Shear-carrying lattice distances below R: (d, c, lower root, upper root) in units of l.
-
-    A class carries shear when one of its integer vectors has two non-zero components:
-    ``c = max|v_i v_j| / d`` is the bond's stretch (units of l) per unit engineering shear
-    strain in its most favourable plane. The bracketing unstable roots of eq. (1) are the
-    edges of its basin.
-    """
-    R = int(interaction_range)
-    d = lattice_distances(R)
-    roots = force_roots(R)
-    rng = np.arange(-R, R + 1)
-    v = np.array(np.meshgrid(rng, rng, rng, indexing="ij")).reshape(3, -1).T
-    n2 = (v**2).sum(axis=1)
-    out = []
-    for dist in d[:-1]:
-        vs = v[n2 == int(round(dist**2))]
-        cross = np.max(np.abs(np.stack([vs[:, 0] * vs[:, 1], vs[:, 1] * vs[:, 2], vs[:, 0] * vs[:, 2]])))
-        if cross == 0:
-            continue  # bonds along the axes only: no first-order stretch in shear
-        i = int(np.argmin(np.abs(roots - dist)))
-        out.append((float(dist), float(cross) / float(dist), float(roots[i - 1]), float(roots[i + 1])))
-    return tuple(out)
 
 
 @dataclass(frozen=True)
