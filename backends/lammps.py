@@ -443,7 +443,7 @@ class LammpsBackend(Backend):
 
     # ---- set-up ----------------------------------------------------------------------------
     def _prepare(self):
-        from .numba_explicit import _damped_limit_table, stability_limit
+        from .numba_explicit import _damped_limit_table, explicit_step, stability_limit
 
         m = self.model
         reason = unsupported(m)
@@ -460,13 +460,8 @@ class LammpsBackend(Backend):
             # Verlet is with a velocity-dependent pair force (module docstring)
             self.dt_critical = stability_limit(1.0) / crit["omega_max"]
             self.dt_critical_damped = float(np.min(_damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
-        if dt is None:
-            dt = self.opts["safety"] * self.dt_critical_damped
-        elif dt > self.dt_critical_damped and not self.opts["unsafe_dt"]:
-            raise BackendError(
-                f"lammps option dt = {dt:.4g} s is above the critical step {self.dt_critical_damped:.4g} s "
-                f"(undamped {self.dt_critical:.4g} s); allowed: dt ≤ {self.dt_critical_damped:.4g} s, "
-                f"or pass --option unsafe_dt=true to try it anyway")
+        dt = explicit_step(self.name, {**self.opts, "dt": dt}, self.dt_critical, self.dt_critical_damped,
+                           override="pass --option unsafe_dt=true")
         self.dt = float(dt)
         self.opts["dt"] = self.dt
         self._close_engine()

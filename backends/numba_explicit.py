@@ -38,7 +38,7 @@ from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_F
                       AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours, slider_commit)
 from .layout import RATE_INDEX
 
-__all__ = ["NumbaExplicit", "explicit_parameters", "stability_limit"]
+__all__ = ["NumbaExplicit", "explicit_parameters", "stability_limit", "explicit_step"]
 
 
 def explicit_parameters(rho_b: float):
@@ -270,6 +270,23 @@ def _advance(q, v, v_lag, v_mid, a, Q, aux, minv, work, rate_idx, t, t_end, dt, 
     return pairs, t
 
 
+def explicit_step(name, opts, dt_critical, dt_critical_damped, detail="", override="pass --unsafe-dt") -> float:
+    """The step of an explicit back end: ``opts["dt"]``, or ``safety`` × the damped critical step.
+
+    A given dt above the damped critical step is refused (BackendError naming the limit)
+    unless ``opts["unsafe_dt"]``; ``detail`` and ``override`` complete the message.
+    """
+    dt = opts["dt"]
+    if dt is None:
+        return opts["safety"] * dt_critical_damped
+    if dt > dt_critical_damped and not opts["unsafe_dt"]:
+        raise BackendError(
+            f"{name} option dt = {dt:.4g} s is above the critical step {dt_critical_damped:.4g} s "
+            f"(undamped {dt_critical:.4g} s{detail}); allowed: dt ≤ {dt_critical_damped:.4g} s, "
+            f"or {override} to try it anyway")
+    return dt
+
+
 @functools.lru_cache(maxsize=8)
 def _damped_limit_table(rho_b: float, extrapolate: bool):
     """Ω_s(ζ) for arrays of ζ, interpolated from a table (ζ from 0 to 10, log-spaced above
@@ -312,14 +329,7 @@ class NumbaExplicit(Backend):
         self.dt_critical = omega_s / crit["omega_max"]
         w, z = crit["modes_omega"], crit["modes_zeta"]
         self.dt_critical_damped = float(np.min(_damped_limit_table(rho, self.extrapolate)(z) / w))
-        dt = self.opts["dt"]
-        if dt is None:
-            dt = self.opts["safety"] * self.dt_critical_damped
-        elif dt > self.dt_critical_damped and not self.opts["unsafe_dt"]:
-            raise BackendError(
-                f"numba-explicit option dt = {dt:.4g} s is above the critical step {self.dt_critical_damped:.4g} s "
-                f"(undamped {self.dt_critical:.4g} s, ρ_b = {rho:g}); allowed: dt ≤ {self.dt_critical_damped:.4g} s, "
-                f"or pass --unsafe-dt to try it anyway")
+        dt = explicit_step(self.name, self.opts, self.dt_critical, self.dt_critical_damped, f", ρ_b = {rho:g}", "pass --unsafe-dt")
         self.dt = dt
         self.opts["dt"] = dt
         self.am, self.beta, self.gamma = explicit_parameters(rho)
