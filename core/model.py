@@ -490,22 +490,21 @@ def _csr(rows, cols, vals, shape):
 
 
 def force_law(material, spacing: float, A0: float) -> ForceLaw:
-    """The pair law a scene's ``[material]`` asks for: the paper's eq. (3), or its staircase variant."""
+    """The pair law a scene's ``[material]`` asks for: the paper's eq. (3), or a variant that yields."""
     common = dict(spacing=spacing, A0=A0, eta0=material.eta0, p=material.p, s=material.s,
                   interaction_range=material.interaction_range, damping_envelope=material.damping_envelope)
-    if material.law == "slider":
-        try:
-            return SliderLaw(**common, yield_shear=material.yield_shear, hardening=material.hardening,
-                             slip_exponent=material.slip_exponent)
-        except ValueError as err:
-            raise SceneError(f"material.yield_shear_MPa / material.hardening / material.slip_exponent: {err}") from None
-    if material.law == "staircase":
-        try:
-            return StaircaseLaw(**common, yield_shear=material.yield_shear, tooth_drop=material.tooth_drop,
-                                hardening=material.hardening)
-        except ValueError as err:
-            raise SceneError(f"material.yield_shear_MPa / material.tooth_drop: {err}") from None
-    return ForceLaw(**common)
+    # law → (class, its own scene keys: (field, key named in the error))
+    yielding = {
+        "slider": (SliderLaw, (("yield_shear", "yield_shear_MPa"), ("hardening", "hardening"), ("slip_exponent", "slip_exponent"))),
+        "staircase": (StaircaseLaw, (("yield_shear", "yield_shear_MPa"), ("tooth_drop", "tooth_drop"), ("hardening", "hardening"))),
+    }
+    if material.law not in yielding:
+        return ForceLaw(**common)
+    cls, keys = yielding[material.law]
+    try:
+        return cls(**common, **{f: getattr(material, f) for f, _ in keys})
+    except ValueError as err:
+        raise SceneError(f"{' / '.join('material.' + k for _, k in keys)}: {err}") from None
 
 
 def build_model(scene, lattice: str | tuple | None = None) -> Model:
