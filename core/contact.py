@@ -55,6 +55,21 @@ class ContactParameters:
     friction: float
     stiction_velocity: float
     radius: float
+    #: "regularised" (Adams, below) or "elastic-stick" (core.stick: a Mindlin-type tangential
+    #: spring capped at μ Fn_el, whose displacement is part of the state)
+    friction_law: str = "regularised"
+    tangential_ratio: float = 0.8
+    stick_exponent: float = 8.0
+
+    @property
+    def has_stick(self) -> bool:
+        return self.friction_law == "elastic-stick"
+
+    def stick(self):
+        """The :class:`~macromol.core.stick.StickParameters` of the elastic-stick law."""
+        from .stick import StickParameters
+
+        return StickParameters(self.stiffness, self.exponent, self.friction, self.tangential_ratio, self.stick_exponent)
 
 
 def face_normals(local_normals: np.ndarray, theta: np.ndarray):
@@ -94,6 +109,11 @@ def contact_forces(p, v, theta, omega, local_normals, offsets, params: ContactPa
         ``dT_domega`` (M,).
     """
     k, ex, cmax, dd = params.stiffness, params.exponent, params.damping, params.damping_depth
+    if params.has_stick:
+        # the elastic-stick law's tangential force is the state's (core.stick.stick_forces), not this one
+        import dataclasses
+
+        params = dataclasses.replace(params, friction=0.0, friction_law="regularised")
     e, e_theta = face_normals(local_normals, theta)
     g = np.stack([np.zeros(len(p)), -p[:, 2], p[:, 1]], axis=1)  # x̂ × p
     v_rel = v - omega[:, None] * g

@@ -62,6 +62,8 @@ class Evaluation:
     stiffness: sp.csr_matrix | None = None
     damping: sp.csr_matrix | None = None
     slip_rate: np.ndarray | None = None
+    stick_rate: np.ndarray | None = None  # elastic-stick friction: ξ̇ (M, 2) of the contact candidates
+    stick_terms: dict | None = None       # and its per-contact terms (core.stick.stick_forces / stick_jacobian)
 
 
 @dataclass(frozen=True)
@@ -187,7 +189,15 @@ class Model:
         return {"plastic": staircase_pairs(self.lattice.positions, self.pairs, self.lattice.spacing)}
 
     # ---- the reference right-hand side --------------------------------------------------
-    def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False, slip=None) -> Evaluation:
+    @cached_property
+    def stick_basis(self):
+        """(M, 2, 3) face-plane bases of the contact candidates (core.stick.tangent_basis)."""
+        from .stick import tangent_basis
+
+        return tangent_basis(self.contacts.local_normal)
+
+    def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False, slip=None,
+                 stick=None) -> Evaluation:
         """Reference right-hand side of paper eq. (2) at one state (pure numpy).
 
         ``m_j r̈_j = Σ_k F_jk + F_j,left + F_j,right (+ m_j g)`` with F_jk from eq. (3) along
@@ -195,7 +205,11 @@ class Model:
         grips, ``J θ̈_L = T_contact,left − k θ_L − c θ̇_L``. With the slider law, ``slip`` is
         the bonds' λ (units of l; zeros when None) and the bonds add
         :func:`~macromol.core.slider.bond_slip_terms` (its dissipation joins the pair's);
-        ``Evaluation.slip_rate`` is then λ̇ (the Jacobian is taken at fixed λ).
+        ``Evaluation.slip_rate`` is then λ̇ (the Jacobian is taken at fixed λ). With the
+        elastic-stick friction (``contact.friction_law``), ``stick`` is the (M, 2) stick
+        displacement ξ of the contact candidates (zeros when None): the tangential force is
+        :func:`~macromol.core.stick.stick_forces`' (its energy joins U_contact, its dissipation
+        D_friction) and ``Evaluation.stick_rate`` is ξ̇ (the Jacobian is taken at fixed ξ).
         """
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
@@ -242,6 +256,7 @@ class Model:
         omega_L = float(v[self.rotor_dof]) if self.rotor is not None else 0.0
         contact_torque = [0.0, 0.0]
         ct = None
+        stick_terms = None
         if len(self.contacts.particle):
             cp = self.contacts.particle
             grip = self.contacts.grip
@@ -249,6 +264,26 @@ class Model:
             om = np.where(grip == 0, omega_L, omega_R)
             ct = contact_forces(pos[cp], vel[cp], th, om, self.contacts.local_normal, self.contacts.offset,
                                 self.contact, jacobian=jacobian)
+            if self.contact.has_stick:
+                from .stick import stick_forces, stick_jacobian
+
+                xi = np.zeros((len(cp), 2)) if stick is None else np.asarray(stick, dtype=float).reshape(-1, 2)
+                args = (pos[cp], vel[cp], th, om, self.contacts.local_normal, self.contacts.offset, self.contact.radius,
+                        xi, self.contact.stick())
+                stk = (stick_jacobian if jacobian else stick_forces)(*args, basis=self.stick_basis)
+                ct["force"] = ct["force"] + stk["force"]
+                ct["torque"] = ct["torque"] + stk["torque"]
+                ct["energy"] = ct["energy"] + stk["energy"]
+                ct["dissipation_friction"] = stk["dissipation"]
+                stick_terms = stk
+                if jacobian:
+                    gg = np.stack([np.zeros(len(cp)), -pos[cp, 2], pos[cp, 1]], axis=1)
+                    Fs = stk["force"]
+                    ct["dF_dp"] = ct["dF_dp"] + stk["dF_dp"]
+                    ct["dF_dtheta"] = ct["dF_dtheta"] + stk["dF_dtheta"]
+                    ct["dT_dp"] = (ct["dT_dp"] - np.einsum("mi,mij->mj", gg, stk["dF_dp"])
+                                   + np.stack([np.zeros(len(cp)), -Fs[:, 2], Fs[:, 1]], axis=1))
+                    ct["dT_dtheta"] = ct["dT_dtheta"] - np.einsum("mi,mi->m", gg, stk["dF_dtheta"])
             np.add.at(force, cp, ct["force"])
             contact_torque = [float(ct["torque"][grip == 0].sum()), float(ct["torque"][grip == 1].sum())]
             energy["contact"] = float(ct["energy"].sum())
@@ -281,6 +316,9 @@ class Model:
         ev = Evaluation(Q, acc, float(torque), float(drive_torque), tuple(contact_torque), energy, rates, pos)
         if bond_terms is not None:
             ev.slip_rate = bond_terms["rate"]
+        if stick_terms is not None:
+            ev.stick_rate = stick_terms["rate"]
+            ev.stick_terms = stick_terms
         if jacobian:
             ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, law.damping_coefficient_derivative(x) * xdot,
                                                       inside, ct, omega_L)
@@ -542,7 +580,10 @@ def build_model(scene, lattice: str | tuple | None = None) -> Model:
     k_lin = cs.stiffness_ratio * k_bond
     k_c = k_lin / (cs.exponent * d_ref ** (cs.exponent - 1.0))
     c_c = cs.damping_ratio * 2.0 * np.sqrt(k_lin * mass)
-    contact = ContactParameters(k_c, cs.exponent, c_c, d_ref, cs.friction, cs.stiction_velocity, cs.radius)
+    contact = ContactParameters(k_c, cs.exponent, c_c, d_ref, cs.friction, cs.stiction_velocity, cs.radius,
+                                cs.friction_law, cs.tangential_stiffness_ratio, cs.stick_exponent)
+    if contact.has_stick:
+        contact.stick()  # its own checks (e > 1), with the key names
 
     if glued:
         gl, gr = glued_layers(lat, depth)

@@ -115,6 +115,9 @@ FIELDS: tuple[Field, ...] = (
     _F("contact.friction", "contact.friction", "float", None, 0.61, _interval(0, 2, "[]")),
     _F("contact.stiction_velocity_mm_s", "contact.stiction_velocity", "velocity", "mm/s", 1.0,
        _bound(">", 0)),
+    _F("contact.friction_law", "contact.friction_law", "str", None, "regularised", _one_of("regularised", "elastic-stick")),
+    _F("contact.tangential_stiffness_ratio", "contact.tangential_stiffness_ratio", "float", None, 0.8, _bound(">", 0)),
+    _F("contact.stick_exponent", "contact.stick_exponent", "float", None, 8.0, _bound("≥", 2)),
     _F("grips.kind", "grips.kind", "str", None, "socket", _one_of("socket", "glued")),
     _F("grips.backlash_deg", "grips.backlash", "angle", "deg", 3.0, _BACKLASH),
     _F("grips.depth_layers", "grips.depth_layers", "int", None, 1, _bound("≥", 1)),
@@ -217,6 +220,9 @@ class ContactSpec:
     damping_ratio: float = _d("contact.damping_ratio")
     friction: float = _d("contact.friction")
     stiction_velocity: float = _d("contact.stiction_velocity")
+    friction_law: str = _d("contact.friction_law")
+    tangential_stiffness_ratio: float = _d("contact.tangential_stiffness_ratio")
+    stick_exponent: float = _d("contact.stick_exponent")
 
 
 @dataclass(frozen=True)
