@@ -68,7 +68,7 @@ import heyoka as hy
 from ..core.forcelaw import lattice_distances
 
 __all__ = ["HeyokaSystem", "build_system", "parameter_values", "time_unit", "lattice_coordinates",
-           "SCALAR_PARS", "PAIR_FLAGS", "CONTACT_FLAGS", "BOND_FLAGS", "EPS_DELTA", "HYSTERESIS"]
+           "SCALAR_PARS", "PAIR_FLAGS", "CONTACT_FLAGS", "BOND_FLAGS", "STICK_FLAGS", "EPS_DELTA", "HYSTERESIS"]
 
 #: scalar runtime parameters, in this order at the start of ``par[]``
 SCALAR_PARS = (
@@ -91,10 +91,15 @@ SCALAR_PARS = (
     "c_dL",        # c_L T0 / J
     "c_gL",        # c_L T0 / (m l²): rotor damper dissipation rate
     "gravity",     # g T0² / l, along −z
+    "inv_stick_c", # κ e / μ: elastic-stick law, 1/c with the cap y = c δ (core.stick)
 )
 PAIR_FLAGS = ("inside", "envelope")             # ξ < R, ξ > R s
 CONTACT_FLAGS = ("pen", "push", "full", "slip")  # δ > 0, raw > 0, δ ≥ d, |v_t| ≥ v_s
 BOND_FLAGS = ("load",)                           # slider law: ξ̇ e > 0 (the bond's slip is loading)
+#: elastic-stick law (core.stick), per contact: δ > 2η (the law is on, 1/δ is safe: see
+#: _stick_terms), u̇·ξ > 0 (the slip loads the stick spring) and δ̇ > 0 (the normal force
+#: grows): the kinks (u̇·ξ)₊ and r₊, (−r)₊ of its flow rule
+STICK_FLAGS = ("touch", "tload", "ngrow")
 EPS_DELTA = 1e-15  # l units; see the module docstring
 #: half-width of the hysteresis band of each switch, in the units of its switch function h
 #: (flag 1 where h > 0): a flag flips only once h is past the switch by this much. Without
@@ -105,7 +110,12 @@ EPS_DELTA = 1e-15  # l units; see the module docstring
 HYSTERESIS = {"inside": 1e-13, "envelope": 1e-13, "pen": 1e-13, "push": 1e-12, "full": 1e-12, "slip": 1e-12,
               # ξ̇ e in (l/T0)·l: a loading bond's is ~1e-12 at 5 °/s (ξ̇ ~ 1e-9, e ~ e_y ~ 1e-3), its
               # round-off ~1e-25; the band flips the flag 1e-18 past the switch
-              "load": 1e-18}
+              "load": 1e-18,
+              # elastic-stick law: u̇·ζ in l/T0 (ζ = ξ/y ≲ 1, u̇ ~ 1e-7–1e-6 l/T0 when slipping, round-off
+              # ~1e-22) and δ̇ in l/T0 (~1e-7, round-off ~1e-23): flipped 1e-18 past the switch
+              "tload": 1e-18, "ngrow": 1e-18,
+              # δ − 2η in l: the law switches on at δ = 3η and off at δ = η, never at δ ≤ 0
+              "touch": 1e-13}
 
 
 def time_unit(model) -> float:
@@ -184,10 +194,22 @@ class HeyokaSystem:
     bond_pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64), repr=False)
     bond_distance: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     bond_yield: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    #: elastic-stick law (core.stick): the contacts carry ζ = ξ/y (2 per contact) on these
+    #: face-plane bases (M, 2, 3) of the grip frame (core.stick.tangent_basis)
+    stick_basis: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def n_bonds(self) -> int:
         return len(self.bond_pairs)
+
+    @property
+    def has_stick(self) -> bool:
+        return self.stick_basis is not None
+
+    @property
+    def n_stick(self) -> int:
+        """State components of the stick law: 2 per contact candidate (0 for the other laws)."""
+        return 2 * len(self.contacts.particle) if self.has_stick else 0
 
     # ---- state layout -----------------------------------------------------------------
     @property
@@ -197,11 +219,20 @@ class HeyokaSystem:
 
     @property
     def dim(self) -> int:
-        return 2 * self.n_pos + 5 + self.n_bonds + (1 if self.sentinel else 0)
+        return 2 * self.n_pos + 5 + self.n_bonds + self.n_stick + (1 if self.sentinel else 0)
 
     @property
     def sentinel_index(self) -> int | None:
-        return 2 * self.n_pos + 5 + self.n_bonds if self.sentinel else None
+        return 2 * self.n_pos + 5 + self.n_bonds + self.n_stick if self.sentinel else None
+
+    @property
+    def stick_slice(self) -> slice:
+        """The contacts' stick displacements as ζ = ξ / y (y = μδ/(κe) the cap; ζ₁, ζ₂ per contact), after the bonds' λ."""
+        a = 2 * self.n_pos + 5 + self.n_bonds
+        return slice(a, a + self.n_stick)
+
+    def stick_flag_index(self, contact: int, kind: str) -> int:
+        return self.par["stick_flags"] + 3 * contact + STICK_FLAGS.index(kind)
 
     @property
     def slip_slice(self) -> slice:
@@ -224,7 +255,8 @@ class HeyokaSystem:
     # ---- core arrays <-> scaled state ---------------------------------------------------
     def to_state(self, q, v, work, slip=None) -> np.ndarray:
         """Scaled state from the core's (q, v) [SI, positions not displacements], work [J] and,
-        for the slider law, the bonds' slip λ [l] (zeros when None)."""
+        for the slider law, the bonds' slip λ [l] (zeros when None). The elastic-stick law's ζ
+        are zero (a run's start; :meth:`set_stick` puts a restart's ξ in)."""
         n3 = 3 * self.n_free
         y = np.zeros(self.dim)
         rest = self.coords[self.free].ravel()
@@ -237,6 +269,26 @@ class HeyokaSystem:
         if self.n_bonds and slip is not None:
             y[self.slip_slice] = np.asarray(slip, dtype=float)
         return y
+
+    def _stick_cap(self, y, pars, tau):
+        """y_cap = c δ [l] per contact where the law is on (δ > 2η, the touch switch), else 0."""
+        delta = self.switch_values(y, pars, tau)["pen"]
+        on = delta > 2.0 * HYSTERESIS["touch"]
+        return np.where(on, delta / pars[self.par["inv_stick_c"]], 0.0)
+
+    def stick_from_state(self, y, pars, tau) -> np.ndarray | None:
+        """The contacts' ξ = y ζ (M, 2) [m] of a scaled state (None for the other friction laws)."""
+        if not self.n_stick:
+            return None
+        zeta = np.asarray(y[self.stick_slice], dtype=float).reshape(-1, 2)
+        return zeta * (self._stick_cap(y, pars, tau) * self.l)[:, None]
+
+    def set_stick(self, y, pars, tau, xi) -> None:
+        """Put the contacts' ξ (M, 2) [m] into the scaled state ``y`` in place, as ζ = ξ / y_cap
+        (0 where the law is off: there ξ is 0 by the law)."""
+        cap = self._stick_cap(y, pars, tau) * self.l
+        xi = np.asarray(xi, dtype=float).reshape(-1, 2)
+        y[self.stick_slice] = np.where(cap[:, None] > 0, xi / np.where(cap > 0, cap, 1.0)[:, None], 0.0).ravel()
 
     def from_state(self, y):
         """(q, v, work) in the core's SI layout from the scaled state."""
@@ -306,9 +358,19 @@ class HeyokaSystem:
             vs2 = pars[P["v_s"]] ** 2
             out.update(pen=delta, push=raw / hertz, full=D - 1.0, slip=(s2 - vs2) / vs2, delta_dot=ddot,
                        normal=np.where(delta > 0, np.maximum(raw, 0.0), 0.0), slip_speed=np.sqrt(s2))
+            if self.has_stick:
+                # u̇_a = (R t_a)·v_rel (= t_a·q̇ in the grip frame), ξ from the state (l)
+                tb = self.stick_basis
+                tw = np.stack([tb[:, :, 0], c[:, None] * tb[:, :, 1] - s[:, None] * tb[:, :, 2],
+                               s[:, None] * tb[:, :, 1] + c[:, None] * tb[:, :, 2]], axis=-1)
+                udot = np.einsum("mai,mi->ma", tw, vrel)
+                zeta = np.asarray(y[self.stick_slice], dtype=float).reshape(-1, 2)
+                out.update(touch=delta - 2.0 * HYSTERESIS["touch"], tload=np.einsum("ma,ma->m", udot, zeta), ngrow=ddot)
         else:
             z = np.zeros(0)
             out.update(pen=z, push=z, full=z, slip=z, delta_dot=z, normal=z, slip_speed=z)
+        if not self.has_stick:
+            out.update(touch=np.zeros(0), tload=np.zeros(0), ngrow=np.zeros(0))
         if self.n_bonds:
             bj, bk = self.bond_pairs[:, 0], self.bond_pairs[:, 1]
             d = p[bj] - p[bk]
@@ -328,6 +390,8 @@ class HeyokaSystem:
         above. An explicit method (Taylor included) is stable only for steps of the order of
         (Taylor order)/rate: this is what limits heyoka in sticking contact.
         """
+        if self.has_stick:
+            return 0.0  # the elastic-stick law replaces the regularised friction (core.stick)
         sv = self.switch_values(y, pars, tau)
         if not len(sv["normal"]):
             return 0.0
@@ -357,6 +421,76 @@ def _sum(terms):
     if len(terms) == 1:
         return terms[0] if isinstance(terms[0], hy.expression) else hy.expression(float(terms[0]))
     return hy.sum([t if isinstance(t, hy.expression) else hy.expression(float(t)) for t in terms])
+
+
+def _stick_terms(P, vrel, delta, ddot, hertz, zeta, basis, rot, n_exp, events, flag0, c, gate):
+    """The elastic-stick law of one contact (core.stick's module docstring) in the scaled state.
+
+    The state is ζ = ξ / y, the stick displacement in units of its cap y = c δ, c = μ/(κe): ξ
+    itself is ~1e-13 l after an onset and at most y ~ 1e-4 l, far below heyoka's absolute
+    tolerance, while the flow rule depends on |ξ|/y (a ξ off by 1e-11 l at onset was 100 y:
+    the slip term blew the run up). In ζ the tolerance is relative to the cap, and the law reads
+    (k_t y = κ e k δ^(e−1) c δ = μ k δ^e = μ Fn_el; ξ̇ = c (δ̇ ζ + δ ζ̇))::
+
+        F_t = −μ Fn_el R(θ)(ζ₁ t₁ + ζ₂ t₂)
+        ζ̇   = (1/δ) { [u̇ − (u̇·ζ)₊ |ζ|^(n−2) ζ] / c − δ̇ [1 − (−)|ζ|ⁿ + (+)(e − 1)] ζ }
+        D_t = μ Fn_el |ζ|² { (u̇·ζ)₊ |ζ|^(n−2) + c [(−δ̇)₊ |ζ|ⁿ + ½ (e − 1) |δ̇|] }
+
+    ((−) = 1 where δ̇ < 0, (+) = 1 where δ̇ > 0): a polynomial in ζ (even n: |ζ|² powers, no
+    pow() of a base through zero) with a single 1/δ. The law holds for δ > 0; the contact's
+    ``touch`` flag (``gate``) switches it on at δ = 3η and off at δ = η (η = HYSTERESIS["touch"]),
+    so 1/δ is never taken near δ = 0, and ζ is reset to 0 when it flips (the law's reset; what
+    it drops, ≤ ½ μ Fn_el(η) c η, is ~1e-30 of the contact energy). ``flag0`` is the par index
+    of the contact's STICK_FLAGS (events) or None (select, where ``gate`` is the condition).
+    Returns (force on the particle (3, world), [ζ̇₁, ζ̇₂], D_t).
+    """
+    ca, sa = rot
+    nz = lambda x: not (isinstance(x, float) and x == 0.0)
+    # the face-plane basis in the world: t_a^w = R(θ) t_a, so u̇_a = t_a^w · v_rel (= t_a · Rᵀ v_rel)
+    tw = []
+    for a in range(2):
+        t = [float(x) for x in basis[a]]
+        tw.append([t[0], ca * t[1] - sa * t[2] if (t[1] or t[2]) else 0.0, sa * t[1] + ca * t[2] if (t[1] or t[2]) else 0.0])
+    ud = [_sum([tw[a][k] * vrel[k] for k in range(3) if nz(tw[a][k]) and nz(vrel[k])]) for a in range(2)]
+    z1, z2 = zeta
+    s2 = z1 * z1 + z2 * z2                     # |ζ|²
+    a_ = ud[0] * z1 + ud[1] * z2               # u̇·ζ (the sign of u̇·ξ)
+    m = int(round(0.5 * n_exp))
+    pm1 = hy.expression(1.0)                   # |ζ|^(n−2)
+    for _ in range(m - 1):
+        pm1 = pm1 * s2
+    pm = pm1 * s2                              # |ζ|ⁿ
+    em1 = P["c_exp"] - 1.0
+    if flag0 is not None:
+        f_on, f_tl, f_ng = (hy.par[flag0 + k] for k in range(3))
+        slip = f_tl * (a_ * pm1)               # (u̇·ζ)₊ |ζ|^(n−2)
+        normal = 1.0 - (1.0 - f_ng) * pm + f_ng * em1
+        abs_dd = (2.0 * f_ng - 1.0) * ddot
+        rel = (1.0 - f_ng) * (-(ddot * pm))    # (−δ̇)₊ |ζ|ⁿ
+        events.append((_hysteretic(f_on, delta - 2.0 * HYSTERESIS["touch"], "touch"), "touch", c))
+        # gated by the touch flag: constant 1 while the law is off
+        events.append((f_on * _hysteretic(f_tl, a_, "tload") + (1.0 - f_on), "tload", c))
+        events.append((f_on * _hysteretic(f_ng, ddot, "ngrow") + (1.0 - f_on), "ngrow", c))
+        g = f_on
+    else:
+        zero, one = hy.expression(0.0), hy.expression(1.0)
+        grow = hy.gt(ddot, 0.0)
+        slip = hy.select(hy.gt(a_, 0.0), a_ * pm1, zero)
+        normal = hy.select(grow, 1.0 + em1, 1.0 - pm)
+        abs_dd = hy.select(grow, ddot, -ddot)
+        rel = hy.select(grow, zero, -(ddot * pm))
+        g = hy.select(gate, one, zero)
+    # safe while the law is off (δ may be ≤ 0 there): 1/δ of 1
+    inv_d = 1.0 / (g * delta + (1.0 - g))
+    inv_c = P["inv_stick_c"]
+    rate = [g * (inv_d * ((ud[k] - slip * zk) * inv_c - (ddot * normal) * zk)) for k, zk in enumerate((z1, z2))]
+    mf = g * (P["mu"] * hertz)                 # μ Fn_el
+    ft = []
+    for k in range(3):
+        comp = [zk * tw[a][k] for a, zk in enumerate((z1, z2)) if nz(tw[a][k])]
+        ft.append(-(mf * _sum(comp)) if comp else 0.0)
+    diss = mf * (s2 * (slip + (rel + (0.5 * em1) * abs_dd) / inv_c))
+    return ft, rate, diss
 
 
 def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
@@ -409,7 +543,10 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     bonds = getattr(model, "bonds", None)
     n_b = 0 if bonds is None else len(bonds)
     par["bond_flags"] = par["contact_flags"] + (4 * n_c if events_on else 0)
-    n_pars = par["bond_flags"] + (n_b if events_on else 0)
+    con = model.contact
+    stick = bool(getattr(con, "has_stick", False)) and n_c > 0
+    par["stick_flags"] = par["bond_flags"] + (n_b if events_on else 0)
+    n_pars = par["stick_flags"] + (3 * n_c if events_on and stick else 0)
     P = {name: hy.par[i] for name, i in par.items() if name in SCALAR_PARS}
 
     # ---- variables ----------------------------------------------------------------------
@@ -429,6 +566,18 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     if n_b:
         lams = hy.make_vars(*[f"lam_{b}" for b in range(n_b)])
         lams = [lams] if n_b == 1 else list(lams)
+    xis = []
+    if stick:
+        from ..core.stick import tangent_basis
+
+        n_stick = float(con.stick_exponent)
+        if n_stick != 2 * round(0.5 * n_stick):
+            raise ValueError(f"contact.stick_exponent = {n_stick:g}: heyoka runs the elastic-stick law with an even integer "
+                             f"exponent only ((|ξ|/y)ⁿ as a product of squares); allowed: 2, 4, 6, 8, …")
+        basis = tangent_basis(cts.local_normal)
+        xis = hy.make_vars(*[f"zeta{a}_{c}" for c in range(n_c) for a in (1, 2)])
+        xis = [xis] if 2 * n_c == 1 else list(xis)
+    rhs_xi = []
     sentinel_terms = []
 
     # drive: θ_R(τ) = θ_a + ω (τ − τ_a); ω in 1/T0
@@ -601,7 +750,8 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
             events.append((f_pen * _hysteretic(f_push, raw / hertz, "push") + (1.0 - f_pen), "push", c))
             events.append((f_pen * _hysteretic(f_full, Dd - 1.0, "full") + (1.0 - f_pen), "full", c))
             vs2 = P["v_s"] * P["v_s"]
-            events.append((f_pen * _hysteretic(f_slip, (s_e2 - vs2) / vs2, "slip") + (1.0 - f_pen), "slip", c))
+            if not stick:  # the elastic-stick law has no regularised friction: no slip-speed switch
+                events.append((f_pen * _hysteretic(f_slip, (s_e2 - vs2) / vs2, "slip") + (1.0 - f_pen), "slip", c))
             # while a penetrating contact is clipped (raw ≤ 0, Fn = 0) raw enters no equation,
             # so heyoka's step control would not resolve the series of raw / (k δ^e) (singular
             # at δ = 0, where it returns to +1 as the particle leaves) and could step over its
@@ -610,20 +760,30 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
         else:
             on = hy.gt(delta, 0.0)
             dsafe = hy.select(on, delta, hy.expression(1.0))
-            elastic = hy.select(on, P["c_k"] * hy.expression(dsafe * dsafe + EPS_DELTA**2) ** (0.5 * P["c_exp"]), hy.expression(0.0))
+            hertz = P["c_k"] * hy.expression(dsafe * dsafe + EPS_DELTA**2) ** (0.5 * P["c_exp"])
+            elastic = hy.select(on, hertz, hy.expression(0.0))
+            f_pen = None
             stepc = hy.select(hy.lt(Dd, 1.0), _step_expr(Dd, 0.0, 1.0), hy.expression(1.0))
             raw = elastic + P["c_c"] * (stepc * ddot)
             Fn = hy.select(on, hy.select(hy.gt(raw, 0.0), raw, hy.expression(0.0)), hy.expression(0.0))
             s_e2 = hy.select(on, s2, hy.expression(1.0)) + P["eps_v2"]
             s = hy.sqrt(s_e2)
             gs = hy.select(hy.lt(s, P["v_s"]), (3.0 * s - 2.0 * s_e2 / P["v_s"]) / (P["v_s"] * P["v_s"]), 1.0 / s)
-        Ft = Fn * (P["mu"] * gs)
-        F = [-(Fn * e[a]) - Ft * vt[a] if not (isinstance(e[a], float) and e[a] == 0.0) else -(Ft * vt[a]) for a in range(3)]
+        if stick:
+            Fs, rate_xi, diss = _stick_terms(P, vrel, delta, ddot, hertz, xis[2 * c: 2 * c + 2], basis[c], (ca, sa),
+                                             n_stick, events, par["stick_flags"] + 3 * c if events_on else None, c,
+                                             hy.gt(delta, 2.0 * HYSTERESIS["touch"]))
+            rhs_xi += rate_xi
+            F = [-(Fn * e[a]) + Fs[a] if not (isinstance(e[a], float) and e[a] == 0.0) else Fs[a] for a in range(3)]
+            rate_friction.append(diss)
+        else:
+            Ft = Fn * (P["mu"] * gs)
+            F = [-(Fn * e[a]) - Ft * vt[a] if not (isinstance(e[a], float) and e[a] == 0.0) else -(Ft * vt[a]) for a in range(3)]
+            rate_friction.append(Ft * s2)
         for a in range(3):
             force[i][a].append(F[a])
         torque[grip].append(F[1] * p[2] - F[2] * p[1])  # T = −F·(x̂ × p) on the grip
         rate_contact.append((Fn - elastic) * ddot)
-        rate_friction.append(Ft * s2)
 
     # ---- equations of motion --------------------------------------------------------------
     rhs_u, rhs_w = [], []
@@ -662,6 +822,7 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
         sys.append((omL, rhs_omL))
     sys += [(works[m], rates[m]) for m in range(5)]
     sys += [(lams[b], rhs_lam[b]) for b in range(n_b)]
+    sys += [(xis[m], rhs_xi[m]) for m in range(len(xis))]
     sentinel = bool(sentinel_terms)
     if sentinel:
         # a component no equation reads: it only puts the clipped contacts' raw force into
@@ -683,7 +844,8 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
                         n_pars_used=n_used,
                         bond_pairs=np.zeros((0, 2), dtype=np.int64) if not n_b else np.asarray(bonds.pairs, dtype=np.int64),
                         bond_distance=np.zeros(0) if not n_b else np.asarray(bonds.distance, dtype=float),
-                        bond_yield=np.zeros(0) if not n_b else np.asarray(bonds.yield_stretch, dtype=float))
+                        bond_yield=np.zeros(0) if not n_b else np.asarray(bonds.yield_stretch, dtype=float),
+                        stick_basis=basis if stick else None)
 
 
 def parameter_values(model, system: HeyokaSystem, slip_eps: float = 1e-6) -> np.ndarray:
@@ -711,6 +873,9 @@ def parameter_values(model, system: HeyokaSystem, slip_eps: float = 1e-6) -> np.
         "eps_v2": (slip_eps * con.stiction_velocity * T0 / l) ** 2,
         "gravity": model.gravity * T0 * T0 / l,
     }
+    if system.has_stick:
+        # core.stick: y = c δ, c = μ / (κ e) (dimensionless: ξ and δ both in l)
+        vals.update(inv_stick_c=1.0 / con.stick().yield_ratio)
     if rot is not None:
         vals.update(c_J=m * l * l / rot.inertia, c_kL=rot.stiffness * T0 * T0 / rot.inertia,
                     c_dL=rot.damping * T0 / rot.inertia, c_gL=rot.damping * T0 / (m * l * l))

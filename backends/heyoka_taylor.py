@@ -55,7 +55,7 @@ import numpy as np
 import heyoka as hy
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, register
-from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, build_system, parameter_values
+from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, STICK_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
 
@@ -154,6 +154,16 @@ def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
     if nb:
         put(S.par["bond_flags"], 1, nb, sv["load"], "load", f[S.par["bond_flags"]: S.par["bond_flags"] + nb])
     nc = len(sv["pen"])
+    if nc and S.has_stick:
+        # touch from δ; tload and ngrow are gated by it. At an onset ζ = 0 (u̇·ζ = 0, inside the
+        # band): the slip loads the new stick spring from the start, so tload starts at 1
+        sf = S.par["stick_flags"]
+        on_old = np.asarray(pars[sf: sf + 3 * nc: 3]) > 0.5
+        for m, kind in enumerate(STICK_FLAGS):
+            old = np.asarray(pars[sf + m: sf + 3 * nc: 3], dtype=float)
+            if kind == "tload":
+                old = np.where(on_old, old, 1.0)
+            put(sf + m, 3, nc, sv[kind], kind, old)
     if nc:
         cf = S.par["contact_flags"]
         old_pen = f[cf: cf + 4 * nc: 4].copy()
@@ -165,6 +175,8 @@ def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
         put(cf, 4, nc, sv["pen"], "pen", old_pen)
         onset = (f[cf: cf + 4 * nc: 4] > 0.5) & ~(np.asarray(pars[cf: cf + 4 * nc: 4]) > 0.5)
         for m, kind in enumerate(CONTACT_FLAGS[1:], start=1):
+            if kind == "slip" and S.has_stick:
+                continue  # no regularised friction with the elastic-stick law: the flag enters nothing
             old = np.asarray(pars[cf + m: cf + 4 * nc: 4], dtype=float)
             if kind == "push":
                 old = np.where(onset, 1.0, old)  # raw grows from 0 with the penetration
@@ -216,6 +228,17 @@ class HeyokaTaylor(Backend):
             # its base, which is zero at rest
             raise BackendError(f"heyoka runs material.law = 'slider' with an even integer material.slip_exponent only "
                                f"(now {bonds.exponent:g}); allowed: 2, 4, 6, 8, … (or another back end)")
+        con = getattr(model, "contact", None)
+        if con is not None and getattr(con, "has_stick", False) and len(model.contacts.particle):
+            n = con.stick_exponent
+            if n != 2 * round(0.5 * n):
+                # (|ξ|/y)ⁿ and |ξ|^(n−2) are built as products of squares: heyoka's pow() recurrence
+                # divides by its base, and |ξ| passes through zero at every onset and reversal
+                raise BackendError(f"heyoka runs contact.friction_law = 'elastic-stick' with an even integer "
+                                   f"contact.stick_exponent only (now {n:g}); allowed: 2, 4, 6, 8, … (or another back end)")
+            if not con.friction > 0:
+                raise BackendError(f"contact.friction = {con.friction:g} is not allowed with contact.friction_law = "
+                                   f"'elastic-stick' in heyoka: the stick cap y = μ δ/(κ e) is zero; allowed: > 0")
         super().__init__(model, **options)
         self.stats = HeyokaStatistics()
         self.stats.taylor_order = taylor_order(self.opts["tol"])
@@ -245,6 +268,8 @@ class HeyokaTaylor(Backend):
                 cb = _Toggle(S.pair_flag_index(idx, kind), self)
             elif kind in BOND_FLAGS:
                 cb = _Toggle(S.bond_flag_index(idx, kind), self)
+            elif kind in STICK_FLAGS:
+                cb = _Toggle(S.stick_flag_index(idx, kind), self)
             else:
                 cb = _Toggle(S.contact_flag_index(idx, kind), self)
             events.append(hy.t_event(expr, callback=cb, direction=down, cooldown=EVENT_COOLDOWN))
@@ -272,24 +297,31 @@ class HeyokaTaylor(Backend):
         self.q, self.v, self.t = np.array(q, dtype=float), np.array(v, dtype=float), float(t)
         self.work = np.zeros(5)
         ta = self.ta
-        # slider law: the bonds' slip from a restart's snapshot, else zero
+        # slider law: the bonds' slip from a restart's snapshot, else zero; elastic-stick law:
+        # the contacts' ξ from a restart's snapshot (run() checks it is there), else zero
         ta.state[:] = S.to_state(self.q, self.v, self.work, getattr(self, "start_slip", None))
         ta.time = self.t / S.T0
         pars = ta.pars
         pars[:] = self.pars0[: len(pars)]
         P = S.par
         pars[P["theta_a"]], pars[P["omega"]], pars[P["tau_a"]] = theta, 0.0, ta.time
+        if S.n_stick and getattr(self, "start_stick", None) is not None:
+            st = np.array(ta.state)
+            S.set_stick(st, pars, ta.time, self.start_stick)  # ζ = ξ / y at the start's δ
+            ta.state[:] = st
         self._omega = 0.0
         self._short_intervals, self._warned, self._wall0 = 0, False, time.perf_counter()
-        self._sync_flags(count=False)
+        self._sync_flags(count=False, reset=False)
         if S.events:
             ta.reset_cooldowns()
 
-    def _sync_flags(self, count: bool):
+    def _sync_flags(self, count: bool, reset: bool = True):
         """Set every flag to the branch the geometry says; count disagreements beyond round-off.
 
         Only flags that enter the right-hand side are compared: a pair's envelope flag while it
-        is inside the cutoff, a contact's push/full/slip flags while it penetrates.
+        is inside the cutoff, a contact's push/full/slip flags while it penetrates. ``reset``:
+        zero the stick ξ of a contact whose penetration flag changes (not where the flags are
+        being set up from zero on a state that carries its ξ: a start, a rebuild).
         """
         S, ta = self.system, self.ta
         if S.switches != "events":
@@ -313,6 +345,8 @@ class HeyokaTaylor(Backend):
                 for w, g in zip(wrong[real], miss[real]):
                     if len(self.missed_log) < 100:
                         self.missed_log.append((self.t, _flag_name(S, int(w)), float(g)))
+        if reset:
+            self._reset_stick(pars, new, lo)
         pars[lo:] = new
 
     def _on_event(self, ta, index):
@@ -328,15 +362,74 @@ class HeyokaTaylor(Backend):
         new = _flags_from_values(S, sv, flags, use_slope=False, band=0.5)
         new[index] = flags[index]  # the switch that fired sits on its root: keep its flip
         self.stats.simultaneous_switches += int(np.count_nonzero(new[lo:] != flags[lo:]))
+        self._reset_stick(pars, new[lo:], lo)
         pars[lo:] = new[lo:]
+
+    def _reset_stick(self, pars, new, lo):
+        """Elastic-stick law: ζ = 0 for every contact whose touch flag changes (``new`` are the
+        flags from index ``lo`` on, ``pars`` the integrator's before the change).
+
+        The law resets the history at δ = 0 (core.stick: ξ̇ = 0 off the face, a new contact starts
+        in stick from ξ = 0); heyoka switches it at δ = η (off) and 3η (on), η = 1e-13 l, where
+        |ξ| ≤ y = μδ/(κe) ~ 1e-13 l and μ Fn_el ~ 1e-20 of the bite's: the reset moves no force
+        and no energy that the ledger could see.
+        """
+        S = self.system
+        if not S.n_stick:
+            return
+        sf = S.par["stick_flags"]
+        nc = len(S.contacts.particle)
+        before = np.asarray(pars[sf: sf + 3 * nc: 3]) > 0.5
+        after = np.asarray(new[sf - lo: sf - lo + 3 * nc: 3]) > 0.5
+        flipped = np.nonzero(before != after)[0]
+        if len(flipped):
+            st = self.ta.state
+            a = S.stick_slice.start
+            for c in flipped:
+                st[a + 2 * c: a + 2 * c + 2] = 0.0
 
     def slip_state(self):
         S = self.system
         return np.array(self.ta.state[S.slip_slice]) if S.n_bonds else None
 
+    def stick_state(self):
+        """Elastic-stick law: the contacts' stick displacements ξ (M, 2) [m] on the face-plane bases
+        ``core.stick.tangent_basis`` (a copy), or None for the other friction laws."""
+        ta = self.ta
+        return self.system.stick_from_state(ta.state, ta.pars, ta.time)
+
+    def run(self, sink=None, progress=False, max_wall_s=None, start=None, notify=None):
+        """The base run; with the elastic-stick law a restart takes ξ from the snapshot (``start.stick``).
+
+        A snapshot without it is refused: starting the contacts from ξ = 0 would drop the stored
+        tangential forces (the bar would jump in its sockets).
+        """
+        self.start_stick = None
+        if start is not None and getattr(self.model.contact, "has_stick", False) and len(self.model.contacts.particle):
+            stick = getattr(start, "stick", None)
+            M = len(self.model.contacts.particle)
+            if stick is None or np.asarray(stick).size != 2 * M:
+                got = "none" if stick is None else f"{np.asarray(stick).size} values"
+                raise BackendError(f"heyoka: a restart with contact.friction_law = 'elastic-stick' needs the snapshot's stick "
+                                   f"displacements ξ ({M} contacts × 2), got {got}: the snapshot does not store them; "
+                                   f"allowed: a fresh run, or a snapshot written with ξ")
+            self.start_stick = np.asarray(stick, dtype=float).reshape(M, 2)
+        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start, notify=notify)
+
     def _measure(self, theta, omega):
-        if self.system.n_bonds:
-            self.cm.args.sl_lam1[:] = self.ta.state[self.system.slip_slice]
+        S = self.system
+        if S.n_stick:
+            # the compiled kernels do not evaluate the stick law: the numpy reference does, at the
+            # integrator's ξ (its tangential force and torque, ½ k_t |ξ|² in U_contact, D_t)
+            from .reference import aux_vector
+
+            slip = np.array(self.ta.state[S.slip_slice]) if S.n_bonds else None
+            xi = S.stick_from_state(self.ta.state, self.ta.pars, self.ta.time)
+            ev = self.model.evaluate(self.q, self.v, theta, omega, slip=slip, stick=xi)
+            self.stats.force_evaluations += 1
+            return ev.force, aux_vector(ev)
+        if S.n_bonds:
+            self.cm.args.sl_lam1[:] = self.ta.state[S.slip_slice]
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)
         self.stats.force_evaluations += 1
         return Q, aux
@@ -401,13 +494,18 @@ class HeyokaTaylor(Backend):
         wall_per_step = (time.perf_counter() - self._wall0) / max(self.stats.steps, 1)
         todo = max(_estimated_duration(self.model) - self.t, 0.0)
         eta_h = todo / h * wall_per_step / 3600.0
-        why = (f"the regularised friction's slip stiffness μ Fn/(m v_s) reaches {rate:.3g} 1/s against the lattice's "
-               f"{1.0 / S.T0:.3g} 1/s, and an explicit Taylor step must stay below ~order/rate"
-               if rate * S.T0 > 10.0 else "(not friction: contact onsets or a fast transient)")
+        if S.has_stick:
+            why = "(the elastic-stick law: contact onsets and losses, where its r = δ̇/δ is singular, or a fast transient)"
+        else:
+            why = (f"the regularised friction's slip stiffness μ Fn/(m v_s) reaches {rate:.3g} 1/s against the lattice's "
+                   f"{1.0 / S.T0:.3g} 1/s, and an explicit Taylor step must stay below ~order/rate"
+                   if rate * S.T0 > 10.0 else "(not friction: contact onsets or a fast transient)")
+        hint = ("An implicit back end (numba-hht) avoids it." if S.has_stick else
+                "A larger contact.stiction_velocity_mm_s (less stiff friction), contact.friction_law = 'elastic-stick', "
+                "or an implicit back end (numba-hht) avoids it.")
         warnings.warn(f"heyoka: Taylor steps of {h:.3g} s for 5 control intervals at t = {self.t:.4g} s, "
                       f"{S.T0 / h:.0f}× below the lattice's; {why}. At this rate the rest of the schedule "
-                      f"(~{todo:.3g} s simulated) needs ~{eta_h:.3g} h. A larger contact.stiction_velocity_mm_s "
-                      f"(less stiff friction) or an implicit back end (numba-hht) avoids it.", RuntimeWarning, stacklevel=2)
+                      f"(~{todo:.3g} s simulated) needs ~{eta_h:.3g} h. {hint}", RuntimeWarning, stacklevel=2)
 
     def _copy_state(self, t):
         self.q, self.v, self.work = self.system.from_state(self.ta.state)
@@ -462,7 +560,7 @@ class HeyokaTaylor(Backend):
         ta.time = tau
         n_keep = min(old_S.par["pair_flags"], len(ta.pars), len(pars_old))  # scalars and gaps: same layout
         ta.pars[:n_keep] = pars_old[:n_keep]
-        self._sync_flags(count=False)
+        self._sync_flags(count=False, reset=False)
         self.stats.neighbour_rebuilds += 1
 
 
@@ -474,7 +572,11 @@ def _flag_name(S, w):
     nc = len(S.contacts.particle)
     if w < 4 * nc:
         return f"contact {w // 4} {CONTACT_FLAGS[w % 4]}"
-    return f"bond {w - 4 * nc} load"
+    w -= 4 * nc
+    if w < S.n_bonds:
+        return f"bond {w} load"
+    w -= S.n_bonds
+    return f"contact {w // 3} {STICK_FLAGS[w % 3]}"
 
 
 def _live_mask(S, flags):
@@ -482,10 +584,16 @@ def _live_mask(S, flags):
     P = len(S.pairs)
     live = np.ones(len(flags), bool)
     live[1: 2 * P: 2] = flags[0: 2 * P: 2] > 0.5  # envelope: only inside the cutoff
-    nc = (len(flags) - 2 * P - S.n_bonds) // 4
+    nc = len(S.contacts.particle)
     pen = flags[2 * P: 2 * P + 4 * nc: 4] > 0.5
     for m in (1, 2, 3):  # push, full, slip: only while penetrating
         live[2 * P + m: 2 * P + 4 * nc: 4] = pen
+    if S.has_stick:
+        live[2 * P + 3: 2 * P + 4 * nc: 4] = False  # slip: no regularised friction with the stick law
+        a = 2 * P + 4 * nc + S.n_bonds
+        on = flags[a: a + 3 * nc: 3] > 0.5
+        for m in (1, 2):  # tload, ngrow: only while the law is on (touch)
+            live[a + m: a + 3 * nc: 3] = on
     return live
 
 
@@ -493,12 +601,16 @@ def _switch_array(S, sv):
     """The switch functions in flag order (pairs: inside, envelope; contacts: pen, push, full, slip)."""
     P = len(S.pairs)
     nc = len(sv["pen"])
-    out = np.empty(2 * P + 4 * nc + S.n_bonds)
+    ns = 3 * nc if S.has_stick else 0
+    out = np.empty(2 * P + 4 * nc + S.n_bonds + ns)
     out[0: 2 * P: 2] = sv["inside"]
     out[1: 2 * P: 2] = sv["envelope"]
     for m, name in enumerate(CONTACT_FLAGS):
         out[2 * P + m: 2 * P + 4 * nc: 4] = sv[name]
-    out[2 * P + 4 * nc:] = sv["load"]
+    a = 2 * P + 4 * nc
+    out[a: a + S.n_bonds] = sv["load"]
+    for m, name in enumerate(STICK_FLAGS):
+        out[a + S.n_bonds + m: a + S.n_bonds + ns: 3] = sv[name]
     return out
 
 

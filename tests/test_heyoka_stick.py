@@ -1,0 +1,203 @@
+"""heyoka with the elastic-stick friction law (core.stick, issue 17 §1).
+
+Its right-hand side (the integrator's first Taylor coefficients) against the numpy reference
+``Model.evaluate(..., stick=ξ)`` — forces, grip torques, ξ̇, work rates — at socket states
+with contacts pressed in, sliding and sticking, loading and unloading normally; the refusals
+(odd exponent, zero friction, a restart without ξ); and short runs that close their ledger.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from macromol.backends import get_backend
+from macromol.backends.base import BackendError
+from macromol.backends.layout import RATE_INDEX
+from macromol.backends.reference import aux_vector
+from macromol.core import build_model, load_scene
+from macromol.core.stick import stick_forces
+
+STICK = "contact.friction_law=elastic-stick"
+
+
+def socket(*extra, angle=0.5, time_scale=50.0):
+    return build_model(load_scene("one-way-torsion", overrides=[
+        f"load.angles_deg=[{angle}]", f"load.time_scale={time_scale}", "load.unload=true",
+        "grips.backlash_deg=0.25", STICK, *extra]), "16")
+
+
+@pytest.fixture(scope="module")
+def stick16():
+    return socket()
+
+
+@pytest.fixture(scope="module", params=["events", "select"])
+def prepared(request, stick16):
+    b = get_backend("heyoka")(stick16, tol=1e-12, switches=request.param)
+    b.prepare()
+    return b
+
+
+def _state(m, seed=3):
+    """A deformed, moving state with the right grip turned into its particles (as test_heyoka)."""
+    rng = np.random.default_rng(seed)
+    q, v = m.initial_state()
+    l = m.lattice.spacing
+    q[:-1] += 0.003 * l * rng.standard_normal(len(q) - 1)
+    v[:-1] += 0.05 * rng.standard_normal(len(q) - 1)
+    q[-1], v[-1] = 1e-4, 0.2
+    return q, v, m.controller.theta_start + 0.002, 0.3
+
+
+def _kinematics(m, q, v, theta, omega):
+    """δ, δ̇, u̇ (grip frame) of every contact candidate, from core.stick."""
+    ct = m.contacts
+    pos, vel = m.positions(q, theta), m.velocities(v, theta, omega)
+    thL, omL = m.left_angle(q), float(v[m.rotor_dof])
+    th = np.where(ct.grip == 0, thL, theta)
+    om = np.where(ct.grip == 0, omL, omega)
+    out = stick_forces(pos[ct.particle], vel[ct.particle], th, om, ct.local_normal, ct.offset, m.contact.radius,
+                       np.zeros((len(ct.particle), 2)), m.contact.stick(), basis=m.stick_basis)
+    return out["delta"], out["ddot"], out["udot"]
+
+
+def _stick_displacement(m, delta, udot, fraction, along):
+    """ξ (M, 2) [m] at ``fraction`` of the cap y = μδ/(κe): along u̇ (``along`` = +1: the slip
+    loads it), against it (−1: unloading), where δ > 0; zero off the face."""
+    y = m.contact.stick().yield_ratio * np.maximum(delta, 0.0)
+    d = udot / np.linalg.norm(udot, axis=1)[:, None]
+    return along * fraction * y[:, None] * d
+
+
+def _compare(b, q, v, theta, omega, xi):
+    """heyoka's first Taylor coefficients against Model.evaluate at (q, v, θ, ω, ξ)."""
+    m, S, ta = b.model, b.system, b.ta
+    b.start_stick = xi
+    b._start(q, v, 0.0, theta)
+    ta.pars[S.par["omega"]] = omega * S.T0
+    b._sync_flags(count=False, reset=False)
+    ev = m.evaluate(q, v, theta, omega, stick=xi)
+    aux = aux_vector(ev)
+    # the state carries ζ = ξ / y (y = c δ): ξ̇ = c (δ̇ ζ + δ ζ̇)
+    sv = S.switch_values(ta.state, ta.pars, ta.time)
+    c = m.contact.stick().yield_ratio
+    zeta = np.array(ta.state[S.stick_slice]).reshape(-1, 2)
+    np.testing.assert_allclose(S.stick_from_state(ta.state, ta.pars, ta.time), xi, rtol=1e-13, atol=0)
+    ta.step(write_tc=True)
+    d1 = ta.tc[:, 1]
+    l, T0, n3 = S.l, S.T0, 3 * S.n_free
+    mass = m.lattice.masses[0]
+    Q = ev.force
+    np.testing.assert_allclose(d1[S.n_pos: S.n_pos + n3] * l / T0**2 * mass, Q[:n3], rtol=0, atol=1e-12 * np.max(np.abs(Q[:n3])))
+    # the left grip's rotor: contact torque (normal + stick) minus its element
+    assert d1[S.n_pos + n3] / T0**2 * m.rotor.inertia == pytest.approx(Q[n3], rel=1e-11)
+    # W_driven (the right grip's contact torque), D_pair, D_contact, D_friction (= Σ D_t), D_grip
+    np.testing.assert_allclose(d1[S.work_slice] * S.E0 / T0, aux[list(RATE_INDEX)], rtol=1e-11, atol=1e-14 * abs(aux[RATE_INDEX[0]]))
+    on = sv["pen"] > 0
+    rate = np.where(on[:, None], c * (sv["delta_dot"][:, None] * zeta + sv["pen"][:, None] * d1[S.stick_slice].reshape(-1, 2)),
+                    0.0) * l / T0
+    np.testing.assert_allclose(rate, ev.stick_rate, rtol=0, atol=1e-11 * np.max(np.abs(ev.stick_rate)))
+    return ev, rate
+
+
+def test_rhs_equals_the_reference_sliding_and_sticking(prepared):
+    """ξ at 0.97 y along the slip (sliding: the slip term near its full value), at 0.3 y
+    against it (sticking, unloading), with δ̇ of both signs among the pressed contacts: every
+    branch of the flow rule, and the stick force in the particles, the rotor and the drive."""
+    b = prepared
+    m = b.model
+    q, v, theta, omega = _state(m)
+    delta, ddot, udot = _kinematics(m, q, v, theta, omega)
+    on = delta > 0
+    assert np.sum(on) >= 4, "the state should press particles into the faces"
+    assert np.any(on & (ddot > 0)) and np.any(on & (ddot < 0)), "δ̇ of both signs among the pressed contacts"
+    half = np.arange(len(delta)) % 2 == 0
+    xi = np.where(half[:, None], _stick_displacement(m, delta, udot, 0.97, +1.0),
+                  _stick_displacement(m, delta, udot, 0.3, -1.0))
+    ev, rate = _compare(b, q, v, theta, omega, xi)
+    terms = ev.stick_terms
+    assert ev.rates["friction"] > 0 and np.max(np.abs(terms["force"])) > 0
+    # the sliding ones: the slip term takes away most of u̇ along ξ (ξ̇·ξ̂ ≪ |u̇|, ≥ 0.97⁸ of it gone)
+    slide = on & half
+    along = np.einsum("ma,ma->m", rate[slide], xi[slide]) / np.linalg.norm(xi[slide], axis=1)
+    stretch = np.einsum("ma,ma->m", udot[slide], xi[slide]) / np.linalg.norm(xi[slide], axis=1)
+    growing = ddot[slide] <= 0  # where δ̇ > 0 the stiffening term acts too
+    assert np.all(np.abs(along[growing]) < 0.3 * np.abs(stretch[growing]) + 1e-30)
+    # off the face nothing moves
+    assert np.all(rate[~on] == 0.0)
+
+
+def test_rhs_at_zero_stick_is_the_slip(prepared):
+    """ξ = 0 (a run's start, an onset): ξ̇ = u̇ on the face, no tangential force, D_t = 0."""
+    b = prepared
+    m = b.model
+    q, v, theta, omega = _state(m, seed=5)
+    xi = np.zeros((len(m.contacts.particle), 2))
+    ev, rate = _compare(b, q, v, theta, omega, xi)
+    delta, _, udot = _kinematics(m, q, v, theta, omega)
+    np.testing.assert_allclose(rate[delta > 0], udot[delta > 0], rtol=1e-12)
+    assert ev.rates["friction"] == 0.0
+
+
+def test_energy_rate_of_the_stick_spring_closes(prepared):
+    """With heyoka's ξ̇ and D_t: −F_t·v_rel = d(½ k_t |ξ|²)/dt + D_t per contact sum (core.stick's
+    energy statement), the identity the ledger rests on."""
+    b = prepared
+    m = b.model
+    q, v, theta, omega = _state(m, seed=7)
+    delta, ddot, udot = _kinematics(m, q, v, theta, omega)
+    xi = _stick_displacement(m, delta, udot, 0.8, +1.0)
+    ev, rate = _compare(b, q, v, theta, omega, xi)
+    S = b.system
+    d_fric = b.ta.tc[S.work_slice.start + 3, 1] * S.E0 / S.T0
+    c = m.contact
+    on = delta > 0
+    kt = c.tangential_ratio * c.stiffness * c.exponent * np.where(on, delta, 0.0) ** (c.exponent - 1.0)
+    dkt = np.where(on, kt * (c.exponent - 1.0) / np.where(on, delta, 1.0), 0.0)
+    s2 = np.einsum("ma,ma->m", xi, xi)
+    dU = np.sum(0.5 * dkt * ddot * s2 + kt * np.einsum("ma,ma->m", xi, rate))
+    # −F_t·v_rel = k_t ξ·u̇ (the force is in the face plane: only the tangential slip works on it)
+    power = np.sum(kt * np.einsum("ma,ma->m", xi, udot))
+    assert d_fric > 0
+    assert dU + d_fric == pytest.approx(power, rel=1e-10)
+
+
+def test_odd_exponent_and_zero_friction_are_refused():
+    with pytest.raises(BackendError, match=r"even integer contact.stick_exponent.*now 3.*allowed: 2, 4, 6"):
+        get_backend("heyoka")(socket("contact.stick_exponent=3"))
+    with pytest.raises(BackendError, match=r"contact.friction = 0.*elastic-stick.*allowed: > 0"):
+        get_backend("heyoka")(socket("contact.friction=0"))
+
+
+@pytest.fixture(scope="module")
+def short_run(stick16):
+    b = get_backend("heyoka")(stick16, tol=1e-9)
+    r = b.run()
+    return b, r
+
+
+def test_short_socket_run_closes_its_ledger(short_run):
+    """One-way 0.5° in the sockets at ×50: backlash, onsets, stick and slip, unloading and
+    losses, all with events (none missed), ξ reset where contacts open; the ledger (stick
+    energy in U_contact, D_t in D_friction) closes."""
+    b, r = short_run
+    assert r.ok, r.message
+    st = r.statistics
+    assert st["events"] > 0 and st["missed_switches"] == 0
+    s = r.samples
+    from macromol.core.columns import COL
+
+    assert s[COL.D_friction].iloc[-1] > 0
+    assert abs(r.summary()["peak_torque_Nm"]["2"]) > 0
+    assert r.energy_residual_rel() < 1e-6
+    xi = b.stick_state()
+    assert xi.shape == (len(b.model.contacts.particle), 2)
+
+
+def test_restart_without_stick_is_refused(short_run):
+    b, r = short_run
+    snap = b.snapshots[-1]
+    if getattr(snap, "stick", None) is not None:
+        pytest.skip("snapshots carry ξ: the restart is covered by the base's restart tests")
+    with pytest.raises(BackendError, match=r"restart with contact.friction_law = 'elastic-stick' needs the snapshot's stick"):
+        get_backend("heyoka")(b.model, tol=1e-9).run(start=snap)
