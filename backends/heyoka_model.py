@@ -55,6 +55,18 @@ a scale far below any tolerance: ``δ^e`` is evaluated as ``(δ² + ε_δ²)^(e/
 speed as ``sqrt(|v_t|² + ε_v²)`` with ``ε_v = slip_eps · v_s`` (the friction force differs by
 at most 3 μ Fn slip_eps², 3e-12 Fn at the default 1e-6). Both leave the non-analytic points
 of the law where they are (steps still shrink near them) but never produce 0/0.
+
+Elastic-stick friction (``contact.friction_law = "elastic-stick"``, :mod:`macromol.core.stick`)
+-------------------------------------------------------------------------------------------
+F_T above is replaced by the stick spring ``F_t = −k_t R(θ)(ξ₁t₁ + ξ₂t₂)`` with its flow rule
+for ξ (core.stick's module docstring). The state carries, per contact candidate after the
+slider bonds' λ, ζ = ξ / y — the stick displacement in units of its cap y = μδ/(κe) — because
+ξ (~1e-13 l after an onset, ≤ 1e-4 l) lies far below heyoka's absolute tolerance while the flow
+rule depends on |ξ|/y; in ζ the law is a polynomial with one 1/δ (:func:`_stick_terms`). Three
+flags per contact (:data:`STICK_FLAGS`): ``touch`` (the law is on for δ > 2η ± η, so 1/δ is
+never taken near δ = 0; ζ is reset to 0 when it flips), ``tload`` (sign of u̇·ξ, the kink of
+(u̇·ξ)₊) and ``ngrow`` (sign of δ̇, the kink of r₊ and (−r)₊), the last two gated by ``touch``.
+The regularised friction and its slip switch are not built.
 """
 from __future__ import annotations
 
@@ -483,7 +495,12 @@ def _stick_terms(P, vrel, delta, ddot, hertz, zeta, basis, rot, n_exp, events, f
     # safe while the law is off (δ may be ≤ 0 there): 1/δ of 1
     inv_d = 1.0 / (g * delta + (1.0 - g))
     inv_c = P["inv_stick_c"]
-    rate = [g * (inv_d * ((ud[k] - slip * zk) * inv_c - (ddot * normal) * zk)) for k, zk in enumerate((z1, z2))]
+    # off (g = 0): ζ relaxes to 0 at the rate 1/T0. With events the touch callback has already
+    # set it to 0 (the law's reset) and this term is 0; with select() there is no callback, and
+    # without it a contact would re-touch with the |ζ| ≈ 1 it left with (sliding at once, where
+    # the law starts in stick from ξ = 0)
+    rate = [g * (inv_d * ((ud[k] - slip * zk) * inv_c - (ddot * normal) * zk)) - (1.0 - g) * zk
+            for k, zk in enumerate((z1, z2))]
     mf = g * (P["mu"] * hertz)                 # μ Fn_el
     ft = []
     for k in range(3):
