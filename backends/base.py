@@ -348,6 +348,10 @@ class Backend(abc.ABC):
         """The slider law's committed bond slip λ (units of l, a copy), or None for the other laws."""
         return None
 
+    def stick_state(self):
+        """The elastic-stick friction's committed ξ (M, 2) [m, a copy], or None for the regularised law."""
+        return None
+
     @abc.abstractmethod
     def _start(self, q, v, t: float, theta: float) -> None:
         """Take the initial state."""
@@ -437,6 +441,8 @@ class Backend(abc.ABC):
             cs, q0, v0, t_start = start.restart_state(model)
         # the slider law's plastic slip to start from (None: zero, a fresh run)
         self.start_slip = None if start is None else start.slip
+        # and the elastic-stick friction's stick displacement (None: zero)
+        self.start_stick = None if start is None else start.stick
         self._start(q0, v0, t_start, cs.theta0)
         self.snapshots = []
 

@@ -148,6 +148,16 @@ ModelArrays = namedtuple("ModelArrays", [
     "c_particle", "c_grip", "c_normal", "c_offset",
     "c_k", "c_exp", "c_damp", "c_depth", "c_mu", "c_vs", "c_radius",
     "c_secant",          # 1.0: Jacobian uses max(tangent, secant) of the friction law (Newton tangent)
+    # elastic-stick friction (core.stick; fr_on = 0 for the regularised law, whose c_mu then is μ; c_mu = 0 otherwise)
+    "fr_on",             # 1: the tangential force is the stick spring's, −k_t(δ) R Tᵀξ
+    "fr_kcoef",          # κ k e: k_t = fr_kcoef δ^(e−1)
+    "fr_cy",             # μ / (κ e): the cap y = fr_cy δ
+    "fr_n",              # flow-rule exponent n
+    "fr_T",              # (M, 2, 3) face-plane basis (t₁, t₂) of each candidate in the grip frame
+    "fr_ode",            # (1,) int64: 1 = ξ is given in fr_xi1 by the caller (ODE back ends), 0 = ξ₁ from the step's midpoint rule
+    # stick history and scratch (mutable): committed grip-frame position q₀, δ₀, ξ₀; the last
+    # evaluation's q₁, δ₁, ξ₁, its tangent ∂ξ₁/∂u₁ (2×2, row-major) and ∂ξ₁/∂δ₁, ξ̇ (ODE) and step dissipation
+    "fr_q0", "fr_d0", "fr_xi0", "fr_q1", "fr_d1", "fr_xi1", "fr_dxu", "fr_dxd", "fr_rate", "fr_diss",
     # left rotor (socket grips)
     "has_rotor", "rotor_J", "rotor_k", "rotor_c",
     "gravity",           # along -z [m/s²]
@@ -156,7 +166,7 @@ ModelArrays = namedtuple("ModelArrays", [
     "state",             # (N, 9): position (0:3), velocity (3:6), force (6:9) of every particle
     "pbuf",              # (6, BATCH) float batch buffers of the pair kernel
     "ibuf",              # (2, BATCH) uint64 batch buffers (row offsets of j and k in state)
-    "jtmp",              # (30, 3) small vectors and 3×3 blocks of the Jacobian kernels
+    "jtmp",              # (36, 3) small vectors and 3×3 blocks of the Jacobian kernels
     "jdiag",             # (N, 18) diagonal blocks ∂F_i/∂r_i (0:9) and ∂F_i/∂v_i (9:18), row-major
 ])
 
@@ -219,6 +229,26 @@ def _slider_arrays(model) -> dict:
                 sl_dlam=np.zeros(B), sl_rate=np.zeros(B))
 
 
+def _stick_arrays(model) -> dict:
+    """The elastic-stick friction's constants and history arrays (fr_on = 0 for the regularised law)."""
+    con = model.contact
+    M = len(model.contacts.particle)
+    on = bool(getattr(con, "has_stick", False))
+    if on:
+        from ..core.stick import tangent_basis
+
+        par = con.stick()
+        T = tangent_basis(model.contacts.local_normal) if M else np.zeros((0, 2, 3))
+        kcoef, cy, n = par.tangential_ratio * par.stiffness * par.exponent, par.yield_ratio, par.stick_exponent
+    else:
+        T, kcoef, cy, n = np.zeros((M, 2, 3)), 0.0, 0.0, 2.0
+    return dict(fr_on=1 if on else 0, fr_kcoef=float(kcoef), fr_cy=float(cy), fr_n=float(n),
+                fr_T=_f64(T, (M, 2, 3)), fr_ode=np.zeros(1, dtype=np.int64),
+                fr_q0=np.zeros((M, 3)), fr_d0=np.full(M, -1.0), fr_xi0=np.zeros((M, 2)), fr_q1=np.zeros((M, 3)),
+                fr_d1=np.full(M, -1.0), fr_xi1=np.zeros((M, 2)), fr_dxu=np.zeros((M, 4)), fr_dxd=np.zeros((M, 2)),
+                fr_rate=np.zeros((M, 2)), fr_diss=np.zeros(M))
+
+
 def flatten_model(model) -> ModelArrays:
     """The :class:`ModelArrays` of a :class:`~macromol.core.Model` (copies; built once)."""
     lat, law, con = model.lattice, model.law, model.contact
@@ -235,6 +265,7 @@ def flatten_model(model) -> ModelArrays:
     pot_outer = np.concatenate([pot_outer, np.zeros(n_pot - len(pot_outer))])
     st = _staircase_arrays(law)
     sl = _slider_arrays(model)
+    fr = _stick_arrays(model)
     cts = model.contacts
     rotor = model.rotor
     n_free = len(model.free)
@@ -269,9 +300,11 @@ def flatten_model(model) -> ModelArrays:
         c_normal=_f64(cts.local_normal, (-1, 3)),
         c_offset=_f64(cts.offset),
         c_k=float(con.stiffness), c_exp=float(con.exponent), c_damp=float(con.damping),
-        c_depth=float(con.damping_depth), c_mu=float(con.friction), c_vs=float(con.stiction_velocity),
+        c_depth=float(con.damping_depth), c_mu=0.0 if fr["fr_on"] else float(con.friction),
+        c_vs=float(con.stiction_velocity),
         c_radius=float(con.radius),
         c_secant=0.0,
+        **fr,
         has_rotor=rotor is not None,
         rotor_J=float(rotor.inertia) if rotor is not None else 0.0,
         rotor_k=float(rotor.stiffness) if rotor is not None else 0.0,
@@ -282,7 +315,7 @@ def flatten_model(model) -> ModelArrays:
         state=np.zeros((N, 9)),
         pbuf=np.zeros((6, BATCH)),
         ibuf=np.zeros((2, BATCH), dtype=np.uint64),
-        jtmp=np.zeros((30, 3)),
+        jtmp=np.zeros((36, 3)),
         jdiag=np.zeros((N, 18)),
     )
 
@@ -875,6 +908,230 @@ def _friction_phi(s, mu, vs):
     return mu / s, -mu / s
 
 
+# ---- elastic-stick friction (core.stick) --------------------------------------------------
+@njit(**_KERNEL, inline="always")
+def _stick_residual(x1a, x1b, x0a, x0b, dua, dub, dbar, rho, cy, n, em1):
+    """G(ξ₁) of the midpoint rule (core.stick._midpoint_residual) and its parts."""
+    xa = 0.5 * (x0a + x1a)
+    xb = 0.5 * (x0b + x1b)
+    y = cy * dbar
+    s2 = xa * xa + xb * xb
+    a = dua * xa + dub * xb
+    b_slip = a * s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
+    b_rel = -rho * (s2 / (y * y)) ** (0.5 * n) if rho < 0.0 else 0.0
+    b_st = em1 * rho if rho > 0.0 else 0.0
+    B = b_slip + b_rel + b_st
+    return x1a - x0a - dua + B * xa, x1b - x0b - dub + B * xb, xa, xb, B, b_slip, b_rel, a, s2, y
+
+
+@njit(**_KERNEL, inline="always")
+def _stick_dG(xa, xb, B, a, s2, y, dua, dub, rho, n):
+    """∂G/∂ξ₁ = I + ½ (B̄ I + ξ̄ ⊗ ∇B̄), as (J00, J01, J10, J11)."""
+    ga = 0.0
+    gb = 0.0
+    yn = y**n
+    if a > 0.0:
+        sm = s2 ** (0.5 * n - 1.0)
+        ga += dua * sm / yn
+        gb += dub * sm / yn
+        if s2 > 0.0:
+            c = a * (n - 2.0) * s2 ** (0.5 * n - 2.0) / yn
+            ga += c * xa
+            gb += c * xb
+    if rho < 0.0 and s2 > 0.0:
+        c = -rho * n * s2 ** (0.5 * n - 1.0) / yn
+        ga += c * xa
+        gb += c * xb
+    return 1.0 + 0.5 * (B + xa * ga), 0.5 * xa * gb, 0.5 * xb * ga, 1.0 + 0.5 * (B + xb * gb)
+
+
+@njit(**_KERNEL)
+def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
+    """ξ₁, ∂ξ₁/∂u₁ (row-major), ∂ξ₁/∂δ₁ and the step's dissipation (core.stick.stick_update)."""
+    em1 = ex - 1.0
+    if not d1 > 0.0:  # opened: reset, the stick energy k_t(δ₀)|ξ₀|²/2 released
+        k0 = kcoef * d0**em1 if d0 > 0.0 else 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5 * k0 * (x0a * x0a + x0b * x0b)
+    dua = u1a - u0a
+    dub = u1b - u0b
+    f = 1.0
+    dfd = 0.0
+    if not d0 > 0.0:  # closes inside the step: from ξ = 0 at δ = 0
+        f = d1 / (d1 - d0)
+        dfd = -d0 / ((d1 - d0) * (d1 - d0))
+        x0a = 0.0
+        x0b = 0.0
+        d0 = 0.0
+    sa = f * dua
+    sb = f * dub
+    dbar = 0.5 * (d0 + d1)
+    rho = (d1 - d0) / dbar
+    xa1 = x0a + sa
+    xb1 = x0b + sb
+    for _ in range(50):
+        Ga, Gb, xa, xb, B, b_slip, b_rel, a, s2, y = _stick_residual(xa1, xb1, x0a, x0b, sa, sb, dbar, rho, cy, n, em1)
+        J00, J01, J10, J11 = _stick_dG(xa, xb, B, a, s2, y, sa, sb, rho, n)
+        det = J00 * J11 - J01 * J10
+        sta = (J11 * Ga - J01 * Gb) / det
+        stb = (-J10 * Ga + J00 * Gb) / det
+        scale = max(math.sqrt(s2), y, math.sqrt(sa * sa + sb * sb), 1e-300)
+        g0 = math.sqrt(Ga * Ga + Gb * Gb)
+        t = 1.0
+        ta = xa1 - sta
+        tb = xb1 - stb
+        for _ in range(30):
+            ta = xa1 - t * sta
+            tb = xb1 - t * stb
+            Ha, Hb, _, _, _, _, _, _, _, _ = _stick_residual(ta, tb, x0a, x0b, sa, sb, dbar, rho, cy, n, em1)
+            if math.sqrt(Ha * Ha + Hb * Hb) < g0 or t < 1e-6:
+                break
+            t *= 0.5
+        xa1 = ta
+        xb1 = tb
+        if math.sqrt(sta * sta + stb * stb) * t <= 1e-14 * scale:
+            break
+    Ga, Gb, xa, xb, B, b_slip, b_rel, a, s2, y = _stick_residual(xa1, xb1, x0a, x0b, sa, sb, dbar, rho, cy, n, em1)
+    J00, J01, J10, J11 = _stick_dG(xa, xb, B, a, s2, y, sa, sb, rho, n)
+    det = J00 * J11 - J01 * J10
+    # ∂G/∂Δu = −I + [a > 0] ξ̄ ξ̄ᵀ |ξ̄|^(n−2)/yⁿ
+    c = s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
+    H00 = -1.0 + c * xa * xa
+    H01 = c * xa * xb
+    H10 = c * xb * xa
+    H11 = -1.0 + c * xb * xb
+    # ∂ξ₁/∂Δu_s = −J⁻¹ H
+    D00 = -(J11 * H00 - J01 * H10) / det
+    D01 = -(J11 * H01 - J01 * H11) / det
+    D10 = -(-J10 * H00 + J00 * H10) / det
+    D11 = -(-J10 * H01 + J00 * H11) / det
+    drho = 4.0 * d0 / ((d0 + d1) * (d0 + d1))
+    dB = -0.5 * n * (b_slip + b_rel) / dbar
+    if rho < 0.0:
+        dB -= drho * (s2 / (y * y)) ** (0.5 * n)
+    if rho > 0.0:
+        dB += em1 * drho
+    Pa = dB * xa
+    Pb = dB * xb
+    Dda = -(J11 * Pa - J01 * Pb) / det + D00 * dfd * dua + D01 * dfd * dub
+    Ddb = -(-J10 * Pa + J00 * Pb) / det + D10 * dfd * dua + D11 * dfd * dub
+    D00 *= f
+    D01 *= f
+    D10 *= f
+    D11 *= f
+    k0 = kcoef * d0**em1 if d0 > 0.0 else 0.0
+    k1 = kcoef * d1**em1
+    kbar = kcoef * dbar**em1
+    diss = kbar * s2 * (b_slip + b_rel) + 0.5 * abs(k1 - k0) * s2
+    # back to the cap radially where the step overshot it (core.stick.stick_update)
+    y1 = cy * d1
+    s1 = math.sqrt(xa1 * xa1 + xb1 * xb1)
+    if s1 > y1:
+        diss += 0.5 * k1 * (s1 * s1 - y1 * y1)
+        na = xa1 / s1
+        nb = xb1 / s1
+        r = y1 / s1
+        P00 = r * (1.0 - na * na)
+        P01 = -r * na * nb
+        P11 = r * (1.0 - nb * nb)
+        E00 = P00 * D00 + P01 * D10
+        E01 = P00 * D01 + P01 * D11
+        E10 = P01 * D00 + P11 * D10
+        E11 = P01 * D01 + P11 * D11
+        D00, D01, D10, D11 = E00, E01, E10, E11
+        Fa = P00 * Dda + P01 * Ddb + na * cy
+        Fb = P01 * Dda + P11 * Ddb + nb * cy
+        Dda, Ddb = Fa, Fb
+        xa1 = na * y1
+        xb1 = nb * y1
+    return xa1, xb1, D00, D01, D10, D11, Dda, Ddb, diss
+
+
+@njit(**_KERNEL, inline="always")
+def _stick_rate(xa, xb, uda, udb, delta, ddot, cy, n, em1):
+    """ξ̇ and D_t of the flow rule at δ > 0 (core.stick.stick_rate), without k_t in D: (ξ̇a, ξ̇b, D/k_t)."""
+    y = cy * delta
+    s2 = xa * xa + xb * xb
+    a = uda * xa + udb * xb
+    r = ddot / delta
+    b_slip = a * s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
+    b_rel = -r * (s2 / (y * y)) ** (0.5 * n) if r < 0.0 else 0.0
+    b_st = em1 * r if r > 0.0 else 0.0
+    B = b_slip + b_rel + b_st
+    return uda - B * xa, udb - B * xb, s2 * (b_slip + b_rel + 0.5 * em1 * abs(r))
+
+
+@njit(**_KERNEL)
+def stick_commit(m):
+    """Accept the last evaluation's (q₁, δ₁, ξ₁) as the stick history of the next step; returns the
+    energy the step's stick–slip dissipated [J] (the time-stepping back ends add it to D_friction:
+    their force kernels leave the stick's rate out of it)."""
+    D = 0.0
+    for c in range(m.c_particle.shape[0]):
+        D += m.fr_diss[c]
+        m.fr_diss[c] = 0.0
+        for a in range(3):
+            m.fr_q0[c, a] = m.fr_q1[c, a]
+        m.fr_d0[c] = m.fr_d1[c]
+        m.fr_xi0[c, 0] = m.fr_xi1[c, 0]
+        m.fr_xi0[c, 1] = m.fr_xi1[c, 1]
+    return D
+
+
+@njit(**_KERNEL)
+def stick_reset(q, theta_R, m, xi):
+    """Set the stick history to ξ = ``xi`` (M, 2) at the grip-frame positions of state q (a run's start)."""
+    fill_positions(q, theta_R, m)
+    st = m.state
+    theta_L = q[3 * m.n_free] if m.has_rotor else 0.0
+    for c in range(m.c_particle.shape[0]):
+        i = m.c_particle[c]
+        th = theta_L if m.c_grip[c] == 0 else theta_R
+        ca = math.cos(th)
+        sa = math.sin(th)
+        qx = st[i, 0]
+        qy = ca * st[i, 1] + sa * st[i, 2]
+        qz = -sa * st[i, 1] + ca * st[i, 2]
+        m.fr_q0[c, 0] = qx
+        m.fr_q0[c, 1] = qy
+        m.fr_q0[c, 2] = qz
+        m.fr_d0[c] = m.c_normal[c, 0] * qx + m.c_normal[c, 1] * qy + m.c_normal[c, 2] * qz + m.c_radius - m.c_offset[c]
+        for a in range(3):
+            m.fr_q1[c, a] = m.fr_q0[c, a]
+        m.fr_d1[c] = m.fr_d0[c]
+        m.fr_xi0[c, 0] = xi[c, 0]
+        m.fr_xi0[c, 1] = xi[c, 1]
+        m.fr_xi1[c, 0] = xi[c, 0]
+        m.fr_xi1[c, 1] = xi[c, 1]
+        m.fr_diss[c] = 0.0
+
+
+@njit(**_KERNEL, inline="always")
+def _stick_at(m, c, qx, qy, qz, delta):
+    """ξ₁ of contact c at grip-frame position q and penetration δ > 0 in step mode: from the
+    committed history by the midpoint rule; stores ξ₁, its tangent and the step dissipation."""
+    T = m.fr_T[c]
+    u1a = T[0, 0] * qx + T[0, 1] * qy + T[0, 2] * qz
+    u1b = T[1, 0] * qx + T[1, 1] * qy + T[1, 2] * qz
+    u0a = T[0, 0] * m.fr_q0[c, 0] + T[0, 1] * m.fr_q0[c, 1] + T[0, 2] * m.fr_q0[c, 2]
+    u0b = T[1, 0] * m.fr_q0[c, 0] + T[1, 1] * m.fr_q0[c, 1] + T[1, 2] * m.fr_q0[c, 2]
+    xa, xb, D00, D01, D10, D11, Dda, Ddb, diss = _stick_update(
+        m.fr_xi0[c, 0], m.fr_xi0[c, 1], u0a, u0b, m.fr_d0[c], u1a, u1b, delta, m.fr_kcoef, m.c_exp, m.fr_cy, m.fr_n)
+    m.fr_q1[c, 0] = qx
+    m.fr_q1[c, 1] = qy
+    m.fr_q1[c, 2] = qz
+    m.fr_d1[c] = delta
+    m.fr_xi1[c, 0] = xa
+    m.fr_xi1[c, 1] = xb
+    m.fr_dxu[c, 0] = D00
+    m.fr_dxu[c, 1] = D01
+    m.fr_dxu[c, 2] = D10
+    m.fr_dxu[c, 3] = D11
+    m.fr_dxd[c, 0] = Dda
+    m.fr_dxd[c, 1] = Ddb
+    m.fr_diss[c] = diss
+    return xa, xb
+
+
 @njit(**_KERNEL)
 def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
     """Contact forces into ``m.state``; grip torques, energy and dissipation rates into aux.
@@ -902,6 +1159,8 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
     Uc = 0.0
     Dn = 0.0
     Df = 0.0
+    stick = m.fr_on == 1
+    ode = m.fr_ode[0] == 1
     for c in range(m.c_particle.shape[0]):
         i = m.c_particle[c]
         if m.c_grip[c] == 0:
@@ -918,6 +1177,30 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
         py = st[i, 1]
         pz = st[i, 2]
         delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
+        qx = 0.0
+        qy = 0.0
+        qz = 0.0
+        if stick:
+            # the particle in the grip frame, q = R(θ)ᵀ p: where the stick history lives
+            qx = px
+            qy = ca * py + sa * pz
+            qz = -sa * py + ca * pz
+            m.fr_q1[c, 0] = qx
+            m.fr_q1[c, 1] = qy
+            m.fr_q1[c, 2] = qz
+            m.fr_d1[c] = delta
+            if not delta > 0.0:
+                m.fr_rate[c, 0] = 0.0
+                m.fr_rate[c, 1] = 0.0
+                if not ode:  # the step opened (or kept open) the contact: reset the history
+                    k0 = m.fr_kcoef * m.fr_d0[c] ** (ex - 1.0) if m.fr_d0[c] > 0.0 else 0.0
+                    m.fr_diss[c] = 0.5 * k0 * (m.fr_xi0[c, 0] ** 2 + m.fr_xi0[c, 1] ** 2)
+                    m.fr_xi1[c, 0] = 0.0
+                    m.fr_xi1[c, 1] = 0.0
+                    for a in range(4):
+                        m.fr_dxu[c, a] = 0.0
+                    m.fr_dxd[c, 0] = 0.0
+                    m.fr_dxd[c, 1] = 0.0
         if not delta > 0.0:
             continue  # inactive: zero force, torque, energy and rates in the reference
         # g = x̂ × p, v_rel = v - ω g
@@ -941,6 +1224,31 @@ def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
         Fx = -Fn * ex_ - Ft * vtx
         Fy = -Fn * ey_ - Ft * vty
         Fz = -Fn * ez_ - Ft * vtz
+        if stick:  # the stick spring, F_t = −k_t(δ) R Tᵀ ξ (core.stick)
+            Tb = m.fr_T[c]
+            kt = m.fr_kcoef * delta ** (ex - 1.0)
+            if ode:
+                xa = m.fr_xi1[c, 0]
+                xb = m.fr_xi1[c, 1]
+                qdx = vrx
+                qdy = ca * vry + sa * vrz
+                qdz = -sa * vry + ca * vrz
+                uda = Tb[0, 0] * qdx + Tb[0, 1] * qdy + Tb[0, 2] * qdz
+                udb = Tb[1, 0] * qdx + Tb[1, 1] * qdy + Tb[1, 2] * qdz
+                ra, rb, dk = _stick_rate(xa, xb, uda, udb, delta, ddot, m.fr_cy, m.fr_n, ex - 1.0)
+                m.fr_rate[c, 0] = ra
+                m.fr_rate[c, 1] = rb
+                Df += kt * dk
+            else:
+                xa, xb = _stick_at(m, c, qx, qy, qz, delta)
+            fgx = -kt * (xa * Tb[0, 0] + xb * Tb[1, 0])
+            fgy = -kt * (xa * Tb[0, 1] + xb * Tb[1, 1])
+            fgz = -kt * (xa * Tb[0, 2] + xb * Tb[1, 2])
+            Fx += fgx
+            Fy += ca * fgy - sa * fgz
+            Fz += sa * fgy + ca * fgz
+            if with_energy:
+                Uc += 0.5 * kt * (xa * xa + xb * xb)
         st[i, 6] += Fx
         st[i, 7] += Fy
         st[i, 8] += Fz
@@ -1246,6 +1554,72 @@ def _jacobian_fill(q, v, theta_R, omega_R, m, pairs, rows, cols, index, valsK, v
 
 
 @njit(**_KERNEL)
+def _stick_jacobian_blocks(m, c, ca, sa, px, py, pz, delta, g, Fv, dFdp, dFdth, K, W):
+    """Add the stick spring's force to Fv and its ∂F/∂p, ∂F/∂θ to the contact's blocks (δ > 0).
+
+    F = R f(q), f = −k_t(δ) Tᵀ ξ in the grip frame, q = Rᵀp: ∂F/∂p = R (∂f/∂q) Rᵀ with ∂f/∂q =
+    −k_t' Tᵀξ e'ᵀ − k_t Tᵀ (∂ξ/∂u T + ∂ξ/∂δ e'ᵀ) (step mode: the midpoint rule's consistent
+    tangent; ODE mode: ξ is state, only the first term), and ∂F/∂θ = x̂ × F − (∂F/∂p) g. No
+    velocity terms: the stick law is rate-independent. ``K``, ``W``: 3×3 scratch.
+    """
+    Tb = m.fr_T[c]
+    ex = m.c_exp
+    kt = m.fr_kcoef * delta ** (ex - 1.0)
+    dkt = kt * (ex - 1.0) / delta
+    qx = px
+    qy = ca * py + sa * pz
+    qz = -sa * py + ca * pz
+    if m.fr_ode[0] == 1:
+        xa = m.fr_xi1[c, 0]
+        xb = m.fr_xi1[c, 1]
+        D00 = 0.0
+        D01 = 0.0
+        D10 = 0.0
+        D11 = 0.0
+        Dda = 0.0
+        Ddb = 0.0
+    else:
+        xa, xb = _stick_at(m, c, qx, qy, qz, delta)
+        D00 = m.fr_dxu[c, 0]
+        D01 = m.fr_dxu[c, 1]
+        D10 = m.fr_dxu[c, 2]
+        D11 = m.fr_dxu[c, 3]
+        Dda = m.fr_dxd[c, 0]
+        Ddb = m.fr_dxd[c, 1]
+    en = m.c_normal[c]
+    for a in range(3):
+        txi = xa * Tb[0, a] + xb * Tb[1, a]  # (Tᵀ ξ)_a
+        for b in range(3):
+            # ∂ξ_α/∂q_b = Σ_β D_αβ T_βb + Dd_α e'_b
+            dxa = D00 * Tb[0, b] + D01 * Tb[1, b] + Dda * en[b]
+            dxb = D10 * Tb[0, b] + D11 * Tb[1, b] + Ddb * en[b]
+            K[a, b] = -dkt * txi * en[b] - kt * (Tb[0, a] * dxa + Tb[1, a] * dxb)
+    # W = R K Rᵀ (R about x: rows/columns 1, 2 turn by θ)
+    for a in range(3):  # W = K Rᵀ
+        W[a, 0] = K[a, 0]
+        W[a, 1] = ca * K[a, 1] - sa * K[a, 2]
+        W[a, 2] = sa * K[a, 1] + ca * K[a, 2]
+    for b in range(3):  # K = R W
+        K[0, b] = W[0, b]
+        K[1, b] = ca * W[1, b] - sa * W[2, b]
+        K[2, b] = sa * W[1, b] + ca * W[2, b]
+    fgx = -kt * (xa * Tb[0, 0] + xb * Tb[1, 0])
+    fgy = -kt * (xa * Tb[0, 1] + xb * Tb[1, 1])
+    fgz = -kt * (xa * Tb[0, 2] + xb * Tb[1, 2])
+    Fsx = fgx
+    Fsy = ca * fgy - sa * fgz
+    Fsz = sa * fgy + ca * fgz
+    Fv[0] += Fsx
+    Fv[1] += Fsy
+    Fv[2] += Fsz
+    xF = (0.0, -Fsz, Fsy)
+    for a in range(3):
+        dFdth[a] += xF[a] - (K[a, 0] * g[0] + K[a, 1] * g[1] + K[a, 2] * g[2])
+        for b in range(3):
+            dFdp[a, b] += K[a, b]
+
+
+@njit(**_KERNEL)
 def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC, t, dFdp, dFdv):
     """Contact blocks of the Jacobian (mirrors the ``jacobian=True`` branch of contact_forces)."""
     st = m.state
@@ -1381,6 +1755,8 @@ def _contact_jacobian(q, v, theta_R, omega_R, m, rows, cols, index, valsK, valsC
                         sv_ += FnG[a, mm] * P[mm, b]
                     dFdp[a, b] = -A[a] * dFn_dp[b] - sp_
                     dFdv[a, b] = -A[a] * (dFn_dddot * e[b]) - sv_
+            if m.fr_on == 1:
+                _stick_jacobian_blocks(m, c, ca, sa, px, py, pz, delta, g, Fv, dFdp, dFdth, w[30:33], w[33:36])
             # T = -F·g with ∂g/∂p = X: ∂T/∂p = -gᵀ ∂F/∂p - (0, F_z, -F_y)
             for b in range(3):
                 dTdp[b] = -(g[0] * dFdp[0, b] + g[1] * dFdp[1, b] + g[2] * dFdp[2, b])
@@ -1579,6 +1955,10 @@ def _repeat_force(n, q, v, theta_R, omega_R, m, pairs, Q, aux):
 # =============================================================================================
 # Python-level model
 # =============================================================================================
+#: the stick law's mutable arrays: a private copy of the model arrays must not share them
+_STICK_MUTABLE = ("fr_ode", "fr_q0", "fr_d0", "fr_xi0", "fr_q1", "fr_d1", "fr_xi1", "fr_dxu", "fr_dxd", "fr_rate", "fr_diss")
+
+
 class CompiledModel:
     """Compiled right-hand side of a :class:`~macromol.core.Model` (same answers, fast).
 
@@ -1644,6 +2024,27 @@ class CompiledModel:
         """The committed λ of every bond (units of l), a copy."""
         return self.args.sl_lam0.copy()
 
+    # ---- elastic-stick friction history (core.stick) ------------------------------------------
+    @property
+    def has_stick(self) -> bool:
+        return self.args.fr_on == 1 and self.args.c_particle.shape[0] > 0
+
+    def reset_stick(self, q, theta_R, xi=None):
+        """Stick history ξ (zeros when None; (M, 2)) at the contacts' grip-frame positions of state q."""
+        M = self.args.c_particle.shape[0]
+        xi = np.zeros((M, 2)) if xi is None else np.ascontiguousarray(np.reshape(xi, (M, 2)), dtype=np.float64)
+        stick_reset(np.ascontiguousarray(q, dtype=np.float64), float(theta_R), self.args, xi)
+
+    def commit_stick(self) -> float:
+        """The last evaluation's (q₁, δ₁, ξ₁) become the committed stick history (an accepted step);
+        returns the energy the step's stick–slip dissipated [J] (:func:`stick_commit`)."""
+        return float(stick_commit(self.args))
+
+    @property
+    def stick(self) -> np.ndarray:
+        """The committed stick displacement ξ (M, 2) of every contact candidate [m], a copy."""
+        return self.args.fr_xi0.copy()
+
     # ---- neighbour list ----------------------------------------------------------------------
     @property
     def neighbours(self) -> np.ndarray:
@@ -1673,7 +2074,9 @@ class CompiledModel:
                           jtmp=np.zeros_like(a.jtmp), jdiag=np.zeros_like(a.jdiag),
                           # the slider history too: a private caller must not commit into the owner's
                           sl_ode=a.sl_ode.copy(), sl_xi0=a.sl_xi0.copy(), sl_lam0=a.sl_lam0.copy(), sl_xi1=a.sl_xi1.copy(),
-                          sl_lam1=a.sl_lam1.copy(), sl_dlam=a.sl_dlam.copy(), sl_rate=a.sl_rate.copy())
+                          sl_lam1=a.sl_lam1.copy(), sl_dlam=a.sl_dlam.copy(), sl_rate=a.sl_rate.copy(),
+                          # and the stick history
+                          **{k: getattr(a, k).copy() for k in _STICK_MUTABLE})
 
     def _state(self, q, v, theta_R, omega_R):
         q = np.ascontiguousarray(q, dtype=np.float64)

@@ -16,7 +16,9 @@ rule's own, the smallest Ω_s(ζ)/ω over the modes with Ω_s(ζ) from the ampli
 of the scheme as coded (:func:`damped_stability_limit`): 3.07e-7 s (extrapolated) vs
 3.29e-7 s (lagged) on 16; runs blow up between 1.0× and 1.05× of it in both.
 
-Friction: the regularised Coulomb law acts, in stick, as a damper of up to 1.5 μ Fn / v_s —
+Friction (the regularised law; the elastic-stick law of core.stick needs none of this: its
+spring is stiffness, κ times the normal contact's, and enters the critical step as such, and
+its ξ is updated contact by contact from the step's positions): the regularised Coulomb law acts, in stick, as a damper of up to 1.5 μ Fn / v_s —
 at the contact forces of this problem some 10⁷ N·s/m, which no explicit step carries (the
 stable step would be ~1e-11 s). So friction alone is integrated implicitly, particle by
 particle (backward Euler on the slip): with the other forces of the step known, the slip
@@ -35,7 +37,8 @@ from numba import njit
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_FRICTION, AUX_DRIVE_TORQUE,
-                      AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours, slider_commit)
+                      AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours, slider_commit,
+                      stick_commit)
 from .layout import RATE_INDEX
 
 __all__ = ["NumbaExplicit", "explicit_parameters", "stability_limit", "explicit_step"]
@@ -261,6 +264,8 @@ def _advance(q, v, v_lag, v_mid, a, Q, aux, minv, work, rate_idx, t, t_end, dt, 
         step_force(q, v, v_lag, a, th, omega, m, mu, pairs, Q, aux, False, h, am, gamma)
         if m.sl_n > 0:  # slider law: this step's λ₁ (from q₊) is the next step's history
             work[1] += slider_commit(m)  # its slip's dissipation joins D_pair (WORK_TERMS order)
+        if m.fr_on == 1:  # elastic-stick friction: this step's ξ₁ (from q₊) is the next step's history
+            work[3] += stick_commit(m)  # its stick–slip's dissipation joins D_friction
         for r in range(nr):
             work[r] += 0.5 * h * (old[r] + aux[rate_idx[r]])
         counters[0] += 1
@@ -362,6 +367,8 @@ class NumbaExplicit(Backend):
         self.q, self.v, self.t = q.copy(), v.copy(), t
         if self.cm.has_slip:  # slider law: the bonds' slip starts at zero at this state, or at a restart's
             self.cm.reset_slip(self.q, theta, getattr(self, "start_slip", None))
+        if self.cm.has_stick:  # elastic-stick friction: the contacts' ξ starts at zero, or at a restart's
+            self.cm.reset_stick(self.q, theta, getattr(self, "start_stick", None))
         self.pairs = self.cm.neighbours
         self.pos_build = self.cm._pos_build.copy()
         self.a = np.zeros_like(self.q)
@@ -376,6 +383,9 @@ class NumbaExplicit(Backend):
 
     def slip_state(self):
         return self.cm.slip if self.cm.has_slip else None
+
+    def stick_state(self):
+        return self.cm.stick if self.cm.has_stick else None
 
     def _measure(self, theta, omega):
         Q, aux = self._force(theta, omega, True)

@@ -43,6 +43,7 @@ DENSE_LIMIT = 300
 _MIN_DAMPING = 1.0 / 16.0  # smallest Newton damping factor before the step is retried smaller
 _RATES = np.array(RATE_INDEX, dtype=np.int64)
 _D_PAIR = 1  # the pair dissipation's place in the work vector (WORK_TERMS order)
+_D_FRICTION = 3  # and the friction's
 
 
 @njit(cache=True)
@@ -190,6 +191,10 @@ class NumbaHHT(Backend):
 
     def _prepare(self):
         m = self.model
+        if m.contact.has_stick and len(m.contacts.particle) and self.opts["evaluator"] != "compiled":
+            raise BackendError("numba-hht option evaluator = 'reference' cannot run the elastic-stick friction "
+                               "(contact.friction_law = 'elastic-stick'): the numpy reference has no step history for the "
+                               "contacts' stick displacement; allowed: evaluator = 'compiled'")
         if m.bonds is not None and self.opts["evaluator"] != "compiled":
             raise BackendError("numba-hht option evaluator = 'reference' cannot run the slider law (material.law = 'slider'): "
                                "the numpy reference has no step history for the bonds' slip; allowed: evaluator = 'compiled'")
@@ -219,6 +224,9 @@ class NumbaHHT(Backend):
         self._slip = getattr(self.ev, "has_slip", False)
         if self._slip:  # slider law: the bonds' slip starts at zero at this state, or at a restart's
             self.ev.reset_slip(self.q, theta, getattr(self, "start_slip", None))
+        self._stick = getattr(self.ev, "has_stick", False)
+        if self._stick:  # elastic-stick friction: the contacts' ξ starts at zero, or at a restart's
+            self.ev.reset_stick(self.q, theta, getattr(self, "start_stick", None))
         self.Q, self.aux = self.ev.forces(self.q, self.v, theta, 0.0)
         self.stats.force_evaluations += 1
         self.a = self.Q / self.M
@@ -235,6 +243,9 @@ class NumbaHHT(Backend):
 
     def slip_state(self):
         return self.ev.slip if getattr(self, "_slip", False) else None
+
+    def stick_state(self):
+        return self.ev.stick if getattr(self, "_stick", False) else None
 
     def _measure(self, theta, omega):
         Q, aux = self.ev.forces(self.q, self.v, theta, omega)
@@ -486,6 +497,8 @@ class NumbaHHT(Backend):
             self.q, self.v, self.a, self.Q, self.aux = q1, v1, a1, Q1, aux1
             if self._slip:  # the last evaluation (_try_step's, at q1) holds the bonds' λ₁
                 self.work[_D_PAIR] += self.ev.commit_slip()
+            if self._stick:  # and the contacts' ξ₁ (the stick–slip's step dissipation joins D_friction)
+                self.work[_D_FRICTION] += self.ev.commit_stick()
             self.t += h
             self.stats.steps += 1
         self.t = t_end

@@ -250,7 +250,8 @@ class RunWriter:
         from .state import STATE_FILE, write_states
 
         model = self.backend.model
-        write_states(self.folder / STATE_FILE, snapshots, model.lattice.shape, getattr(model, "bonds", None))
+        write_states(self.folder / STATE_FILE, snapshots, model.lattice.shape, getattr(model, "bonds", None),
+                     model.contacts if model.contact.has_stick else None)
 
     def _write_json(self, payload):
         # who writes and when it last did (issue 21): a reader tells a run killed with SIGKILL,

@@ -302,6 +302,10 @@ class _ScipyBackend(Backend):
     # ---- set-up ----------------------------------------------------------------------------
     def _prepare(self):
         m = self.model
+        if m.contact.has_stick and len(m.contacts.particle):
+            raise BackendError(f"{self.name} cannot run contact.friction_law = 'elastic-stick' yet: its stick displacement is "
+                               f"not part of the scipy state; allowed: contact.friction_law = 'regularised', or numba-hht / "
+                               f"numba-explicit / heyoka for this law")
         self.cm = CompiledModel(m)
         self.n = m.ndof
         self.nb = 0 if m.bonds is None else len(m.bonds)

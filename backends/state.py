@@ -8,7 +8,9 @@ and to restart the run from there (:meth:`Snapshot.restart_state`, ``Backend.run
 per (snapshot, particle), columns :data:`STATE_COLUMNS` (docs/outputs.md). With the slider law
 the bonds' plastic slip λ is part of the state: it goes to ``slip.parquet`` beside it, one row
 per (snapshot, bond), columns :data:`SLIP_COLUMNS`, written atomically before ``state.parquet``
-and read back with it. Writing is atomic.
+and read back with it. With the elastic-stick friction (core.stick) the contacts' stick
+displacement ξ is state too: ``stick.parquet``, one row per (snapshot, contact candidate),
+columns :data:`STICK_COLUMNS`, the same way. Writing is atomic.
 """
 from __future__ import annotations
 
@@ -18,13 +20,17 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["Snapshot", "STATE_COLUMNS", "STATE_FILE", "SLIP_COLUMNS", "SLIP_FILE", "snapshot_from_backend", "states_frame",
+__all__ = ["Snapshot", "STATE_COLUMNS", "STATE_FILE", "SLIP_COLUMNS", "SLIP_FILE", "STICK_COLUMNS", "STICK_FILE", "snapshot_from_backend", "states_frame",
            "write_states", "read_states"]
 
 STATE_FILE = "state.parquet"
 #: the slider law's bond slip beside the particle state (core.slider)
 SLIP_FILE = "slip.parquet"
 SLIP_COLUMNS = ("snapshot", "bond", "j", "k", "distance_l", "slip_l")
+#: the elastic-stick friction's stick displacement of every contact candidate (core.stick), on the
+#: face-plane basis (t₁, t₂) of core.stick.tangent_basis, in metres
+STICK_FILE = "stick.parquet"
+STICK_COLUMNS = ("snapshot", "contact", "particle", "grip", "face", "xi1_m", "xi2_m")
 
 #: one row per (snapshot, particle); the first twelve repeat the snapshot's own values
 STATE_COLUMNS = (
@@ -61,6 +67,9 @@ class Snapshot:
         Which particles are degrees of freedom.
     slip : ndarray, shape (B,), or None
         Slider law only: every bond's plastic slip λ (units of l, the order of ``model.bonds``).
+    stick : ndarray, shape (M, 2), or None
+        Elastic-stick friction only: every contact candidate's stick displacement ξ [m] (the
+        order of ``model.contacts``).
     """
 
     kind: str
@@ -78,6 +87,7 @@ class Snapshot:
     velocities: np.ndarray
     free: np.ndarray
     slip: np.ndarray | None = None
+    stick: np.ndarray | None = None
 
     def restart_state(self, model):
         """(controller state, q, v, t) to continue ``model``'s schedule from this snapshot.
@@ -105,6 +115,13 @@ class Snapshot:
             raise ValueError(f"state snapshot slip = {got} is not allowed for this model: the slider law's restart needs "
                              f"the plastic slip of its {len(bonds)} bonds (slip.parquet beside state.parquet, written by "
                              f"runs of this law); allowed: a snapshot of a slider-law run of the same lattice")
+        M = len(model.contacts.particle)
+        if model.contact.has_stick and M and (self.stick is None or np.shape(self.stick) != (M, 2)):
+            got = "none" if self.stick is None else f"{len(self.stick)} contacts"
+            raise ValueError(f"state snapshot stick = {got} is not allowed for this model: the elastic-stick friction's "
+                             f"restart needs the stick displacement of its {M} contact candidates (stick.parquet beside "
+                             f"state.parquet, written by runs of this law); allowed: a snapshot of an elastic-stick run "
+                             f"of the same scene")
         if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.velocities))):
             raise ValueError(f"state snapshot at t = {self.t:.6g} s holds NaN or infinite values: "
                              f"allowed: a snapshot of a finite state (not a diverged run's last one)")
@@ -126,9 +143,10 @@ def snapshot_from_backend(backend, kind: str, mode: int, state, theta_R: float, 
     free[model.free] = True
     omega_L = float(v[model.rotor_dof]) if model.rotor is not None else 0.0
     slip = backend.slip_state() if getattr(model, "bonds", None) is not None else None
+    stick = backend.stick_state() if model.contact.has_stick else None
     return Snapshot(kind, int(mode), float(backend.t), float(theta_R), float(omega_R), model.left_angle(q), omega_L,
                     int(state.index), float(state.t0), float(state.theta0), bool(state.finished),
-                    model.positions(q, theta_R), model.velocities(v, theta_R, omega_R), free, slip)
+                    model.positions(q, theta_R), model.velocities(v, theta_R, omega_R), free, slip, stick)
 
 
 def states_frame(snapshots, lattice_shape) -> pd.DataFrame:
@@ -152,12 +170,14 @@ def states_frame(snapshots, lattice_shape) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)[list(STATE_COLUMNS)]
 
 
-def write_states(path, snapshots, lattice_shape, bonds=None) -> None:
+def write_states(path, snapshots, lattice_shape, bonds=None, contacts=None) -> None:
     """Write snapshots to ``path`` (Parquet) through a temporary file and ``os.replace``.
 
     With ``bonds`` (the model's :class:`~macromol.core.slider.SlipBonds`) and snapshots that
     hold a slip, the slip goes to :data:`SLIP_FILE` in the same folder first (so a reader that
-    finds the new state also finds its slip).
+    finds the new state also finds its slip). With ``contacts`` (the model's
+    :class:`~macromol.core.grips.GripContacts`) the snapshots' stick displacements go to
+    :data:`STICK_FILE` the same way.
     """
     from .results import _atomic_write_bytes
 
@@ -169,6 +189,15 @@ def write_states(path, snapshots, lattice_shape, bonds=None) -> None:
                  for i, s in enumerate(snapshots) if s.slip is not None]
         slip = pd.concat(parts, ignore_index=True)[list(SLIP_COLUMNS)]
         _atomic_write_bytes(Path(path).with_name(SLIP_FILE), lambda p: slip.to_parquet(p, index=False))
+    if contacts is not None and any(s.stick is not None for s in snapshots):
+        M = len(contacts.particle)
+        parts = [pd.DataFrame({"snapshot": np.full(M, i, dtype=np.int32), "contact": np.arange(M, dtype=np.int32),
+                               "particle": contacts.particle.astype(np.int32), "grip": contacts.grip.astype(np.int8),
+                               "face": contacts.face.astype(str), "xi1_m": np.asarray(s.stick, dtype=float)[:, 0],
+                               "xi2_m": np.asarray(s.stick, dtype=float)[:, 1]})
+                 for i, s in enumerate(snapshots) if s.stick is not None]
+        stick = pd.concat(parts, ignore_index=True)[list(STICK_COLUMNS)]
+        _atomic_write_bytes(Path(path).with_name(STICK_FILE), lambda p: stick.to_parquet(p, index=False))
     df = states_frame(snapshots, lattice_shape)
     _atomic_write_bytes(Path(path), lambda p: df.to_parquet(p, index=False))
 
@@ -191,6 +220,11 @@ def read_states(path) -> list[Snapshot]:
     if slip_path.exists():
         sl = pd.read_parquet(slip_path)
         slips = {int(i): g.sort_values("bond")["slip_l"].to_numpy(dtype=float) for i, g in sl.groupby("snapshot")}
+    stick_path = Path(path).with_name(STICK_FILE)
+    sticks = {}
+    if stick_path.exists():
+        sk = pd.read_parquet(stick_path)
+        sticks = {int(i): g.sort_values("contact")[["xi1_m", "xi2_m"]].to_numpy(dtype=float) for i, g in sk.groupby("snapshot")}
     out = []
     for snap_i, g in df.groupby("snapshot", sort=True):
         g = g.sort_values("particle")
@@ -199,5 +233,5 @@ def read_states(path) -> list[Snapshot]:
                             float(r["theta_L"]), float(r["omega_L"]), int(r["segment_index"]), float(r["segment_t0"]),
                             float(r["segment_theta0"]), bool(r["finished"]),
                             g[["x", "y", "z"]].to_numpy(dtype=float), g[["vx", "vy", "vz"]].to_numpy(dtype=float),
-                            g["free"].to_numpy(dtype=bool), slips.get(int(snap_i))))
+                            g["free"].to_numpy(dtype=bool), slips.get(int(snap_i)), sticks.get(int(snap_i))))
     return out

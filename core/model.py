@@ -408,6 +408,10 @@ class Model:
             ok = (cs >= 0) & self.contacts.facing
             e = self.contacts.local_normal[ok]
             blocks = e[:, :, None] * e[:, None, :]
+            if self.contact.has_stick:
+                # the stick spring: κ times the normal tangent stiffness along the face (core.stick),
+                # so the explicit step sees it (it cannot limit the step more than the normal one)
+                blocks = blocks + self.contact.tangential_ratio * (np.eye(3)[None] - blocks)
             r, c_, vk = [], [], []
             _blocks(r, c_, vk, cs[ok], cs[ok], blocks)
             E = _csr(r, c_, vk, K.shape)
