@@ -254,6 +254,8 @@ class HeyokaTaylor(Backend):
         self.cm = CompiledModel(m)  # the kernels for _measure (numba compile or cache load)
         if self.cm.has_slip:
             self.cm.args.sl_ode[0] = 1  # the kernels take λ from this back end's state
+        if getattr(self.cm, "has_stick", False):
+            self.cm.args.fr_ode[0] = 1  # and ξ (ODE form: no step history of their own)
         self._compile(np.asarray(m.pairs, dtype=np.int64))
 
     def _compile(self, pairs):
@@ -398,36 +400,12 @@ class HeyokaTaylor(Backend):
         ta = self.ta
         return self.system.stick_from_state(ta.state, ta.pars, ta.time)
 
-    def run(self, sink=None, progress=False, max_wall_s=None, start=None, notify=None):
-        """The base run; with the elastic-stick law a restart takes ξ from the snapshot (``start.stick``).
-
-        A snapshot without it is refused: starting the contacts from ξ = 0 would drop the stored
-        tangential forces (the bar would jump in its sockets).
-        """
-        self.start_stick = None
-        if start is not None and getattr(self.model.contact, "has_stick", False) and len(self.model.contacts.particle):
-            stick = getattr(start, "stick", None)
-            M = len(self.model.contacts.particle)
-            if stick is None or np.asarray(stick).size != 2 * M:
-                got = "none" if stick is None else f"{np.asarray(stick).size} values"
-                raise BackendError(f"heyoka: a restart with contact.friction_law = 'elastic-stick' needs the snapshot's stick "
-                                   f"displacements ξ ({M} contacts × 2), got {got}: the snapshot does not store them; "
-                                   f"allowed: a fresh run, or a snapshot written with ξ")
-            self.start_stick = np.asarray(stick, dtype=float).reshape(M, 2)
-        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start, notify=notify)
-
     def _measure(self, theta, omega):
         S = self.system
         if S.n_stick:
-            # the compiled kernels do not evaluate the stick law: the numpy reference does, at the
-            # integrator's ξ (its tangential force and torque, ½ k_t |ξ|² in U_contact, D_t)
-            from .reference import aux_vector
-
-            slip = np.array(self.ta.state[S.slip_slice]) if S.n_bonds else None
-            xi = S.stick_from_state(self.ta.state, self.ta.pars, self.ta.time)
-            ev = self.model.evaluate(self.q, self.v, theta, omega, slip=slip, stick=xi)
-            self.stats.force_evaluations += 1
-            return ev.force, aux_vector(ev)
+            # the kernels in ODE form at the integrator's ξ = y ζ: the stick force and torque,
+            # ½ k_t |ξ|² in U_contact, D_t in the friction rate
+            self.cm.args.fr_xi1[:] = S.stick_from_state(self.ta.state, self.ta.pars, self.ta.time)
         if S.n_bonds:
             self.cm.args.sl_lam1[:] = self.ta.state[S.slip_slice]
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)

@@ -194,10 +194,50 @@ def test_short_socket_run_closes_its_ledger(short_run):
     assert xi.shape == (len(b.model.contacts.particle), 2)
 
 
-def test_restart_without_stick_is_refused(short_run):
+def test_restart_from_a_mode_end_continues_the_run(short_run):
+    """A restart from the snapshot at the end of the loading mode (its ξ from stick_state, as
+    stick.parquet holds it) continues the curve: the unloading mode's torques agree with the
+    uninterrupted run's (the integrator restarts, so to the tolerance, not bit for bit)."""
+    from macromol.core.columns import COL
+
     b, r = short_run
-    snap = b.snapshots[-1]
-    if getattr(snap, "stick", None) is not None:
-        pytest.skip("snapshots carry ξ: the restart is covered by the base's restart tests")
-    with pytest.raises(BackendError, match=r"restart with contact.friction_law = 'elastic-stick' needs the snapshot's stick"):
-        get_backend("heyoka")(b.model, tol=1e-9).run(start=snap)
+    snap = next(s for s in b.snapshots if s.kind == "mode_end" and s.mode == 2)
+    assert snap.stick is not None and np.max(np.abs(snap.stick)) > 0, "the loaded contacts hold a stick displacement"
+    r2 = get_backend("heyoka")(b.model, tol=1e-9).run(start=snap)
+    assert r2.ok, r2.message
+    a = r.samples[r.samples[COL.t] > snap.t + 1e-12]
+    c = r2.samples[r2.samples[COL.t] > snap.t + 1e-12]
+    assert len(c) >= 8
+    peak = np.max(np.abs(r.samples[COL.torque]))
+    # the run's end: same instant in both (the schedule's), same state to the tolerance
+    for col in (COL.t, COL.twist, COL.torque, COL.theta_L):
+        assert c[col].iloc[-1] == pytest.approx(a[col].iloc[-1], rel=1e-7, abs=1e-7 * (peak if col == COL.torque else 1e-3))
+    # along the way (the samples fall at other instants: against the interpolated curve)
+    ta_, tc_ = a[COL.t].to_numpy(), c[COL.t].to_numpy()
+    inside = (tc_ >= ta_[0]) & (tc_ <= ta_[-1])
+    ref = np.interp(tc_[inside], ta_, a[COL.torque].to_numpy())
+    assert np.max(np.abs(c[COL.torque].to_numpy()[inside] - ref)) < 2e-2 * peak
+    # and without ξ the restart is refused (it would drop the stored tangential forces)
+    import dataclasses
+
+    with pytest.raises(ValueError, match=r"stick = none is not allowed.*elastic-stick"):
+        get_backend("heyoka")(b.model, tol=1e-9).run(start=dataclasses.replace(snap, stick=None))
+
+
+def test_samples_come_from_the_kernels_at_the_integrators_stick(prepared):
+    """``_measure`` (the samples: torque, energies, rates) is the compiled kernels' ODE form at
+    heyoka's ξ = y ζ, equal to the numpy reference at that ξ."""
+    b = prepared
+    m = b.model
+    q, v, theta, omega = _state(m, seed=11)
+    delta, _, udot = _kinematics(m, q, v, theta, omega)
+    xi = _stick_displacement(m, delta, udot, 0.6, +1.0)
+    b.start_stick = xi
+    b._start(q, v, 0.0, theta)
+    np.testing.assert_allclose(b.stick_state(), xi, rtol=1e-13, atol=0)
+    Q, aux = b._measure(theta, omega)
+    ev = m.evaluate(q, v, theta, omega, stick=xi)
+    ref = aux_vector(ev)
+    assert ev.energy["contact"] > 0 and ev.rates["friction"] > 0
+    np.testing.assert_allclose(Q, ev.force, rtol=0, atol=1e-10 * np.max(np.abs(ev.force)))
+    np.testing.assert_allclose(aux, ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(ref)))
