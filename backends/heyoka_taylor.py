@@ -38,6 +38,12 @@ integrator (heyoka's in-memory and, from 7.10, on-disk JIT caches).
   more than ``max_steps`` steps in one control interval (STEP_TOO_SMALL), a pair that
   entered the cutoff unseen (DIVERGED).
 
+* Elastic-stick friction (``contact.friction_law = "elastic-stick"``, core.stick): the contacts'
+  stick displacements are state components (as ζ = ξ/y, :mod:`.heyoka_model`), their switches
+  (touch, sign of u̇·ξ, sign of δ̇) events like the others; ζ is set to 0 where the law switches
+  on or off (the law's reset at δ = 0). ``stick_state()`` gives ξ [m] for the snapshots, and a
+  restart takes it back (``start_stick``). An odd ``contact.stick_exponent`` is refused.
+
 Cost: an explicit method, stability-limited to steps of ~1-4 T0 by the lattice; in sticking
 contact the regularised friction's slip stiffness μ Fn / (m v_s) is ~100-200× the lattice's
 rate with the default v_s = 1 mm/s, and the step falls to ~1e-8 s. The back end warns once
