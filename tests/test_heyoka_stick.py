@@ -241,3 +241,22 @@ def test_samples_come_from_the_kernels_at_the_integrators_stick(prepared):
     assert ev.energy["contact"] > 0 and ev.rates["friction"] > 0
     np.testing.assert_allclose(Q, ev.force, rtol=0, atol=1e-10 * np.max(np.abs(ev.force)))
     np.testing.assert_allclose(aux, ref, rtol=1e-9, atol=1e-12 * np.max(np.abs(ref)))
+
+
+@pytest.mark.slow
+def test_socket_at_the_scene_rate_agrees_with_hht():
+    """One-way 0.5° in the sockets at the scene's own 5 °/s (quasi-static: the case where the
+    regularised friction held heyoka to 1e-7–8e-9 s steps): the stick law lets it step at the
+    lattice's ~1e-6 s, and its peak and residual twist are numba-hht's (a few minutes)."""
+    m = socket(time_scale=1.0)
+    r = get_backend("heyoka")(m, tol=1e-12).run()
+    h = get_backend("numba-hht")(m, tol=1e-6).run()
+    assert r.ok and h.ok, (r.message, h.message)
+    st = r.statistics
+    assert st["missed_switches"] == 0
+    assert r.energy_residual_rel() < 1e-8
+    mean_step = r.samples["t_s"].iloc[-1] / st["steps"]
+    assert mean_step > 3e-7, f"mean step {mean_step:.3g} s: not lattice-limited"
+    a, b = r.summary(), h.summary()
+    assert a["peak_torque_Nm"]["2"] == pytest.approx(b["peak_torque_Nm"]["2"], rel=1e-4)
+    assert abs(a["residual_twist_deg"]["3"] - b["residual_twist_deg"]["3"]) < 1e-3
