@@ -909,6 +909,8 @@ def _friction_phi(s, mu, vs):
 
 
 # ---- elastic-stick friction (core.stick) --------------------------------------------------
+STICK_MIN_PENETRATION = 1e-150  # core.stick.MIN_PENETRATION: below it the stick state counts as open
+
 @njit(**_KERNEL, inline="always")
 def _stick_residual(x1a, x1b, x0a, x0b, dua, dub, dbar, rho, cy, n, em1):
     """G(ξ₁) of the midpoint rule (core.stick._midpoint_residual) and its parts."""
@@ -917,8 +919,9 @@ def _stick_residual(x1a, x1b, x0a, x0b, dua, dub, dbar, rho, cy, n, em1):
     y = cy * dbar
     s2 = xa * xa + xb * xb
     a = dua * xa + dub * xb
-    b_slip = a * s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
-    b_rel = -rho * (s2 / (y * y)) ** (0.5 * n) if rho < 0.0 else 0.0
+    w = s2 / (y * y)  # in ratios to y: no under- or overflow of yⁿ at small δ
+    b_slip = a / (y * y) * w ** (0.5 * n - 1.0) if a > 0.0 else 0.0
+    b_rel = -rho * w ** (0.5 * n) if rho < 0.0 else 0.0
     b_st = em1 * rho if rho > 0.0 else 0.0
     B = b_slip + b_rel + b_st
     return x1a - x0a - dua + B * xa, x1b - x0b - dub + B * xb, xa, xb, B, b_slip, b_rel, a, s2, y
@@ -929,17 +932,18 @@ def _stick_dG(xa, xb, B, a, s2, y, dua, dub, rho, n):
     """∂G/∂ξ₁ = I + ½ (B̄ I + ξ̄ ⊗ ∇B̄), as (J00, J01, J10, J11)."""
     ga = 0.0
     gb = 0.0
-    yn = y**n
+    y2 = y * y
+    w = s2 / y2
     if a > 0.0:
-        sm = s2 ** (0.5 * n - 1.0)
-        ga += dua * sm / yn
-        gb += dub * sm / yn
+        sm = w ** (0.5 * n - 1.0) / y2
+        ga += dua * sm
+        gb += dub * sm
         if s2 > 0.0:
-            c = a * (n - 2.0) * s2 ** (0.5 * n - 2.0) / yn
+            c = a * (n - 2.0) * w ** (0.5 * n - 2.0) / (y2 * y2)
             ga += c * xa
             gb += c * xb
     if rho < 0.0 and s2 > 0.0:
-        c = -rho * n * s2 ** (0.5 * n - 1.0) / yn
+        c = -rho * n * w ** (0.5 * n - 1.0) / y2
         ga += c * xa
         gb += c * xb
     return 1.0 + 0.5 * (B + xa * ga), 0.5 * xa * gb, 0.5 * xb * ga, 1.0 + 0.5 * (B + xb * gb)
@@ -949,14 +953,14 @@ def _stick_dG(xa, xb, B, a, s2, y, dua, dub, rho, n):
 def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
     """ξ₁, ∂ξ₁/∂u₁ (row-major), ∂ξ₁/∂δ₁ and the step's dissipation (core.stick.stick_update)."""
     em1 = ex - 1.0
-    if not d1 > 0.0:  # opened: reset, the stick energy k_t(δ₀)|ξ₀|²/2 released
+    if not d1 > STICK_MIN_PENETRATION:  # opened: reset, the stick energy k_t(δ₀)|ξ₀|²/2 released
         k0 = kcoef * d0**em1 if d0 > 0.0 else 0.0
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5 * k0 * (x0a * x0a + x0b * x0b)
     dua = u1a - u0a
     dub = u1b - u0b
     f = 1.0
     dfd = 0.0
-    if not d0 > 0.0:  # closes inside the step: from ξ = 0 at δ = 0
+    if not d0 > STICK_MIN_PENETRATION:  # closes inside the step: from ξ = 0 at δ = 0
         f = d1 / (d1 - d0)
         dfd = -d0 / ((d1 - d0) * (d1 - d0))
         x0a = 0.0
@@ -968,6 +972,11 @@ def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
     rho = (d1 - d0) / dbar
     xa1 = x0a + sa
     xb1 = x0b + sb
+    y1 = cy * d1
+    s_trial = math.sqrt(xa1 * xa1 + xb1 * xb1)
+    if s_trial > y1:  # start no farther than the cap ((|ξ̄|/ȳ)ⁿ would overflow far beyond it)
+        xa1 *= y1 / s_trial
+        xb1 *= y1 / s_trial
     for _ in range(50):
         Ga, Gb, xa, xb, B, b_slip, b_rel, a, s2, y = _stick_residual(xa1, xb1, x0a, x0b, sa, sb, dbar, rho, cy, n, em1)
         J00, J01, J10, J11 = _stick_dG(xa, xb, B, a, s2, y, sa, sb, rho, n)
@@ -977,15 +986,18 @@ def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
         scale = max(math.sqrt(s2), y, math.sqrt(sa * sa + sb * sb), 1e-300)
         g0 = math.sqrt(Ga * Ga + Gb * Gb)
         t = 1.0
-        ta = xa1 - sta
-        tb = xb1 - stb
-        for _ in range(30):
+        found = False
+        for _ in range(40):
             ta = xa1 - t * sta
             tb = xb1 - t * stb
             Ha, Hb, _, _, _, _, _, _, _, _ = _stick_residual(ta, tb, x0a, x0b, sa, sb, dbar, rho, cy, n, em1)
-            if math.sqrt(Ha * Ha + Hb * Hb) < g0 or t < 1e-6:
+            gt = math.sqrt(Ha * Ha + Hb * Hb)
+            if math.isfinite(gt) and gt < g0:
+                found = True
                 break
             t *= 0.5
+        if not found:
+            break  # no descent left: at the root to round-off
         xa1 = ta
         xb1 = tb
         if math.sqrt(sta * sta + stb * stb) * t <= 1e-14 * scale:
@@ -994,7 +1006,7 @@ def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
     J00, J01, J10, J11 = _stick_dG(xa, xb, B, a, s2, y, sa, sb, rho, n)
     det = J00 * J11 - J01 * J10
     # ∂G/∂Δu = −I + [a > 0] ξ̄ ξ̄ᵀ |ξ̄|^(n−2)/yⁿ
-    c = s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
+    c = (s2 / (y * y)) ** (0.5 * n - 1.0) / (y * y) if a > 0.0 else 0.0
     H00 = -1.0 + c * xa * xa
     H01 = c * xa * xb
     H10 = c * xb * xa
@@ -1023,7 +1035,6 @@ def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
     kbar = kcoef * dbar**em1
     diss = kbar * s2 * (b_slip + b_rel) + 0.5 * abs(k1 - k0) * s2
     # back to the cap radially where the step overshot it (core.stick.stick_update)
-    y1 = cy * d1
     s1 = math.sqrt(xa1 * xa1 + xb1 * xb1)
     if s1 > y1:
         diss += 0.5 * k1 * (s1 * s1 - y1 * y1)
@@ -1049,12 +1060,15 @@ def _stick_update(x0a, x0b, u0a, u0b, d0, u1a, u1b, d1, kcoef, ex, cy, n):
 @njit(**_KERNEL, inline="always")
 def _stick_rate(xa, xb, uda, udb, delta, ddot, cy, n, em1):
     """ξ̇ and D_t of the flow rule at δ > 0 (core.stick.stick_rate), without k_t in D: (ξ̇a, ξ̇b, D/k_t)."""
+    if not delta > STICK_MIN_PENETRATION:
+        return 0.0, 0.0, 0.0
     y = cy * delta
     s2 = xa * xa + xb * xb
     a = uda * xa + udb * xb
     r = ddot / delta
-    b_slip = a * s2 ** (0.5 * n - 1.0) / y**n if a > 0.0 else 0.0
-    b_rel = -r * (s2 / (y * y)) ** (0.5 * n) if r < 0.0 else 0.0
+    w = s2 / (y * y)
+    b_slip = a / (y * y) * w ** (0.5 * n - 1.0) if a > 0.0 else 0.0
+    b_rel = -r * w ** (0.5 * n) if r < 0.0 else 0.0
     b_st = em1 * r if r > 0.0 else 0.0
     B = b_slip + b_rel + b_st
     return uda - B * xa, udb - B * xb, s2 * (b_slip + b_rel + 0.5 * em1 * abs(r))

@@ -57,6 +57,9 @@ __all__ = ["MINDLIN_RATIO", "DEFAULT_STICK_EXPONENT", "StickParameters", "tangen
 #: Hertz–Mindlin ratio of the tangential to the normal contact stiffness, 2(1 − ν)/(2 − ν), at ν = 1/3
 #: (AlMg6 0.33, steel 0.29: 0.80 and 0.83)
 MINDLIN_RATIO = 2.0 * (1.0 - 1.0 / 3.0) / (2.0 - 1.0 / 3.0)
+#: penetrations below this [m] count as open for the stick state: its cap y ∝ δ would underflow
+#: in y² (1e-150 m is 140 orders below any contact of the model)
+MIN_PENETRATION = 1e-150
 #: sharpness n of the stick–slip transition: at half the cap the stick stiffness is 1 − 2⁻ⁿ of the elastic one
 DEFAULT_STICK_EXPONENT = 8.0
 
@@ -133,14 +136,16 @@ def _brackets(xi, udot, delta, ddot, par):
     s2 = np.einsum("ij,ij->i", xi, xi)
     a = np.einsum("ij,ij->i", udot, xi)
     r = ddot / delta
-    b_slip = np.where(a > 0, a * s2 ** (0.5 * n - 1.0) / y**n, 0.0)
-    b_rel = np.where(r < 0, -r * (s2 / (y * y)) ** (0.5 * n), 0.0)
+    # in ratios to y (|ξ| ≤ y: no under- or overflow of yⁿ at small δ)
+    w = s2 / (y * y)
+    b_slip = np.where(a > 0, a / (y * y) * w ** (0.5 * n - 1.0), 0.0)
+    b_rel = np.where(r < 0, -r * w ** (0.5 * n), 0.0)
     b_stiff = (par.exponent - 1.0) * np.maximum(r, 0.0)
     return b_slip, b_rel, b_stiff, r
 
 
 def stick_rate(xi, udot, delta, ddot, par: StickParameters):
-    """ξ̇ (M, 2) and the dissipation rate D_t (M,) of the flow rule; zero where δ ≤ 0.
+    """ξ̇ (M, 2) and the dissipation rate D_t (M,) of the flow rule; zero where δ ≤ 0 (≤ MIN_PENETRATION).
 
     ``xi`` (M, 2) stick displacements, ``udot`` (M, 2) tangential slip rates T q̇, ``delta`` and
     ``ddot`` (M,) penetration and its rate.
@@ -148,7 +153,7 @@ def stick_rate(xi, udot, delta, ddot, par: StickParameters):
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     udot = np.asarray(udot, dtype=float).reshape(-1, 2)
     delta = np.asarray(delta, dtype=float)
-    on = delta > 0
+    on = delta > MIN_PENETRATION
     d = np.where(on, delta, 1.0)
     b_slip, b_rel, b_stiff, r = _brackets(xi, udot, d, np.where(on, ddot, 0.0), par)
     rate = np.where(on[:, None], udot - (b_slip + b_rel + b_stiff)[:, None] * xi, 0.0)
@@ -165,8 +170,9 @@ def _midpoint_residual(xi1, xi0, du, dbar, rho, par):
     y = par.yield_ratio * dbar
     s2 = xb @ xb
     a = du @ xb
-    b_slip = a * s2 ** (0.5 * n - 1.0) / y**n if a > 0 else 0.0
-    b_rel = -rho * (s2 / (y * y)) ** (0.5 * n) if rho < 0 else 0.0
+    w = s2 / (y * y)
+    b_slip = a / (y * y) * w ** (0.5 * n - 1.0) if a > 0 else 0.0
+    b_rel = -rho * w ** (0.5 * n) if rho < 0 else 0.0
     b_stiff = (par.exponent - 1.0) * max(rho, 0.0)
     B = b_slip + b_rel + b_stiff
     return xi1 - xi0 - du + B * xb, xb, B, b_slip, b_rel, b_stiff, a, s2, y
@@ -198,12 +204,12 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
     u0 = np.asarray(u0, dtype=float)
     u1 = np.asarray(u1, dtype=float)
     zero2 = np.zeros(2)
-    if not delta1 > 0:
+    if not delta1 > MIN_PENETRATION:
         return zero2, np.zeros((2, 2)), zero2, 0.5 * float(stick_stiffness(delta0, par)) * float(xi0 @ xi0)
     du = u1 - u0
     f = 1.0
     dfd = 0.0
-    if not delta0 > 0:  # closes inside the step: from ξ = 0 at δ = 0
+    if not delta0 > MIN_PENETRATION:  # closes inside the step: from ξ = 0 at δ = 0
         f = delta1 / (delta1 - delta0)
         dfd = -delta0 / (delta1 - delta0) ** 2
         xi0 = zero2
@@ -213,6 +219,11 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
     rho = (delta1 - delta0) / dbar
     n = par.stick_exponent
     xi1 = xi0 + dus
+    # start no farther than the cap (a step far beyond it would overflow (|ξ̄|/ȳ)ⁿ)
+    y1 = par.yield_ratio * delta1
+    s_trial = math.sqrt(xi1 @ xi1)
+    if s_trial > y1:
+        xi1 = xi1 * (y1 / s_trial)
     for _ in range(iterations):
         G, xb, B, b_slip, b_rel, b_stiff, a, s2, y = _midpoint_residual(xi1, xi0, dus, dbar, rho, par)
         J = _dG_dxi1(xb, B, a, s2, y, dus, rho, n)
@@ -221,12 +232,16 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
         # backtrack while the residual does not fall (the flow term is steep near the cap)
         g0 = np.sqrt(G @ G)
         t = 1.0
-        for _ in range(30):
-            trial = xi1 - t * step
-            Gt = _midpoint_residual(trial, xi0, dus, dbar, rho, par)[0]
-            if np.sqrt(Gt @ Gt) < g0 or t < 1e-6:
+        trial = xi1
+        for _ in range(40):
+            cand = xi1 - t * step
+            Gt = _midpoint_residual(cand, xi0, dus, dbar, rho, par)[0]
+            if np.all(np.isfinite(Gt)) and np.sqrt(Gt @ Gt) < g0:
+                trial = cand
                 break
             t *= 0.5
+        else:
+            break  # no descent left: at the root to round-off
         xi1 = trial
         if np.sqrt(step @ step) * t <= tol * scale:
             break
@@ -235,12 +250,12 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
     # ∂G/∂Δu = −I + ξ̄ ⊗ ∂B_slip/∂Δu (∂B_slip/∂Δu = ξ̄ |ξ̄|^(n−2)/yⁿ where loading)
     dG_ddu = -np.eye(2)
     if a > 0:
-        dG_ddu = dG_ddu + np.outer(xb, xb) * s2 ** (0.5 * n - 1.0) / y**n
+        dG_ddu = dG_ddu + np.outer(xb, xb) * (s2 / (y * y)) ** (0.5 * n - 1.0) / (y * y)
     # ∂G/∂δ₁ through δ̄ (∂/∂δ₁ = ½) and ρ (∂ρ/∂δ₁ = 4 δ₀/(δ₀ + δ₁)²)
     drho = 4.0 * delta0 / (delta0 + delta1) ** 2
     dB = -0.5 * n * b_slip / dbar - 0.5 * n * b_rel / dbar
     if rho < 0:
-        dB += -drho * (s2 / (y * y)) ** (0.5 * n)
+        dB += -drho * (s2 / (y * y)) ** (0.5 * n)  # (|ξ̄|/ȳ)ⁿ
     if rho > 0:
         dB += (par.exponent - 1.0) * drho
     dG_dd = dB * xb
@@ -252,7 +267,6 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
     # after every step as it does along the ODE
     k0, k1, kbar = (float(stick_stiffness(d_, par)) for d_ in (delta0, delta1, dbar))
     dissipated = kbar * s2 * (b_slip + b_rel) + 0.5 * abs(k1 - k0) * s2
-    y1 = par.yield_ratio * delta1
     s1 = math.sqrt(xi1 @ xi1)
     if s1 > y1:
         dissipated += 0.5 * k1 * (s1 * s1 - y1 * y1)
@@ -265,13 +279,16 @@ def stick_update(xi0, u0, delta0, u1, delta1, par: StickParameters, tol: float =
 
 
 def _dG_dxi1(xb, B, a, s2, y, du, rho, n):
-    """∂G/∂ξ₁ = I + ½ (B̄ I + ξ̄ ⊗ ∇_ξ̄ B̄)."""
+    """∂G/∂ξ₁ = I + ½ (B̄ I + ξ̄ ⊗ ∇_ξ̄ B̄) (in ratios to y, as the residual)."""
     grad = np.zeros(2)
+    y2 = y * y
+    w = s2 / y2
     if a > 0:
-        grad = grad + (du * s2 ** (0.5 * n - 1.0) + a * (n - 2.0) * s2 ** (0.5 * n - 2.0) * xb
-                       if s2 > 0 else du * s2 ** (0.5 * n - 1.0)) / y**n
+        grad = grad + du * w ** (0.5 * n - 1.0) / y2
+        if s2 > 0:
+            grad = grad + a * (n - 2.0) * w ** (0.5 * n - 2.0) / (y2 * y2) * xb
     if rho < 0 and s2 > 0:
-        grad = grad + (-rho) * n * s2 ** (0.5 * n - 1.0) * xb / y**n
+        grad = grad + (-rho) * n * w ** (0.5 * n - 1.0) / y2 * xb
     return np.eye(2) + 0.5 * (B * np.eye(2) + np.outer(xb, grad))
 
 
@@ -322,7 +339,7 @@ def stick_jacobian(p, v, theta, omega, local_normals, offsets, radius, xi, par: 
     xi = np.asarray(xi, dtype=float).reshape(-1, 2)
     en = np.asarray(local_normals, dtype=float)
     delta, ddot, udot = out["delta"], out["ddot"], out["udot"]
-    on = delta > 0
+    on = delta > MIN_PENETRATION
     d = np.where(on, delta, 1.0)
     n, e_ = par.stick_exponent, par.exponent
     kt = stick_stiffness(delta, par)
@@ -343,16 +360,18 @@ def stick_jacobian(p, v, theta, omega, local_normals, offsets, radius, xi, par: 
     s2 = np.einsum("ij,ij->i", xi, xi)
     a = np.einsum("ij,ij->i", udot, xi)
     load = on & (a > 0)
-    sp = np.where(s2 > 0, s2, 1.0)
-    grad = np.where(load[:, None], (udot * (s2 ** (0.5 * n - 1.0))[:, None]
-                                    + (a * (n - 2.0) * sp ** (0.5 * n - 2.0) * (s2 > 0))[:, None] * xi) / (y**n)[:, None], 0.0)
-    grad += np.where((on & (r < 0))[:, None], ((-r) * n * sp ** (0.5 * n - 1.0) * (s2 > 0) / y**n)[:, None] * xi, 0.0)
+    y2 = y * y
+    w = s2 / y2
+    wp = np.where(s2 > 0, w, 1.0)
+    grad = np.where(load[:, None], udot * (w ** (0.5 * n - 1.0) / y2)[:, None]
+                    + (a * (n - 2.0) * wp ** (0.5 * n - 2.0) / (y2 * y2) * (s2 > 0))[:, None] * xi, 0.0)
+    grad += np.where((on & (r < 0))[:, None], ((-r) * n * wp ** (0.5 * n - 1.0) / y2 * (s2 > 0))[:, None] * xi, 0.0)
     B = b_slip + b_rel + b_stiff
     I2 = np.eye(2)[None]
     dR_dxi = -(B[:, None, None] * I2 + xi[:, :, None] * grad[:, None, :])
-    dR_dudot = I2 - np.where(load[:, None, None], xi[:, :, None] * xi[:, None, :] * (s2 ** (0.5 * n - 1.0) / y**n)[:, None, None], 0.0)
+    dR_dudot = I2 - np.where(load[:, None, None], xi[:, :, None] * xi[:, None, :] * (w ** (0.5 * n - 1.0) / y2)[:, None, None], 0.0)
     dB_ddelta = (n * b_slip + (n + 1.0) * b_rel + b_stiff) / d * (-1.0)
-    dB_dddot = np.where(r < 0, -(s2 / (y * y)) ** (0.5 * n) / d, 0.0) + np.where(r > 0, (e_ - 1.0) / d, 0.0)
+    dB_dddot = np.where(r < 0, -w ** (0.5 * n) / d, 0.0) + np.where(r > 0, (e_ - 1.0) / d, 0.0)
     dR_ddelta = -dB_ddelta[:, None] * xi      # (M, 2)
     dR_dddot = -dB_dddot[:, None] * xi
     # grip-frame chain: δ = e'·q, δ̇ = e'·q̇, u̇ = T q̇;  q = Rᵀp, q̇ = Rᵀ(v − ω g)

@@ -178,7 +178,8 @@ def test_unknown_bundled_name_suggests():
 # ------------------------------------------------------------------ good inputs
 def test_bundled_scenes_listed_sorted():
     scenes = bundled_scenes()
-    assert list(scenes) == ["clamped-torsion", "one-way-torsion", "reversed-torsion-plastic", "reversed-torsion"]
+    assert list(scenes) == ["clamped-torsion", "one-way-torsion", "reversed-torsion-plastic", "reversed-torsion-stick",
+                            "reversed-torsion"]
     assert all(p.is_file() and p.suffix == ".toml" for p in scenes.values())
 
 
