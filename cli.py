@@ -152,7 +152,10 @@ def describe_model(model) -> dict:
         "contact": {"stiffness": model.contact.stiffness, "exponent": model.contact.exponent,
                     "damping_N_s_per_m": model.contact.damping, "damping_depth_mm": model.contact.damping_depth * 1e3,
                     "friction": model.contact.friction, "stiction_velocity_mm_s": model.contact.stiction_velocity * 1e3,
-                    "radius_mm": model.contact.radius * 1e3},
+                    "radius_mm": model.contact.radius * 1e3, "friction_law": model.contact.friction_law,
+                    **({"tangential_stiffness_ratio": model.contact.tangential_ratio,
+                        "stick_exponent": model.contact.stick_exponent,
+                        "stick_cap_per_penetration": model.contact.stick().yield_ratio} if model.contact.has_stick else {})},
         "backlash_deg": math.degrees(model.backlash),
         "left_grip": None if model.rotor is None else {
             "inertia_kg_m2": model.rotor.inertia, "stiffness_Nm_per_rad": model.rotor.stiffness,
@@ -232,6 +235,14 @@ def _cmd_show(args) -> int:
     print(f"  pairs: {info['pairs_interacting']} interacting at rest, {info['pair_candidates']} candidates (cutoff + skin)")
     print(f"  contact candidates: left {info['contact_candidates']['left']}, right {info['contact_candidates']['right']}; "
           f"glued: left {info['glued']['left']}, right {info['glued']['right']}")
+    c = info["contact"]
+    if not (info["contact_candidates"]["left"] or info["contact_candidates"]["right"]):
+        pass  # glued grips: no contact, no friction
+    elif c["friction_law"] == "elastic-stick":
+        print(f"  friction: μ = {c['friction']:g} with an elastic stick state (not the paper's; docs/model.md): k_t = "
+              f"{c['tangential_stiffness_ratio']:g} × dFn/dδ, slides at |ξ| = {c['stick_cap_per_penetration']:.3g} δ, n = {c['stick_exponent']:g}")
+    else:
+        print(f"  friction: μ = {c['friction']:g}, regularised over v_s = {c['stiction_velocity_mm_s']:g} mm/s (Adams, the paper's)")
     print(f"  elastic: C11 = {el['C11_GPa']:.4g} GPa, C12 = {el['C12_GPa']:.4g} GPa, C44 = {el['C44_GPa']:.4g} GPa; "
           f"Saint-Venant T/θ = {info['saint_venant_Nm_per_rad']:.4g} N·m/rad")
     print(f"  critical explicit step: {info['critical_dt_s']:.4g} s (undamped), {info['critical_dt_damped_s']:.4g} s (damped)")

@@ -391,3 +391,13 @@ def test_scipy_and_lammps_say_why_they_do_not_run_it(stick16):
     m, _ = stick16
     with pytest.raises(BackendError, match="lammps"):
         get_backend("lammps")(m).prepare()
+
+
+def test_show_names_the_friction_law(capsys):
+    from macromol.cli import main
+
+    assert main(["show", "reversed-torsion-stick"]) == 0
+    out = capsys.readouterr().out
+    assert "elastic stick state" in out and "k_t = 0.8 × dFn/dδ" in out and "n = 8" in out
+    assert main(["show", "reversed-torsion"]) == 0
+    assert "regularised over v_s = 1 mm/s" in capsys.readouterr().out
