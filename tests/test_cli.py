@@ -20,10 +20,11 @@ def run_cli(capsys, *argv):
     return code, out, err
 
 
-def test_scenes_lists_the_bundled_four(capsys):
+def test_scenes_lists_the_bundled_five(capsys):
     code, out, _ = run_cli(capsys, "scenes", "--json")
     assert code == 0
-    assert {r["name"] for r in json.loads(out)} == {"reversed-torsion", "one-way-torsion", "clamped-torsion", "reversed-torsion-plastic"}
+    assert {r["name"] for r in json.loads(out)} == {"reversed-torsion", "one-way-torsion", "clamped-torsion", "reversed-torsion-plastic",
+                                                 "reversed-torsion-stick"}
 
 
 @pytest.mark.parametrize("lattice,particles,pairs", [("16", 16, 72), ("63", 63, 434), ("160", 160, 1320)])
