@@ -507,7 +507,9 @@ class Backend(abc.ABC):
             pending.append(row)
             last_sample_theta = theta
 
-        theta, omega = ctrl.drive(cs, 0.0)
+        # the first sample at the run's own start (a restart's t_start, not 0: the drive angle
+        # there sets the reference energies of the ledger; at 0 a restart's ledger was ~44× off)
+        theta, omega = ctrl.drive(cs, t_start)
         Q, aux = self._measure(theta, omega)
         sample(theta, omega, ctrl.mode(cs), Q, aux)
         sample_angle = model.scene.output.sample_angle if model.scene is not None else math.radians(0.05)

@@ -220,3 +220,19 @@ def _update_every_call(update):
         return update(self, t, mode, steps)
 
     return every_call
+
+
+def test_a_restart_closes_its_own_energy_ledger():
+    """The first sample of a restart is taken at its own start time: its drive angle sets the
+    ledger's reference energies (sampled at t = 0, a restart's residual was ~44× the driven work)."""
+    from macromol.backends import get_backend
+    from macromol.core.model import build_model
+    from macromol.core.scene import load_scene
+
+    m = build_model(load_scene("clamped-torsion", ["load.angles_deg=[0.5]", "load.time_scale=10"]))
+    first = get_backend("numba-hht")(m)
+    assert first.run().ok
+    again = get_backend("numba-hht")(m).run(start=first.snapshots[0])
+    assert again.ok, again.message
+    assert abs(again.samples["theta_R_rad"].iloc[0] - first.snapshots[0].theta_R) < 1e-12
+    assert again.energy_residual_rel() < 1e-3
