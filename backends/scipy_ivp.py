@@ -125,7 +125,8 @@ from .base import Backend, BackendError, Capabilities, Divergence, Option, Statu
 from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
 from .layout import RATE_INDEX
 
-__all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance", "first_order_jacobian"]
+__all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance",
+           "first_order_jacobian", "stick_blocks", "stick_scale"]
 
 #: first-order Jacobians up to this many components are handed to the solvers dense
 DENSE_LIMIT = 250
@@ -199,8 +200,16 @@ def _first_order_rhs(s, t, y, out):
         s.pos_build[:, :] = s.m.state[:, 0:3]
         s.n_rebuilds += 1
     nw = s.rate_index.shape[0]
-    for b in range(s.m.sl_n):  # slider law: the bonds' λ are the last components of y
+    for b in range(s.m.sl_n):  # slider law: the bonds' λ follow the work integrals in y
         s.m.sl_lam1[b] = y[2 * n + nw + b]
+    # elastic-stick friction: the contacts' ξ (M, 2) are the last 2M components of y (after λ);
+    # the kernel's ODE form (fr_ode = 1) reads them from fr_xi1 and writes ξ̇ to fr_rate
+    stick = s.m.fr_on == 1 and s.m.fr_ode[0] == 1
+    nc = s.m.c_particle.shape[0] if stick else 0
+    off = 2 * n + nw + s.m.sl_n
+    for c in range(nc):
+        s.m.fr_xi1[c, 0] = y[off + 2 * c]
+        s.m.fr_xi1[c, 1] = y[off + 2 * c + 1]
     generalized_force(q, v, theta, s.omega, s.m, s.pairs, s.Q, s.aux, False)
     for i in range(n):
         out[i] = v[i]
@@ -209,6 +218,9 @@ def _first_order_rhs(s, t, y, out):
         out[2 * n + k] = s.aux[s.rate_index[k]]
     for b in range(s.m.sl_n):
         out[2 * n + nw + b] = s.m.sl_rate[b]
+    for c in range(nc):
+        out[off + 2 * c] = s.m.fr_rate[c, 0]
+        out[off + 2 * c + 1] = s.m.fr_rate[c, 1]
     return status
 
 
@@ -216,14 +228,16 @@ def _first_order_rhs(s, t, y, out):
 # tolerances and the first-order Jacobian
 # =============================================================================================
 def absolute_tolerance(model, rtol: float, factor: float = 1.0) -> np.ndarray:
-    """Per-component atol of y = (q, v, W[, λ]): ``rtol · factor · s_i`` (scales in the module
-    docstring; a slider bond's λ on its yield stretch e_y, units of l)."""
+    """Per-component atol of y = (q, v, W[, λ][, ξ]): ``rtol · factor · s_i`` (scales in the module
+    docstring; a slider bond's λ on its yield stretch e_y, units of l; a contact's stick
+    displacement ξ on the cap y = μ d/(κ e) at the reference penetration d, :func:`stick_scale`)."""
     n = model.ndof
     l = model.lattice.spacing
     half = 0.5 * model.lattice.width
     t_c = model.controller.control_interval
     nb = 0 if model.bonds is None else len(model.bonds)
-    s = np.empty(2 * n + N_WORK + nb)
+    nx = 2 * len(model.contacts.particle) if model.contact.has_stick else 0
+    s = np.empty(2 * n + N_WORK + nb + nx)
     s[:n] = l
     s[n:2 * n] = l / t_c
     if model.rotor is not None:
@@ -232,25 +246,42 @@ def absolute_tolerance(model, rtol: float, factor: float = 1.0) -> np.ndarray:
         s[n + model.rotor_dof] = ratio * l / half / t_c
     s[2 * n:2 * n + N_WORK] = 0.5 * model.saint_venant * math.radians(1.0) ** 2
     if nb:
-        s[2 * n + N_WORK:] = model.bonds.yield_stretch
+        s[2 * n + N_WORK:2 * n + N_WORK + nb] = model.bonds.yield_stretch
+    if nx:
+        s[2 * n + N_WORK + nb:] = stick_scale(model)
     return rtol * factor * s
 
 
-def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None):
+def stick_scale(model) -> float:
+    """The physical scale of a stick displacement ξ [m]: its cap ``y = μ d / (κ e)`` at the
+    contact's reference penetration d (the depth at which the contact's damping is full and its
+    stiffness matches the stiffest bond, docs/model.md): the ξ at which a typical contact slides,
+    as e_y is the λ at which a slider bond yields."""
+    return model.contact.stick().yield_ratio * model.contact.damping_depth
+
+
+def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None, stick=None):
     """``[[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` (work rows left out, see module docstring).
 
-    ``slip``: the slider bonds' blocks (:func:`macromol.core.slider.slip_jacobian`), which add
-    a λ row and column: ``[[0, I, 0, 0], [M⁻¹K, M⁻¹C, 0, M⁻¹Q_λ], [0, 0, 0, 0], [λ̇_q, λ̇_v, 0, λ̇_λ]]``.
+    ``slip``: the slider bonds' blocks (:func:`macromol.core.slider.slip_jacobian`), and
+    ``stick``: the contacts' stick blocks (:func:`stick_blocks`), each ``(∂Q/∂z, ∂ż/∂q, ∂ż/∂v,
+    ∂ż/∂z)`` for its state z (λ, then ξ: the order of y). They add rows and columns:
+    ``[[0, I, 0, 0], [M⁻¹K, M⁻¹C, 0, M⁻¹Q_z], [0, 0, 0, 0], [ż_q, ż_v, 0, ż_z]]``, with ż_z
+    block-diagonal (λ and ξ do not act on each other's rates).
     """
     n = len(inv_mass)
     N = 2 * n + N_WORK
-    if slip is not None:
-        dQ, Rq, Rv, Rl = slip
+    extra = [b for b in (slip, stick) if b is not None]
+    if extra:
+        dQ = sp.hstack([b[0] for b in extra], format="csr")
+        Rq = sp.vstack([b[1] for b in extra], format="csr")
+        Rv = sp.vstack([b[2] for b in extra], format="csr")
+        Rz = sp.block_diag([b[3] for b in extra], format="csr")
         Minv = sp.diags(inv_mass)
-        J = sp.bmat([[None, sp.identity(n), None, sp.csr_matrix((n, Rl.shape[0]))],
+        J = sp.bmat([[None, sp.identity(n), None, sp.csr_matrix((n, Rz.shape[0]))],
                      [Minv @ K, Minv @ C, None, Minv @ dQ],
                      [None, None, sp.csr_matrix((N_WORK, N_WORK)), None],
-                     [Rq, Rv, None, Rl]], format="csc")
+                     [Rq, Rv, None, Rz]], format="csc")
         return J.toarray() if dense else J
     if dense:
         J = np.zeros((N, N))
@@ -262,6 +293,63 @@ def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None):
     return sp.bmat([[None, sp.identity(n), None],
                     [Minv @ K, Minv @ C, None],
                     [None, None, sp.csr_matrix((N_WORK, N_WORK))]], format="csc")
+
+
+def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi):
+    """The blocks the contacts' stick displacement ξ adds to the first-order Jacobian, as CSR.
+
+    ``(dQ_dxi (ndof × 2M), drate_dq (2M × ndof), drate_dv (2M × ndof), drate_dxi (2M × 2M,
+    2×2 blocks))`` from :func:`macromol.core.stick.stick_jacobian` at fixed (q, v): the
+    particle rows and columns of each candidate's free slot, and, for the left grip's
+    candidates when the model has a rotor, the rotor's: its torque ``T = −F·g`` (g = x̂ × p)
+    gives ``∂T/∂ξ = −gᵀ ∂F/∂ξ``, and ξ̇ depends on θ_L, ω_L through the grip frame. ∂Q/∂q at
+    fixed ξ is the kernel's (:meth:`CompiledModel.jacobian` in ODE form). Component order of ξ
+    in y: contact c's (ξ₁, ξ₂) at 2c, 2c + 1.
+    """
+    from ..core.stick import stick_jacobian
+
+    n = model.ndof
+    cp = model.contacts.particle
+    grip = model.contacts.grip
+    M = len(cp)
+    xi = np.asarray(xi, dtype=float).reshape(M, 2)
+    pos = model.positions(q, theta_R)
+    vel = model.velocities(v, theta_R, omega_R)
+    theta_L = model.left_angle(q)
+    omega_L = float(v[model.rotor_dof]) if model.rotor is not None else 0.0
+    th = np.where(grip == 0, theta_L, theta_R)
+    om = np.where(grip == 0, omega_L, omega_R)
+    J = stick_jacobian(pos[cp], vel[cp], th, om, model.contacts.local_normal, model.contacts.offset,
+                       model.contact.radius, xi, model.contact.stick(), basis=model.stick_basis)
+    slot = model.slot[cp]
+    free = np.flatnonzero(slot >= 0)
+    rows_c = 2 * np.arange(M)[:, None] + np.arange(2)                       # (M, 2): ξ components
+    rows_p = 3 * slot[:, None] + np.arange(3)                               # (M, 3): particle dof
+    # ∂Q/∂ξ: the particle's force rows
+    r = np.broadcast_to(rows_p[free][:, :, None], (len(free), 3, 2)).ravel()
+    c = np.broadcast_to(rows_c[free][:, None, :], (len(free), 3, 2)).ravel()
+    vals = J["dF_dxi"][free].ravel()
+    # ξ̇'s ∂/∂p and ∂/∂v: the particle's columns
+    rr = np.broadcast_to(rows_c[free][:, :, None], (len(free), 2, 3)).ravel()
+    cc = np.broadcast_to(rows_p[free][:, None, :], (len(free), 2, 3)).ravel()
+    vq, vv = J["dR_dp"][free].ravel(), J["dR_dv"][free].ravel()
+    if model.rotor is not None:
+        left = np.flatnonzero(grip == 0)
+        rd = model.rotor_dof
+        g = np.stack([np.zeros(len(left)), -pos[cp[left], 2], pos[cp[left], 1]], axis=1)
+        dT = -np.einsum("mi,mia->ma", g, J["dF_dxi"][left])                 # (L, 2)
+        r = np.concatenate([r, np.full(2 * len(left), rd)])
+        c = np.concatenate([c, rows_c[left].ravel()])
+        vals = np.concatenate([vals, dT.ravel()])
+        rr = np.concatenate([rr, rows_c[left].ravel()])
+        cc = np.concatenate([cc, np.full(2 * len(left), rd)])
+        vq = np.concatenate([vq, J["dR_dtheta"][left].ravel()])
+        vv = np.concatenate([vv, J["dR_domega"][left].ravel()])
+    dQ = sp.csr_matrix((vals, (r, c)), shape=(n, 2 * M))
+    Rq = sp.csr_matrix((vq, (rr, cc)), shape=(2 * M, n))
+    Rv = sp.csr_matrix((vv, (rr, cc)), shape=(2 * M, n))
+    Rx = sp.block_diag(list(J["dR_dxi"]), format="csr") if M else sp.csr_matrix((0, 0))
+    return dQ, Rq, Rv, Rx
 
 
 def _positive(x):
@@ -302,18 +390,19 @@ class _ScipyBackend(Backend):
     # ---- set-up ----------------------------------------------------------------------------
     def _prepare(self):
         m = self.model
-        if m.contact.has_stick and len(m.contacts.particle):
-            raise BackendError(f"{self.name} cannot run contact.friction_law = 'elastic-stick' yet: its stick displacement is "
-                               f"not part of the scipy state; allowed: contact.friction_law = 'regularised', or numba-hht / "
-                               f"numba-explicit / heyoka for this law")
         self.cm = CompiledModel(m)
         self.n = m.ndof
         self.nb = 0 if m.bonds is None else len(m.bonds)
-        self.N = 2 * self.n + N_WORK + self.nb
+        # elastic-stick friction: every contact candidate's ξ (2 components) after λ in y
+        self.M = len(m.contacts.particle) if m.contact.has_stick else 0
+        self.nx = 2 * self.M
+        self.N = 2 * self.n + N_WORK + self.nb + self.nx
         self.inv_mass = 1.0 / np.asarray(m.mass_vector, dtype=float)
         a = self.cm.args
         if self.nb:
-            a.sl_ode[0] = 1  # λ comes from the state vector (the last nb components of y)
+            a.sl_ode[0] = 1  # λ comes from the state vector (the nb components after the work integrals)
+        if self.nx:
+            a.fr_ode[0] = 1  # ξ comes from the state vector (its last 2M components), ξ̇ goes to it
         q0, v0 = m.initial_state()
         th0 = float(m.controller.theta_start)
         pos_build = self.cm.positions(q0, th0)
@@ -327,7 +416,7 @@ class _ScipyBackend(Backend):
         self.solver = None
         self._theta_ref, self._t_ref, self._omega = th0, 0.0, None
         _set_drive(self.sys, th0, 0.0, 0.0)
-        y0 = np.concatenate([q0, v0, np.zeros(N_WORK + self.nb)])
+        y0 = np.concatenate([q0, v0, np.zeros(N_WORK + self.nb + self.nx)])
         self._rhs(0.0, y0)
         self._jac(0.0, y0)
         self.cm.forces(q0, v0, th0, 0.0)
@@ -343,7 +432,17 @@ class _ScipyBackend(Backend):
         # slider law: the bonds' slip starts at zero, or at a restart's
         start_slip = getattr(self, "start_slip", None)
         self.lam = np.zeros(self.nb) if start_slip is None or not self.nb else np.array(start_slip, dtype=float)
-        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK), self.lam])
+        # elastic-stick friction: the contacts' ξ starts at zero, or at a restart's (M, 2)
+        start_stick = getattr(self, "start_stick", None)
+        if start_stick is None or not self.nx:
+            self.xi = np.zeros(self.nx)
+        else:
+            xi = np.asarray(start_stick, dtype=float)
+            if xi.size != self.nx:
+                raise BackendError(f"{self.name} restart: the snapshot's stick displacement has {xi.size // 2} contacts, "
+                                   f"the model {self.M}; allowed: a snapshot of this scene and lattice")
+            self.xi = xi.reshape(-1).copy()
+        self.y = np.concatenate([self.q, self.v, np.zeros(N_WORK), self.lam, self.xi])
         self.work = self.y[2 * self.n:2 * self.n + N_WORK].copy()
         self.solver = None
         self._theta_ref, self._t_ref, self._omega = float(theta), float(t), None
@@ -381,19 +480,23 @@ class _ScipyBackend(Backend):
         n = self.n
         theta = self._theta(t)
         omega = self._omega or 0.0
-        slip = None
+        slip = stick = None
+        m = self.model
         if self.nb:
             from ..core.slider import slip_jacobian
 
-            lam = y[2 * n + N_WORK:]
+            lam = y[2 * n + N_WORK:2 * n + N_WORK + self.nb]
             self.cm.args.sl_lam1[:] = lam
-            m = self.model
             slip = slip_jacobian(m.law, m.bonds, m.positions(y[:n], theta), m.velocities(y[n:2 * n], theta, omega),
                                  m.slot, n, lam)
+        if self.nx:
+            xi = y[2 * n + N_WORK + self.nb:].reshape(self.M, 2)
+            self.cm.args.fr_xi1[:] = xi  # the kernel's ∂Q/∂q at this ξ (ODE form)
+            stick = stick_blocks(m, y[:n], y[n:2 * n], theta, omega, xi)
         K, C = self.cm.jacobian(y[:n], y[n:2 * n], theta, omega)
         self._n_jac = getattr(self, "_n_jac", 0) + 1
         self._KC = (K, C, self._n_jac)  # the blocks of the J the solver factorises next (reduced solve)
-        return first_order_jacobian(K, C, self.inv_mass, self.dense, slip)
+        return first_order_jacobian(K, C, self.inv_mass, self.dense, slip, stick)
 
     def _theta(self, t):
         """θ_R(t) on the current drive line (the one the structref holds)."""
@@ -408,12 +511,17 @@ class _ScipyBackend(Backend):
     def slip_state(self):
         return self.lam.copy() if self.nb else None
 
+    def stick_state(self):
+        return self.xi.reshape(self.M, 2).copy() if self.nx else None
+
     def _measure(self, theta, omega):
         c = self._cached
         if c is not None and c[0] == self.t and c[2] == theta and c[3] == omega:
             return c[4], c[5]
         if self.nb:
             self.cm.args.sl_lam1[:] = self.lam
+        if self.nx:
+            self.cm.args.fr_xi1[:] = self.xi.reshape(self.M, 2)
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)
         self._own_evals += 1
         self._cached = (self.t, None, theta, omega, Q, aux)
@@ -520,7 +628,8 @@ class _ScipyBackend(Backend):
         self.q = y[:n].copy()
         self.v = y[n:2 * n].copy()
         self.work = y[2 * n:2 * n + N_WORK].copy()
-        self.lam = y[2 * n + N_WORK:].copy()
+        self.lam = y[2 * n + N_WORK:2 * n + N_WORK + self.nb].copy()
+        self.xi = y[2 * n + N_WORK + self.nb:].copy()
 
     def _relax(self, t, y, h):
         """Carry (t, y) over [t, t + h] with Radau IIA (analytic J, reduced solve); return the end.
@@ -533,7 +642,7 @@ class _ScipyBackend(Backend):
         added to the statistics.
         """
         r = _Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
-        if not self.nb:  # the reduction assumes the (q, v) blocks only: not with the bonds' λ
+        if not (self.nb or self.nx):  # the reduction assumes the (q, v) blocks only: not with λ or ξ
             r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
         try:
             while r.status == "running":
@@ -759,11 +868,15 @@ class _ImplicitWithSparseJacobian(_ScipyBackend):
         if self.opts["linalg"] == "reduced" and self.model.bonds is not None:
             raise BackendError(f"{self.name} option linalg = 'reduced' cannot run the slider law (material.law = 'slider'): "
                                f"the bonds' λ couple to the velocities; allowed: 'auto', 'dense', 'sparse'")
+        m = self.model
+        if self.opts["linalg"] == "reduced" and m.contact.has_stick and len(m.contacts.particle):
+            raise BackendError(f"{self.name} option linalg = 'reduced' cannot run contact.friction_law = 'elastic-stick': "
+                               f"the contacts' stick displacement ξ couples to the velocities; allowed: 'auto', 'dense', 'sparse'")
         super()._prepare()
 
     def _configure(self, solver):
         la = self.opts["linalg"]
-        if self.opts["jacobian"] == "analytic" and la in ("auto", "reduced") and not self.nb:
+        if self.opts["jacobian"] == "analytic" and la in ("auto", "reduced") and not (self.nb or self.nx):
             lu, solve = reduced_linear_algebra(solver, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
             solver.lu, solver.solve_lu = lu, solve
 
