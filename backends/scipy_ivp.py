@@ -126,7 +126,7 @@ from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, general
 from .layout import RATE_INDEX
 
 __all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance",
-           "first_order_jacobian", "stick_blocks", "stick_scale"]
+           "first_order_jacobian", "stick_blocks", "stick_scale", "stick_window"]
 
 #: first-order Jacobians up to this many components are handed to the solvers dense
 DENSE_LIMIT = 250
@@ -151,14 +151,14 @@ class _System(structref.StructRefProxy):
 
 structref.define_proxy(_System, _SystemType, [
     "m", "pairs", "pos_build", "inv_mass", "Q", "aux", "rate_index", "limit2",
-    "theta_ref", "t_ref", "omega", "n_rebuilds",
+    "theta_ref", "t_ref", "omega", "n_rebuilds", "open_rate", "stick_floor",
 ])
 
 
 @njit(**_KERNEL)
-def _new_system(m, pairs, pos_build, inv_mass, rate_index, limit2):
+def _new_system(m, pairs, pos_build, inv_mass, rate_index, limit2, open_rate, stick_floor):
     return _System(m, pairs, pos_build, inv_mass, np.zeros(inv_mass.shape[0]), np.zeros(N_AUX),
-                   rate_index, limit2, 0.0, 0.0, 0.0, 0)
+                   rate_index, limit2, 0.0, 0.0, 0.0, 0, open_rate, stick_floor)
 
 
 @njit(**_KERNEL)
@@ -219,8 +219,15 @@ def _first_order_rhs(s, t, y, out):
     for b in range(s.m.sl_n):
         out[2 * n + nw + b] = s.m.sl_rate[b]
     for c in range(nc):
-        out[off + 2 * c] = s.m.fr_rate[c, 0]
-        out[off + 2 * c + 1] = s.m.fr_rate[c, 1]
+        if s.m.fr_d1[c] > s.stick_floor:
+            out[off + 2 * c] = s.m.fr_rate[c, 0]
+            out[off + 2 * c + 1] = s.m.fr_rate[c, 1]
+        else:
+            # an open (or barely touching) contact's ξ is 0 in the exact solution (the cap
+            # y ∝ δ took it there); the discrete residue decays to 0 at open_rate
+            # (stick_window: why)
+            out[off + 2 * c] = -s.open_rate * y[off + 2 * c]
+            out[off + 2 * c + 1] = -s.open_rate * y[off + 2 * c + 1]
     return status
 
 
@@ -260,6 +267,31 @@ def stick_scale(model) -> float:
     return model.contact.stick().yield_ratio * model.contact.damping_depth
 
 
+def stick_window(model):
+    """``(δ_ε, ρ)``: below the penetration δ_ε the scipy state's ξ̇ is ``−ρ ξ`` (decay to 0), not the flow rule.
+
+    The flow rule keeps |ξ| ≤ y = μ δ/(κ e), so ξ → 0 as a contact opens, with the rates
+    r = δ̇/δ and (|ξ|/y)ⁿ in it: its stiffness grows like 1/δ there, without bound. Integrated
+    to δ = 0 it stopped Radau twice on the short reversed case on 16 (steps of 3e-16 s): once
+    where a contact re-closed with the residue the integration had left in its ξ (ξ̇ = 0 while
+    open, and the residue sat outside a cap y → 0), once where one opened (δ = 1e-16 m, |ξ| =
+    2.5 y, r = −4e12 1/s). So within ``δ ≤ δ_ε = 1e-6 d`` (d the contact's reference
+    penetration: 1e-10 m on 16, a hundredth of the position atol at rtol 1e-6) the state's ξ
+    decays at ``ρ = 1/τ``, ``τ = 1e-3 √(m/k_d)`` (m the lightest particle, k_d the contact's
+    stiffness at d: τ ≈ 3e-10 s on 16, a thousandth of the time a contact takes to bounce open
+    and shut), and a contact closing from there starts the flow rule from ξ = 0 at δ_ε, where
+    its stiffness is bounded by |δ̇|/δ_ε. The force and energy stay the kernel's at the state's
+    ξ; what the window changes is at most the stick energy ½ k_t y² at δ_ε, ~1e-14 J a contact
+    on 16 (not in the ledger's D_friction), and the stick that builds between δ = 0 and δ_ε.
+    L-stable Radau and BDF take the decay in one step of any size (its −ρ is in the analytic
+    Jacobian); an explicit method with contacts is stability-bound anyway.
+    """
+    c = model.contact
+    k_ref = c.stiffness * c.exponent * c.damping_depth ** (c.exponent - 1.0)
+    tau = 1e-3 * math.sqrt(float(np.min(model.lattice.masses)) / k_ref)
+    return 1e-6 * c.damping_depth, 1.0 / tau
+
+
 def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None, stick=None):
     """``[[0, I, 0], [M⁻¹K, M⁻¹C, 0], [0, 0, 0]]`` (work rows left out, see module docstring).
 
@@ -273,16 +305,25 @@ def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None, stick=None):
     N = 2 * n + N_WORK
     extra = [b for b in (slip, stick) if b is not None]
     if extra:
-        dQ = sp.hstack([b[0] for b in extra], format="csr")
-        Rq = sp.vstack([b[1] for b in extra], format="csr")
-        Rv = sp.vstack([b[2] for b in extra], format="csr")
-        Rz = sp.block_diag([b[3] for b in extra], format="csr")
-        Minv = sp.diags(inv_mass)
-        J = sp.bmat([[None, sp.identity(n), None, sp.csr_matrix((n, Rz.shape[0]))],
-                     [Minv @ K, Minv @ C, None, Minv @ dQ],
-                     [None, None, sp.csr_matrix((N_WORK, N_WORK)), None],
-                     [Rq, Rv, None, Rz]], format="csc")
-        return J.toarray() if dense else J
+        # one COO triplet list, not bmat/hstack: this runs at every Jacobian evaluation
+        # (bmat's block bookkeeping cost more than the stick blocks themselves on 16)
+        parts = [(np.arange(n), n + np.arange(n), np.ones(n))]
+        for B, r0, c0, scale in ((K, n, 0, inv_mass), (C, n, n, inv_mass)):
+            B = B.tocoo()
+            parts.append((B.row + r0, B.col + c0, B.data * scale[B.row]))
+        z0 = N
+        for dQ, Rq, Rv, Rz in extra:
+            nz = Rz.shape[0]
+            for B, r0, c0, scale in ((dQ, n, z0, inv_mass), (Rq, z0, 0, None), (Rv, z0, n, None), (Rz, z0, z0, None)):
+                B = B.tocoo()
+                parts.append((B.row + r0, B.col + c0, B.data if scale is None else B.data * scale[B.row]))
+            z0 += nz
+        rows, cols, vals = (np.concatenate(x) for x in zip(*parts))
+        if dense:
+            J = np.zeros((z0, z0))
+            np.add.at(J, (rows, cols), vals)
+            return J
+        return sp.csc_matrix((vals, (rows, cols)), shape=(z0, z0))
     if dense:
         J = np.zeros((N, N))
         J[np.arange(n), n + np.arange(n)] = 1.0
@@ -295,7 +336,7 @@ def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None, stick=None):
                     [None, None, sp.csr_matrix((N_WORK, N_WORK))]], format="csc")
 
 
-def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi):
+def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0.0)):
     """The blocks the contacts' stick displacement ξ adds to the first-order Jacobian, as CSR.
 
     ``(dQ_dxi (ndof × 2M), drate_dq (2M × ndof), drate_dv (2M × ndof), drate_dxi (2M × 2M,
@@ -304,7 +345,8 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi):
     candidates when the model has a rotor, the rotor's: its torque ``T = −F·g`` (g = x̂ × p)
     gives ``∂T/∂ξ = −gᵀ ∂F/∂ξ``, and ξ̇ depends on θ_L, ω_L through the grip frame. ∂Q/∂q at
     fixed ξ is the kernel's (:meth:`CompiledModel.jacobian` in ODE form). Component order of ξ
-    in y: contact c's (ξ₁, ξ₂) at 2c, 2c + 1.
+    in y: contact c's (ξ₁, ξ₂) at 2c, 2c + 1. ``window = (δ_ε, ρ)`` (:func:`stick_window`): at
+    δ ≤ δ_ε the scipy state's ξ̇ is ``−ρ ξ``, so there ∂ξ̇/∂ξ = −ρ I and ξ̇ depends on nothing else.
     """
     from ..core.stick import stick_jacobian
 
@@ -348,7 +390,15 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi):
     dQ = sp.csr_matrix((vals, (r, c)), shape=(n, 2 * M))
     Rq = sp.csr_matrix((vq, (rr, cc)), shape=(2 * M, n))
     Rv = sp.csr_matrix((vv, (rr, cc)), shape=(2 * M, n))
-    Rx = sp.block_diag(list(J["dR_dxi"]), format="csr") if M else sp.csr_matrix((0, 0))
+    floor, rate = window
+    shut = ~(J["delta"] > floor)
+    for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
+        J[key][shut] = 0.0
+    dR_dxi = J["dR_dxi"].copy()
+    dR_dxi[shut] = -rate * np.eye(2)
+    # 2×2 blocks on the diagonal: contact c's rows and columns 2c, 2c + 1
+    Rx = sp.csr_matrix((dR_dxi.ravel(), (np.repeat(rows_c, 2, axis=1).ravel(), np.tile(rows_c, (1, 2)).ravel())),
+                       shape=(2 * M, 2 * M))
     return dQ, Rq, Rv, Rx
 
 
@@ -406,8 +456,9 @@ class _ScipyBackend(Backend):
         q0, v0 = m.initial_state()
         th0 = float(m.controller.theta_start)
         pos_build = self.cm.positions(q0, th0)
+        self.stick_floor, self.open_rate = stick_window(m) if self.nx else (0.0, 0.0)
         self.sys = _new_system(a, build_neighbours(a.state, a.cutoff + a.skin), pos_build, self.inv_mass,
-                               np.asarray(RATE_INDEX, dtype=np.int64), (0.5 * a.skin) ** 2)
+                               np.asarray(RATE_INDEX, dtype=np.int64), (0.5 * a.skin) ** 2, self.open_rate, self.stick_floor)
         self._sys_aux = _system_aux(self.sys)  # the structref's aux buffer (shared memory)
         self.atol = absolute_tolerance(m, self.opts["rtol"], self.opts["atol_factor"])
         self.dense = self._use_dense()
@@ -492,7 +543,7 @@ class _ScipyBackend(Backend):
         if self.nx:
             xi = y[2 * n + N_WORK + self.nb:].reshape(self.M, 2)
             self.cm.args.fr_xi1[:] = xi  # the kernel's ∂Q/∂q at this ξ (ODE form)
-            stick = stick_blocks(m, y[:n], y[n:2 * n], theta, omega, xi)
+            stick = stick_blocks(m, y[:n], y[n:2 * n], theta, omega, xi, (self.stick_floor, self.open_rate))
         K, C = self.cm.jacobian(y[:n], y[n:2 * n], theta, omega)
         self._n_jac = getattr(self, "_n_jac", 0) + 1
         self._KC = (K, C, self._n_jac)  # the blocks of the J the solver factorises next (reduced solve)
