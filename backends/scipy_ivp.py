@@ -267,7 +267,7 @@ def stick_scale(model) -> float:
     return model.contact.stick().yield_ratio * model.contact.damping_depth
 
 
-def stick_window(model):
+def stick_window(model, rtol: float):
     """``(δ_ε, ρ)``: below the penetration δ_ε the scipy state's ξ̇ is ``−ρ ξ`` (decay to 0), not the flow rule.
 
     The flow rule keeps |ξ| ≤ y = μ δ/(κ e), so ξ → 0 as a contact opens, with the rates
@@ -275,21 +275,26 @@ def stick_window(model):
     to δ = 0 it stopped Radau twice on the short reversed case on 16 (steps of 3e-16 s): once
     where a contact re-closed with the residue the integration had left in its ξ (ξ̇ = 0 while
     open, and the residue sat outside a cap y → 0), once where one opened (δ = 1e-16 m, |ξ| =
-    2.5 y, r = −4e12 1/s). So within ``δ ≤ δ_ε = 1e-6 d`` (d the contact's reference
-    penetration: 1e-10 m on 16, a hundredth of the position atol at rtol 1e-6) the state's ξ
-    decays at ``ρ = 1/τ``, ``τ = 1e-3 √(m/k_d)`` (m the lightest particle, k_d the contact's
+    2.5 y, r = −4e12 1/s). So within ``δ ≤ δ_ε = 100 rtol d`` (d the contact's reference
+    penetration; 1e-8 m on 16 at rtol 1e-6, the position atol) the state's ξ decays at ``ρ = 1/τ``, ``τ = 1e-3 √(m/k_d)`` (m the lightest particle, k_d the contact's
     stiffness at d: τ ≈ 3e-10 s on 16, a thousandth of the time a contact takes to bounce open
     and shut), and a contact closing from there starts the flow rule from ξ = 0 at δ_ε, where
-    its stiffness is bounded by |δ̇|/δ_ε. The force and energy stay the kernel's at the state's
-    ξ; what the window changes is at most the stick energy ½ k_t y² at δ_ε, ~1e-14 J a contact
-    on 16 (not in the ledger's D_friction), and the stick that builds between δ = 0 and δ_ε.
+    its stiffness is bounded by |δ̇|/δ_ε. δ_ε follows rtol because ξ's atol is rtol·y(d): at
+    the window's edge the cap is 100 atol, so the solver's error in |ξ|/y is ~1 % there (with
+    δ_ε = 1e-6 d, independent of rtol, the cap at the edge equalled atol at rtol 1e-6 and
+    scipy-bdf stopped at 1.19 s of the nine modes on 16 with |ξ| = 5.5 y at δ = 1.7 δ_ε). The
+    window vanishes as rtol → 0. The force and energy stay the kernel's at the state's ξ; what
+    the window changes is at most the stick energy ½ k_t y² at δ_ε, ~3e-10 J a contact opening
+    on 16 at rtol 1e-6 (not in the ledger's D_friction), and the stick that builds between
+    δ = 0 and δ_ε. It holds while a contact crosses the window slower than ξ decays there,
+    |δ̇| < δ_ε/τ (30 m/s on 16 at rtol 1e-6; the quasi-static runs' contacts move at ~1e-3 m/s).
     L-stable Radau and BDF take the decay in one step of any size (its −ρ is in the analytic
     Jacobian); an explicit method with contacts is stability-bound anyway.
     """
     c = model.contact
     k_ref = c.stiffness * c.exponent * c.damping_depth ** (c.exponent - 1.0)
     tau = 1e-3 * math.sqrt(float(np.min(model.lattice.masses)) / k_ref)
-    return 1e-6 * c.damping_depth, 1.0 / tau
+    return 100.0 * rtol * c.damping_depth, 1.0 / tau
 
 
 def first_order_jacobian(K, C, inv_mass, dense: bool, slip=None, stick=None):
@@ -456,7 +461,7 @@ class _ScipyBackend(Backend):
         q0, v0 = m.initial_state()
         th0 = float(m.controller.theta_start)
         pos_build = self.cm.positions(q0, th0)
-        self.stick_floor, self.open_rate = stick_window(m) if self.nx else (0.0, 0.0)
+        self.stick_floor, self.open_rate = stick_window(m, self.opts["rtol"]) if self.nx else (0.0, 0.0)
         self.sys = _new_system(a, build_neighbours(a.state, a.cutoff + a.skin), pos_build, self.inv_mass,
                                np.asarray(RATE_INDEX, dtype=np.int64), (0.5 * a.skin) ** 2, self.open_rate, self.stick_floor)
         self._sys_aux = _system_aux(self.sys)  # the structref's aux buffer (shared memory)
