@@ -59,6 +59,31 @@ it): with the rim speed, atol_v at rtol 1e-8 is 4e-12 m/s, below the velocity no
 rest lattice itself (~1e-11 m/s from its residual forces and the damping switch at the
 cutoff), and Radau resolved that noise with 1e-9 s steps for ever (measured on 16).
 
+The elastic-stick friction (``contact.friction_law = "elastic-stick"``, core.stick)
+---------------------------------------------------------------------------------
+Every contact candidate's stick displacement ξ (2 components, grip frame) is part of the
+state, after the work integrals and the slider's λ: ``y = (q, v, W[, λ], ξ)``. The RHS puts ξ
+into the kernel's ODE form (``fr_ode = 1``, ``fr_xi1``) and returns its flow rule ``fr_rate``;
+the stick energy joins U_contact and its dissipation D_friction in the kernel. The analytic
+Jacobian adds the blocks of :func:`stick_blocks` (``core.stick.stick_jacobian``: ∂F/∂ξ, the
+left rotor's ∂T/∂ξ = −gᵀ∂F/∂ξ, ∂ξ̇/∂(q, v, θ_L, ω_L, ξ)); ``linalg = 'reduced'`` is refused
+(ξ couples to the velocities) and ``'auto'`` takes the first-order matrix, dense up to
+:data:`DENSE_LIMIT` components (199 on 16). ξ's atol scale is the cap at the reference
+penetration (:func:`stick_scale`). Where δ ≤ δ_ε = 100·rtol·d the state's ξ decays to 0
+instead of following the flow rule, whose stiffness grows like 1/δ at contact opening and
+closing (:func:`stick_window`: why, and what it changes). Restarts take ξ from the snapshot
+(``start_stick``); ``stick_state()`` is the state's ξ (M, 2).
+
+No events for the law's kinks. The scipy back ends locate only the schedule's conditions
+(contact, zero torque), not the model's switches (contact onset, the regularised friction's
+stick branch, the damping cutoff): those are C⁰ or C¹ in the RHS and the step control takes
+them. The stick law's switches — the sign of u̇·ξ (slip term), the sign of δ̇ (release or
+stiffen) — are of the same kind: every bracket of the flow rule is zero on its switch
+surface, so ξ̇ is continuous across it and only its Jacobian jumps. Measured on the nine
+modes on 16 (rtol 1e-6): Radau completes with 10 904 steps against the regularised law's
+6 305 and closes the ledger to 3e-8, with no step collapse at the kinks; what did stop the
+solvers was the 1/δ singularity at δ → 0, which the window removes, not a kink.
+
 Stepping and the schedule
 -------------------------
 One :class:`scipy.integrate.OdeSolver` is kept per drive line (constant ω) and stepped on

@@ -206,38 +206,48 @@ def test_auto_linear_algebra_takes_the_first_order_matrix(model):
     assert "reduced_linear_algebra" in plain.solver.lu.__qualname__
 
 
-def test_finite_difference_jacobian_steps_through_contact(model):
-    """jacobian='fd' runs the stick state too (scipy's dense differences of the same RHS):
-    from a gently pressed state (0.5–2 µm, 10 µm/s), a short stretch agrees with the analytic
-    Jacobian's. (Not from the 5–20 µm state: its contacts fly open at ~170 m/s, through the
-    window δ_ε in 1e-12 s, faster than ξ can decay there: docs/scipy.md, the window's limit.)"""
-    q, v, th, om, xi, d = pressed_state(model, depth=(0.5e-6, 2e-6), speed=1e-5)
-    out = {}
-    for jac in ("analytic", "fd"):
-        b = backend_at(model, q, v, th, om, xi, jacobian=jac, rtol=1e-8)
-        b._new_solver(0.0, b.y, th, om, math.inf)
-        b._advance(2e-6, th, om)
-        assert b.t == 2e-6
-        out[jac] = b.y.copy()
-    n = model.ndof
-    z = slice(2 * n + N_WORK, None)
-    np.testing.assert_allclose(out["fd"][:n], out["analytic"][:n], rtol=0, atol=1e-6 * model.lattice.spacing)
-    np.testing.assert_allclose(out["fd"][z], out["analytic"][z], rtol=0,
-                               atol=1e-4 * np.abs(out["analytic"][z]).max())
-    assert np.abs(out["analytic"][z] - xi.ravel()).max() > 0  # ξ moved
-
-
 def short_model(*extra):
     return build_model(load_scene("reversed-torsion", overrides=[*SHORT_OVERRIDES, STICK, *extra]), "16")
 
 
-def test_restart_takes_xi_from_the_snapshot():
-    """A restart from a numba-hht snapshot (end of mode 2, stick loaded) starts scipy from its ξ:
-    the first sample's torque is the snapshot's, which it is not with ξ zeroed."""
+@pytest.fixture(scope="module")
+def hht_short_run():
+    """numba-hht on the short reversed case with the stick law: the run and its snapshots."""
     m = short_model()
     hht = get_backend("numba-hht")(m)
     r = hht.run()
     assert r.ok, r.message
+    return m, hht, r
+
+
+def test_finite_difference_jacobian_steps_like_the_analytic_one(hht_short_run):
+    """jacobian='fd' runs the stick state too (scipy's dense differences of the same RHS): from
+    the end of mode 2 (stick loaded, contacts pressed), 20 µs of the unloading drive agree with
+    the analytic Jacobian's run to the solver's accuracy."""
+    m, hht, _ = hht_short_run
+    snap = next(s for s in hht.snapshots if s.mode == 2)
+    cs, q0, v0, t0 = snap.restart_state(m)
+    omega = -m.controller.rate
+    out = {}
+    for jac in ("analytic", "fd"):
+        b = get_backend(RADAU)(m, jacobian=jac)
+        b.prepare()
+        b.start_stick = snap.stick
+        b._start(q0, v0, t0, snap.theta_R)
+        b._advance(t0 + 2e-5, snap.theta_R, omega)
+        assert b.t == t0 + 2e-5
+        out[jac] = b.y.copy()
+    n = m.ndof
+    z = slice(2 * n + N_WORK, None)
+    np.testing.assert_allclose(out["fd"][:n], out["analytic"][:n], rtol=0, atol=1e-6 * m.lattice.spacing)
+    np.testing.assert_allclose(out["fd"][z], out["analytic"][z], rtol=0, atol=1e-3 * np.abs(out["analytic"][z]).max())
+    assert np.abs(out["analytic"][z] - snap.stick.ravel()).max() > 0  # ξ moved
+
+
+def test_restart_takes_xi_from_the_snapshot(hht_short_run):
+    """A restart from a numba-hht snapshot (end of mode 2, stick loaded) starts scipy from its ξ:
+    the first sample's torque is the snapshot's, which it is not with ξ zeroed."""
+    m, hht, r = hht_short_run
     snap = next(s for s in hht.snapshots if s.mode == 2)
     assert snap.stick is not None and np.abs(snap.stick).max() > 1e-8
     b = get_backend(RADAU)(m)
@@ -259,11 +269,8 @@ def test_restart_takes_xi_from_the_snapshot():
 
 # ---- runs of the short reversed case (slow: ~1–2 min each on a quiet 2-core machine) --------------------
 @pytest.fixture(scope="module")
-def hht_short():
-    m = short_model()
-    r = get_backend("numba-hht")(m).run()
-    assert r.ok, r.message
-    return r
+def hht_short(hht_short_run):
+    return hht_short_run[2]
 
 
 @pytest.mark.slow
