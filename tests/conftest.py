@@ -13,6 +13,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+# one BLAS thread, as the CLI and the benchmarks use: on a shared 2-core machine a threaded
+# OpenBLAS factorised scipy's 199×199 stick-law iteration matrix 140× slower (188 ms vs
+# 1.35 ms); set before numpy is first imported (the plugins loaded before this file do not)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import pytest
 from hypothesis import settings
 
