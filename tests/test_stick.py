@@ -49,9 +49,9 @@ def test_bad_parameters_name_the_key_and_what_is_allowed():
         load_scene("reversed-torsion", overrides=["contact.friction_law=sticky"])
 
 
-def _walk(path, par=PAR):
-    """ξ along a path of (u, δ) points by the step update; returns ξ after every point and the dissipation."""
-    xi = np.zeros(2)
+def _walk(path, xi=None, par=PAR):
+    """ξ along a path of (u, δ) points by the step update, from ``xi`` (zero); ξ after every point and the dissipation."""
+    xi = np.zeros(2) if xi is None else xi
     out, diss = [], 0.0
     for (u0, d0), (u1, d1) in zip(path[:-1], path[1:]):
         xi, _, _, D = stick_update(xi, np.array([u0, 0.0]), d0, np.array([u1, 0.0]), d1, par)
@@ -80,7 +80,7 @@ def test_a_history_by_hand_load_stick_slide_unload_reset():
     assert diss == pytest.approx(kt * y * (3 * y - y), rel=0.05)  # ≈ μFn × the slide past the cap
     # unload: elastic, by the full amount while u̇·ξ < 0 (no flow: 0.9 y back leaves ξ = 0.1 y)
     back = [(push[-1][0] - 0.9 * y * i / n, d) for i in range(n + 1)]
-    xi_b, diss_b = stick_walk_from(xi[-1], back)
+    xi_b, diss_b = _walk(back, xi[-1])
     assert xi_b[-1, 0] == pytest.approx(xi[-1, 0] - 0.9 * y, rel=1e-9)
     assert diss_b == 0.0
     # open: reset, the stick energy released
@@ -92,15 +92,6 @@ def test_a_history_by_hand_load_stick_slide_unload_reset():
     assert x_on[0] == pytest.approx(0.5 * 2e-7 / PAR.exponent, rel=1e-9)
 
 
-def stick_walk_from(xi, path, par=PAR):
-    out, diss = [], 0.0
-    for (u0, d0), (u1, d1) in zip(path[:-1], path[1:]):
-        xi, _, _, D = stick_update(xi, np.array([u0, 0.0]), d0, np.array([u1, 0.0]), d1, par)
-        out.append(xi.copy())
-        diss += D
-    return np.array(out), diss
-
-
 def test_falling_normal_force_releases_and_rising_keeps_the_force():
     d0 = 2e-5
     y0 = float(yield_displacement(d0, PAR))
@@ -110,7 +101,7 @@ def test_falling_normal_force_releases_and_rising_keeps_the_force():
     assert stick_stiffness(1.01 * d0, PAR) * x1[0] == pytest.approx(stick_stiffness(d0, PAR) * xi[0], rel=1e-4)
     assert D > 0
     # falls to half at no slip: the cap halves, |ξ| ≤ y holds throughout
-    xs, _ = stick_walk_from(xi, [(0.0, d0 * (1 - 0.5 * i / 400)) for i in range(401)])
+    xs, _ = _walk([(0.0, d0 * (1 - 0.5 * i / 400)) for i in range(401)], xi)
     ys = yield_displacement(d0 * (1 - 0.5 * np.arange(1, 401) / 400), PAR)
     assert np.all(np.abs(xs[:, 0]) <= ys * (1 + 1e-12))
     assert xs[-1, 0] == pytest.approx(ys[-1], rel=2e-2)
@@ -353,7 +344,7 @@ def short_runs():
 def test_time_steppers_agree_and_close_the_ledger(short_runs):
     from macromol.core.curves import curve_figures
 
-    (hht, r_h), (_, r_e) = short_runs["numba-hht"], short_runs["numba-explicit"]
+    (_, r_h), (_, r_e) = short_runs["numba-hht"], short_runs["numba-explicit"]
     for r in (r_h, r_e):
         assert r.ok, r.message
         assert r.energy_residual_rel() < 2e-3
@@ -370,7 +361,7 @@ def test_time_steppers_agree_and_close_the_ledger(short_runs):
 def test_a_restart_continues_the_stick_history(short_runs, tmp_path):
     from macromol.backends.state import read_states, write_states
 
-    hht, r = short_runs["numba-hht"]
+    hht, _ = short_runs["numba-hht"]
     m = hht.model
     snaps = hht.snapshots
     assert all(s.stick is not None and s.stick.shape == (len(m.contacts.particle), 2) for s in snaps)
