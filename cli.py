@@ -236,12 +236,11 @@ def _cmd_show(args) -> int:
     print(f"  contact candidates: left {info['contact_candidates']['left']}, right {info['contact_candidates']['right']}; "
           f"glued: left {info['glued']['left']}, right {info['glued']['right']}")
     c = info["contact"]
-    if not (info["contact_candidates"]["left"] or info["contact_candidates"]["right"]):
-        pass  # glued grips: no contact, no friction
-    elif c["friction_law"] == "elastic-stick":
+    has_contact = bool(info["contact_candidates"]["left"] or info["contact_candidates"]["right"])  # glued: no friction
+    if has_contact and c["friction_law"] == "elastic-stick":
         print(f"  friction: μ = {c['friction']:g} with an elastic stick state (not the paper's; docs/model.md): k_t = "
               f"{c['tangential_stiffness_ratio']:g} × dFn/dδ, slides at |ξ| = {c['stick_cap_per_penetration']:.3g} δ, n = {c['stick_exponent']:g}")
-    else:
+    elif has_contact:
         print(f"  friction: μ = {c['friction']:g}, regularised over v_s = {c['stiction_velocity_mm_s']:g} mm/s (Adams, the paper's)")
     print(f"  elastic: C11 = {el['C11_GPa']:.4g} GPa, C12 = {el['C12_GPa']:.4g} GPa, C44 = {el['C44_GPa']:.4g} GPa; "
           f"Saint-Venant T/θ = {info['saint_venant_Nm_per_rad']:.4g} N·m/rad")
