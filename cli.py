@@ -267,6 +267,8 @@ def _cmd_run(args) -> int:
     # what the command line says is checked before the scene is built (issue 21: -1 was accepted)
     if args.max_wall is not None and not args.max_wall > 0:  # as verify: NaN and ≤ 0 refused
         raise ValueError(f"run: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s")
+    if args.resume is not None:
+        return _resume(args)
     if args.time_scale is not None:
         args.overrides = [*args.overrides, f"load.time_scale={args.time_scale}"]
     scene = load_scene(args.scene, overrides=args.overrides, lattice=args.lattice)
@@ -291,8 +293,67 @@ def _cmd_run(args) -> int:
         lock.release()
 
 
-def _run_in(args, scene, cls, options, out) -> int:
-    """The run of ``macromol run`` into the folder ``out`` it has claimed."""
+#: what ``run --resume`` takes from the run it continues, not from the command line
+_RESUME_FIXED = {"scene": "reversed-torsion", "lattice": None, "overrides": [], "backend": "numba-hht", "option": [],
+                 "dt": None, "tol": None, "time_scale": None, "unsafe_dt": False, "out": None, "overwrite": False}
+
+
+def _resume(args) -> int:
+    """``macromol run --resume DIR``: continue the run in DIR from its last state snapshot, in DIR."""
+    from .backends import get_backend
+    from .backends.results import RunResult
+    from .core.scene import Scene
+    from .outputs import FolderLock, run_is_alive
+
+    given = [k for k, default in _RESUME_FIXED.items() if getattr(args, k) != default]
+    if given:
+        names = ", ".join("scene" if k == "scene" else "--" + k.replace("_", "-").replace("overrides", "set") for k in given)
+        raise ValueError(f"run --resume: {names} cannot be given: the scene, lattice, back end, options and folder are "
+                         f"the run's own (run.json); allowed with --resume: --max-wall, --no-progress, --json")
+    out = Path(args.resume)
+    if not (out / "run.json").is_file():
+        raise ValueError(f"run --resume = '{out}' is not allowed: no run.json there; allowed: the folder of a run that "
+                         f"stopped before its end")
+    if run_is_alive(out):
+        raise ValueError(f"run --resume = '{out}' is not allowed: its run is still running; allowed: a run that stopped")
+    lock = FolderLock(out).acquire()
+    try:
+        prior = RunResult.load(out)
+        if prior.ok:
+            raise ValueError(f"run --resume = '{out}' is not allowed: its run completed (status completed); nothing to continue")
+        if not prior.states:
+            raise ValueError(f"run --resume = '{out}' is not allowed: it holds no state snapshot (state.parquet); "
+                             f"allowed: a run stopped by a signal, --max-wall or after a mode end")
+        start = _resumable_snapshot(prior)
+        if start.finished:
+            raise ValueError(f"run --resume = '{out}' is not allowed: its last snapshot is at the end of the schedule")
+        meta = prior.metadata
+        scene = Scene.from_dict(meta["scene_values"], name=meta["scene"])
+        if scene.hash() != meta["scene_hash"]:
+            raise ValueError(f"run --resume = '{out}': its scene values give hash {scene.hash()}, run.json says "
+                             f"{meta['scene_hash']}; allowed: a folder written by this version of macromol")
+        cls = get_backend(meta["backend"])
+        options = {k: v for k, v in meta["options"].items() if v is not None}
+        return _run_in(args, scene, cls, options, out, prior=prior, start=start)
+    finally:
+        lock.release()
+
+
+def _resumable_snapshot(prior):
+    """The latest state snapshot of ``prior`` that has a sample at its instant (the ledger's
+    values there are what the continued run adds to): the final one of a run stopped at a
+    control instant, else (a run killed, or written before the final sample was taken) the
+    last mode end."""
+    t = prior.samples[COL.t].to_numpy()
+    for snap in reversed(prior.states):
+        if len(t) and np.min(np.abs(t - snap.t)) <= 1e-12 * max(1.0, abs(snap.t)):
+            return snap
+    return prior.states[-1]  # RunWriter names what is missing
+
+
+def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
+    """The run of ``macromol run`` into the folder ``out`` it has claimed (``prior``, ``start``:
+    the run it continues there and the snapshot it starts from, ``--resume``)."""
     from .backends.base import RunInterrupted
     from .backends.results import RunWriter
     from .core import build_model
@@ -309,15 +370,21 @@ def _run_in(args, scene, cls, options, out) -> int:
         print(f"macromol: warning: {cls.name} at rtol = {rtol:g} with contact: on the reversed-torsion scene rtol 1e-4 "
               f"stalled (Radau) or switched modes on noise (BDF, LSODA: curves 10–14 % off); use 1e-6 or tighter",
               file=sys.stderr)
-    writer = RunWriter(out, backend)
+    writer = RunWriter(out, backend, prior=prior, start=start)
     try:
         result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall,
-                             notify=_note)
+                             notify=_note, start=start)
     except RunInterrupted as exc:  # SIGINT / SIGTERM: the files are final, status "interrupted"
         t = float(exc.result.samples[COL.t].iloc[-1]) if exc.result is not None and len(exc.result.samples) else 0.0
+        if args.json and exc.result is not None:
+            # a script reading --json gets the figures of what was run, with its status
+            summary = writer.combined(exc.result).summary()
+            summary["outputs"] = writer.outputs
+            _print_json(summary)
         print(f"macromol: interrupted by {exc.result.stop_signal if exc.result else exc} at t = {t:.6g} s; the results so "
               f"far are in '{out}' (run.json status: interrupted)", file=sys.stderr)
         return exc.exit_code
+    result = writer.combined(result)  # with --resume: the whole run, from its first start
     summary = result.summary()
     summary["outputs"] = writer.outputs
     before = len(warnings)  # the model's warnings were printed already
@@ -540,6 +607,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="output folder (default: runs/SCENE-LATTICE-BACKEND-KEY, KEY a hash of the scene and options)")
     s.add_argument("--overwrite", action="store_true", help="replace the result in an occupied output folder")
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
+    s.add_argument("--resume", metavar="DIR", help="continue the run in DIR (stopped by --max-wall, a signal or a kill) "
+                   "from its last state snapshot, in DIR, with its own scene, back end and options")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true", help=JSON_HELP + " (no progress bar)")
     s.set_defaults(func=_cmd_run)

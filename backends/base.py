@@ -514,11 +514,13 @@ class Backend(abc.ABC):
         sample(theta, omega, ctrl.mode(cs), Q, aux)
         sample_angle = model.scene.output.sample_angle if model.scene is not None else math.radians(0.05)
         last_good = (self.t, self.q.copy(), theta)  # (t, q, θ_R) of the last state that passed the checks
+        clean_stop = False  # stopped at a control instant on request (signal, wall time): Q, aux are of self.t
         try:
             while not cs.finished:
                 if stop.signum is not None:  # polled between compiled chunks, at a control instant
                     status = Status.INTERRUPTED
                     message = status.message(self.t, _signal_name(stop.signum))
+                    clean_stop = True
                     break
                 t_next = ctrl.next_control_time(cs, self.t)
                 theta_a, omega = ctrl.drive(cs, self.t)
@@ -559,6 +561,7 @@ class Backend(abc.ABC):
                 if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
                     status = Status.WALL_LIMIT
                     message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
+                    clean_stop = True
                     break
         except Divergence as exc:
             status, message = exc.status, str(exc)
@@ -577,6 +580,10 @@ class Backend(abc.ABC):
                 timer.cancel()
             bar.close(done=status is Status.COMPLETED, t=self.t)
         theta_end, omega_end = ctrl.drive(cs, self.t)
+        if clean_stop and rows[-1][COL.t] < self.t:
+            # the state of the final snapshot is a sample too: a resumed run (macromol run
+            # --resume) continues the work integrals and stored energies from exactly there
+            sample(theta_end, omega_end, ctrl.mode(cs), Q, aux)
         snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
         self.stats.wall_s = time.perf_counter() - wall0
         result = RunResult.from_rows(rows, self, status, message, max_ke_ratio)

@@ -209,6 +209,9 @@ class HeyokaSystem:
     #: elastic-stick law (core.stick): the contacts carry ζ = ξ/y (2 per contact) on these
     #: face-plane bases (M, 2, 3) of the grip frame (core.stick.tangent_basis)
     stick_basis: np.ndarray | None = field(default=None, repr=False)
+    #: which of the core's contact candidates (indices into ``model.contacts``) are compiled in,
+    #: in the order of ``contacts``
+    contact_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64), repr=False)
 
     @property
     def n_bonds(self) -> int:
@@ -415,6 +418,15 @@ class HeyokaSystem:
         return float(np.max(mu * sv["normal"] * np.maximum(g, gd)))
 
 
+def subset_contacts(contacts, index):
+    """The grip contact candidates ``index`` (into ``contacts``) as a GripContacts of their own."""
+    from ..core.grips import GripContacts
+
+    i = np.asarray(index, dtype=np.int64)
+    return GripContacts(particle=contacts.particle[i], grip=contacts.grip[i], local_normal=contacts.local_normal[i].reshape(-1, 3),
+                        offset=contacts.offset[i], face=contacts.face[i], facing=contacts.facing[i])
+
+
 def _step_expr(D, h0, h1):
     """Adams STEP's cubic (core.step) in the normalised argument D ∈ [0, 1]: h0 + (h1−h0) D²(3−2D)."""
     return h0 + (h1 - h0) * (D * D * (3.0 - 2.0 * D))
@@ -510,7 +522,7 @@ def _stick_terms(P, vrel, delta, ddot, hertz, zeta, basis, rot, n_exp, events, f
     return ft, rate, diss
 
 
-def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
+def build_system(model, pairs=None, switches: str = "events", contacts=None) -> HeyokaSystem:
     """Build the heyoka system of a model (see the module docstring for the equations).
 
     Parameters
@@ -521,6 +533,11 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
         closer than cutoff + skin at rest).
     switches : {"events", "select"}
         How the non-smooth points of the law are handled.
+    contacts : array of int, optional
+        Which of the core's grip contact candidates (``model.contacts``, by index) to compile
+        in (default: all). The others exert no force while they are off their faces (δ < 0,
+        and the stick law's ξ = 0 there), so leaving them out changes no equation; the back
+        end keeps the set to the candidates near their faces (``contact_skin``).
 
     Returns
     -------
@@ -543,7 +560,8 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     body[gl], body[gr] = 1, 2
     rigid = (body[pairs[:, 0]] != 0) & (body[pairs[:, 0]] == body[pairs[:, 1]])
     pairs = pairs[~rigid]
-    cts = model.contacts
+    contact_index = np.arange(len(model.contacts.particle)) if contacts is None else np.asarray(contacts, dtype=np.int64)
+    cts = subset_contacts(model.contacts, contact_index)
     n_c = len(cts.particle)
     has_rotor = model.rotor is not None
     n_free = len(free)
@@ -858,7 +876,7 @@ def build_system(model, pairs=None, switches: str = "events") -> HeyokaSystem:
     return HeyokaSystem(sys=sys, events=events, par=par, n_pars=n_pars, pairs=pairs, switches=switches,
                         n_free=n_free, has_rotor=has_rotor, l=l, T0=T0, E0=E0, coords=coords, free=free,
                         glued_left=gl, glued_right=gr, contacts=cts, R=R, sentinel=sentinel,
-                        n_pars_used=n_used,
+                        n_pars_used=n_used, contact_index=contact_index,
                         bond_pairs=np.zeros((0, 2), dtype=np.int64) if not n_b else np.asarray(bonds.pairs, dtype=np.int64),
                         bond_distance=np.zeros(0) if not n_b else np.asarray(bonds.distance, dtype=float),
                         bond_yield=np.zeros(0) if not n_b else np.asarray(bonds.yield_stretch, dtype=float),
@@ -898,7 +916,7 @@ def parameter_values(model, system: HeyokaSystem, slip_eps: float = 1e-6) -> np.
                     c_dL=rot.damping * T0 / rot.inertia, c_gL=rot.damping * T0 / (m * l * l))
     for name, value in vals.items():
         out[P[name]] = float(value)
-    cts = model.contacts
+    cts = system.contacts
     if len(cts.particle):
         # δ = e·p + r − w: per-contact gap (w − r)/l
         out[P["gap"]: P["gap"] + len(cts.particle)] = (np.asarray(cts.offset) - con.radius) / l

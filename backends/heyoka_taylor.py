@@ -34,6 +34,10 @@ integrator (heyoka's in-memory and, from 7.10, on-disk JIT caches).
   rebuilds the integrator with the new pairs (``new_pairs="rebuild"``, counted in
   ``neighbour_rebuilds``, compile time added to ``compile_s``) or stops the run
   (``"stop"``); one already inside the cutoff always stops it (the interval before was wrong).
+* Grip contacts: only the core's candidates within ``contact_skin``·l of their faces are compiled
+  in (the others, ≥ 1 l away, cost ~7 µs per step each on 16 and exert no force); re-selected at
+  control instants, with hysteresis (add within skin/2, drop beyond 2·skin), the state carried
+  across the recompile; a left-out candidate found on its face stops the run (DIVERGED).
 * Failures raise :class:`~macromol.backends.base.Divergence`: a non-finite state (DIVERGED),
   more than ``max_steps`` steps in one control interval (STEP_TOO_SMALL), a pair that
   entered the cutoff unseen (DIVERGED).
@@ -104,6 +108,12 @@ class HeyokaStatistics(Statistics):
     missed_switches: int = 0
     max_missed_switch: float = 0.0
     simultaneous_switches: int = 0
+    #: recompiles for another set of grip contact candidates (``contact_skin``), and the largest
+    #: and the mean set compiled (per Taylor step) against the candidates of the model
+    contact_rebuilds: int = 0
+    max_contacts_compiled: int = 0
+    mean_contacts_compiled: float = 0.0
+    contact_candidates: int = 0
     build_s: float = 0.0
     jit_s: float = 0.0
     jit_cache_growth_bytes: int = -1
@@ -217,6 +227,9 @@ class HeyokaTaylor(Backend):
                             "a pair outside the compiled list nearing the cutoff: recompile with it, or stop", convert=str),
         "max_steps": Option(500_000, lambda n: n >= 1, "an integer ≥ 1",
                             "Taylor steps allowed in one control interval before the run stops", convert=int),
+        "contact_skin": Option(0.02, lambda x: x > 0, "a number > 0 (units of l; e.g. 1e9 compiles every candidate)",
+                               "grip contact candidates compiled in: those within contact_skin·l of their face, "
+                               "re-selected at control instants (1e9: every candidate, always)"),
     }
 
     def __init__(self, model, **options):
@@ -262,12 +275,16 @@ class HeyokaTaylor(Backend):
             self.cm.args.sl_ode[0] = 1  # the kernels take λ from this back end's state
         if getattr(self.cm, "has_stick", False):
             self.cm.args.fr_ode[0] = 1  # and ξ (ODE form: no step history of their own)
-        self._compile(np.asarray(m.pairs, dtype=np.int64))
+        self.stats.contact_candidates = len(m.contacts.particle)
+        self._contact_steps = 0.0  # Σ steps × contacts compiled (the mean's numerator)
+        q0, v0 = m.initial_state()
+        self._compile(np.asarray(m.pairs, dtype=np.int64), self._contacts_near(q0, 0.0, 0.0))
 
-    def _compile(self, pairs):
-        """Build the system for a pair list and JIT it; sets self.system, self.ta, self.pars0."""
+    def _compile(self, pairs, contacts):
+        """Build the system for a pair list and a set of grip contact candidates (indices into
+        ``model.contacts``) and JIT it; sets self.system, self.ta, self.pars0."""
         t0 = time.perf_counter()
-        S = build_system(self.model, pairs, self.opts["switches"])
+        S = build_system(self.model, pairs, self.opts["switches"], contacts=contacts)
         pars = parameter_values(self.model, S, self.opts["slip_eps"])
         events = []
         down = hy.event_direction.negative
@@ -298,13 +315,25 @@ class HeyokaTaylor(Backend):
         self.system, self.ta, self.pars0 = S, ta, pars
         N = self.model.lattice.n
         self._pair_codes = np.sort(pairs[:, 0] * N + pairs[:, 1])
+        self._contact_index = S.contact_index
+        self.stats.max_contacts_compiled = max(self.stats.max_contacts_compiled, len(S.contact_index))
 
     # ---- state ---------------------------------------------------------------------------
     def _start(self, q, v, t, theta):
-        S = self.system
         self.q, self.v, self.t = np.array(q, dtype=float), np.array(v, dtype=float), float(t)
         self.work = np.zeros(5)
-        ta = self.ta
+        start_xi = getattr(self, "start_stick", None) if self._model_has_stick else None
+        if start_xi is not None:
+            start_xi = np.asarray(start_xi, dtype=float).reshape(-1, 2)
+        # the contact candidates near their faces at this start (a restart's state is not the
+        # rest lattice _prepare compiled for), and any that carries a stick displacement
+        carrying = () if start_xi is None else np.nonzero(np.any(start_xi != 0.0, axis=1))[0]
+        want = self._contacts_near(self.q, theta, self.t, also=carrying)
+        if not np.array_equal(want, self._contact_index):
+            t0 = time.perf_counter()
+            self._compile(self._pair_codes_to_pairs(), want)
+            self.stats.compile_s += time.perf_counter() - t0
+        S, ta = self.system, self.ta
         # slider law: the bonds' slip from a restart's snapshot, else zero; elastic-stick law:
         # the contacts' ξ from a restart's snapshot (run() checks it is there), else zero
         ta.state[:] = S.to_state(self.q, self.v, self.work, getattr(self, "start_slip", None))
@@ -313,9 +342,9 @@ class HeyokaTaylor(Backend):
         pars[:] = self.pars0[: len(pars)]
         P = S.par
         pars[P["theta_a"]], pars[P["omega"]], pars[P["tau_a"]] = theta, 0.0, ta.time
-        if S.n_stick and getattr(self, "start_stick", None) is not None:
+        if S.n_stick and start_xi is not None:
             st = np.array(ta.state)
-            S.set_stick(st, pars, ta.time, self.start_stick)  # ζ = ξ / y at the start's δ
+            S.set_stick(st, pars, ta.time, start_xi[S.contact_index])  # ζ = ξ / y at the start's δ
             ta.state[:] = st
         self._omega = 0.0
         self._short_intervals, self._warned, self._wall0 = 0, False, time.perf_counter()
@@ -402,16 +431,26 @@ class HeyokaTaylor(Backend):
 
     def stick_state(self):
         """Elastic-stick law: the contacts' stick displacements ξ (M, 2) [m] on the face-plane bases
-        ``core.stick.tangent_basis`` (a copy), or None for the other friction laws."""
-        ta = self.ta
-        return self.system.stick_from_state(ta.state, ta.pars, ta.time)
+        ``core.stick.tangent_basis`` (a copy; zero for the candidates not compiled in, which are off
+        their faces), or None for the other friction laws."""
+        if not self._model_has_stick:
+            return None
+        ta, S = self.ta, self.system
+        xi = np.zeros((self.stats.contact_candidates, 2))
+        if S.n_stick:
+            xi[S.contact_index] = S.stick_from_state(ta.state, ta.pars, ta.time)
+        return xi
+
+    @property
+    def _model_has_stick(self) -> bool:
+        return bool(getattr(self.cm, "has_stick", False))
 
     def _measure(self, theta, omega):
         S = self.system
-        if S.n_stick:
+        if self._model_has_stick:
             # the kernels in ODE form at the integrator's ξ = y ζ: the stick force and torque,
             # ½ k_t |ξ|² in U_contact, D_t in the friction rate
-            self.cm.args.fr_xi1[:] = S.stick_from_state(self.ta.state, self.ta.pars, self.ta.time)
+            self.cm.args.fr_xi1[:] = self.stick_state()
         if S.n_bonds:
             self.cm.args.sl_lam1[:] = self.ta.state[S.slip_slice]
         Q, aux = self.cm.forces(self.q, self.v, theta, omega)
@@ -456,9 +495,12 @@ class HeyokaTaylor(Backend):
                                  f"{nsteps} steps in one control interval (max_steps), smallest {float(min_h) * S.T0:.3g} s; "
                                  f"raise max_steps or loosen tol")
             raise Divergence(Status.DIVERGED, t_reached, "Taylor integration", f"unexpected outcome {outcome}")
+        self._contact_steps += nsteps * len(self._contact_index)
+        st.mean_contacts_compiled = self._contact_steps / max(st.steps, 1)
         self._copy_state(t_end)
         self._sync_flags(count=True)
         self._check_pairs(theta_a + omega * (t_end - t_a))
+        self._check_contacts(theta_a + omega * (t_end - t_a))
         self._watch_step(nsteps, t_end - t_a)
 
     def _watch_step(self, nsteps, dt):
@@ -531,21 +573,99 @@ class HeyokaTaylor(Backend):
 
         m = self.model
         N = m.lattice.n
-        old_S, old_ta = self.system, self.ta
         near = np.sort(cKDTree(pos).query_pairs(m.law.cutoff + m.skin, output_type="ndarray").astype(np.int64), axis=1)
         codes = np.union1d(self._pair_codes, near[:, 0] * N + near[:, 1])
         pairs = np.stack([codes // N, codes % N], axis=1)
-        state, tau, pars_old = np.array(old_ta.state), old_ta.time, np.array(old_ta.pars)
+        self._recompile(pairs, self._contact_index)
+        self.stats.neighbour_rebuilds += 1
+
+    def _pair_codes_to_pairs(self):
+        N = self.model.lattice.n
+        return np.stack([self._pair_codes // N, self._pair_codes % N], axis=1)
+
+    def _recompile(self, pairs, contacts):
+        """Recompile with another pair list or set of contact candidates and carry the state over:
+        positions, velocities, work integrals and the slider's λ as they are, the stick law's ξ
+        per contact candidate (ζ re-scaled on the new layout), the drive's parameters; the flags
+        from the geometry, as at a start (the sentinel, meaningless, restarts at 0)."""
+        old_S, old_ta = self.system, self.ta
+        tau, pars_old = old_ta.time, np.array(old_ta.pars)
+        q, v, work = old_S.from_state(np.asarray(old_ta.state))
+        slip = np.array(old_ta.state[old_S.slip_slice]) if old_S.n_bonds else None
+        xi = self.stick_state()
         t0 = time.perf_counter()
-        self._compile(pairs)
+        self._compile(pairs, contacts)
         self.stats.compile_s += time.perf_counter() - t0
-        ta = self.ta
+        S, ta = self.system, self.ta
+        state = S.to_state(q, v, work, slip)
+        pars = np.array(self.pars0[: len(ta.pars)])
+        # the drive is the one runtime state in par[] (the constants are the new system's: an
+        # old system that used fewer of them, e.g. no contact compiled in, has zeros there)
+        for name in ("theta_a", "omega", "tau_a"):
+            pars[S.par[name]] = pars_old[old_S.par[name]]
+        ta.pars[:] = pars
+        if S.n_stick:
+            S.set_stick(state, ta.pars, tau, xi[S.contact_index])
         ta.state[:] = state
         ta.time = tau
-        n_keep = min(old_S.par["pair_flags"], len(ta.pars), len(pars_old))  # scalars and gaps: same layout
-        ta.pars[:n_keep] = pars_old[:n_keep]
         self._sync_flags(count=False, reset=False)
-        self.stats.neighbour_rebuilds += 1
+        if S.events:
+            ta.reset_cooldowns()
+
+    # ---- the compiled grip contact candidates ------------------------------------------------
+    def _contact_penetrations(self, q, theta, t):
+        """δ [m] of every grip contact candidate of the model at (q, θ_R) (core.contact's δ = e·p + r − w
+        in the grip's frame; the left grip's angle from q)."""
+        from ..core.stick import grip_frame
+
+        m = self.model
+        c = m.contacts
+        if not len(c.particle):
+            return np.zeros(0)
+        pos = self.cm.positions(q, theta)[c.particle]
+        th = np.where(c.grip == 0, m.left_angle(q), theta)
+        local, _ = grip_frame(pos, np.zeros_like(pos), th, 0.0)
+        return np.einsum("ij,ij->i", c.local_normal, local) + m.contact.radius - c.offset
+
+    def _contacts_near(self, q, theta, t, also=()):
+        """Indices of the candidates within contact_skin·l of their faces (plus ``also``)."""
+        n = len(self.model.contacts.particle)
+        skin = self.opts["contact_skin"]
+        if not math.isfinite(skin) or n == 0:
+            return np.arange(n, dtype=np.int64)
+        delta = self._contact_penetrations(q, theta, t)
+        near = delta > -skin * self.model.lattice.spacing
+        near[np.asarray(also, dtype=np.int64)] = True
+        return np.nonzero(near)[0].astype(np.int64)
+
+    def _check_contacts(self, theta):
+        """At a control instant: compile in the candidates that came within contact_skin/2·l of their
+        faces, drop those beyond 2·contact_skin·l (hysteresis: a contact near the threshold is not
+        recompiled at every instant); a candidate left out found on its face stops the run (it
+        acted unseen: never silent)."""
+        n = len(self.model.contacts.particle)
+        skin = self.opts["contact_skin"]
+        if not math.isfinite(skin) or n == 0:
+            return
+        l = self.model.lattice.spacing
+        delta = self._contact_penetrations(self.q, theta, self.t)
+        compiled = np.zeros(n, bool)
+        compiled[self._contact_index] = True
+        outside = ~compiled
+        if np.any(outside & (delta >= 0.0)):
+            c = int(np.argmax(np.where(outside, delta, -np.inf)))
+            cts = self.model.contacts
+            raise Divergence(Status.DIVERGED, self.t, "contact list",
+                             f"grip contact candidate {c} (particle {cts.particle[c]}, face {cts.face[c]}), not compiled in, "
+                             f"penetrates its face by {delta[c] / l:.3g} l: it acted unseen; raise the heyoka option contact_skin "
+                             f"(now {skin:g})")
+        add = outside & (delta > -0.5 * skin * l)
+        drop = compiled & (delta < -2.0 * skin * l)
+        if not (np.any(add) or np.any(drop)):
+            return
+        keep = (compiled & ~drop) | (delta > -skin * l)
+        self._recompile(self._pair_codes_to_pairs(), np.nonzero(keep)[0].astype(np.int64))
+        self.stats.contact_rebuilds += 1
 
 
 def _flag_name(S, w):

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.curves import curve_figures
-from ..core.columns import COL, SAMPLE_COLUMNS, read_samples, write_samples
+from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS, read_samples, write_samples
 
 __all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "RUN_FILES", "RATE_DISSIPATION_WARNING", "COL",
            "SAMPLE_COLUMNS", "read_samples"]
@@ -214,9 +214,17 @@ class RunWriter:
 
     Each checkpoint rewrites the files through a temporary file and ``os.replace``, so the
     folder always holds a complete, readable result of the work finished so far.
+
+    ``prior`` (a :class:`RunResult` loaded from ``folder``) and ``start`` (its state snapshot the
+    back end restarts from): the run continues that one in its folder (``macromol run
+    --resume``). Its samples up to ``start.t`` are kept and the new ones follow them, their work
+    integrals, stored energies and ledger residual offset by the values at ``start.t`` (the
+    back end counts them from the restart), so the columns run on as one run's; the mode-end
+    snapshots before ``start`` are kept; each run's statistics go to ``metadata["segments"]``
+    and the counters of :class:`~macromol.backends.base.Statistics` are summed.
     """
 
-    def __init__(self, folder, backend):
+    def __init__(self, folder, backend, prior: "RunResult | None" = None, start=None):
         from ..outputs import FolderLock
         from .state import STATE_FILE
 
@@ -228,13 +236,19 @@ class RunWriter:
         # last); re-entrant, so a folder the CLI claimed already is simply kept
         self.lock = FolderLock(self.folder).acquire()
         self.started = time.time()
-        # a new run in this folder: the files of the one before it must not pass for its own
-        # (the callers decided that the folder may be reused: --overwrite, or a cache rerun)
-        for name in ("samples.parquet", STATE_FILE):
-            try:
-                (self.folder / name).unlink()
-            except FileNotFoundError:
-                pass
+        self.prior = prior
+        self.prior_states: list = []
+        self.offsets: dict = {}
+        if prior is not None:
+            self._continue(prior, start)
+        else:
+            # a new run in this folder: the files of the one before it must not pass for its own
+            # (the callers decided that the folder may be reused: --overwrite, or a cache rerun)
+            for name in ("samples.parquet", STATE_FILE):
+                try:
+                    (self.folder / name).unlink()
+                except FileNotFoundError:
+                    pass
         self._write_json({"status": "running", "message": "running", "metadata": make_metadata(backend),
                           "statistics": backend.stats.as_dict()})
 
@@ -245,13 +259,49 @@ class RunWriter:
         return {"samples": str(self.folder / "samples.parquet"), "run": str(self.folder / "run.json"),
                 "state": str(self.folder / STATE_FILE)}
 
+    def _continue(self, prior: "RunResult", start) -> None:
+        """Keep ``prior``'s samples up to ``start.t`` and take the offsets of the new ones there."""
+        s = prior.samples
+        t = s[COL.t].to_numpy()
+        at = np.nonzero(np.abs(t - start.t) <= 1e-12 * max(1.0, abs(start.t)))[0]
+        if not len(at):
+            raise ValueError(f"resume: the run in '{self.folder}' has no sample at its last state snapshot (t = "
+                             f"{start.t:.9g} s; samples end at {t[-1]:.9g} s): its ledger cannot be continued; "
+                             f"allowed: a run stopped by a signal, --max-wall or at a mode end")
+        kept = s.iloc[: at[-1] + 1]
+        self.rows = kept.to_dict("records")
+        last = self.rows[-1]
+        self.offsets = {c: float(last[c]) for c in (*WORK_COLUMNS, *STORED_COLUMNS, COL.residual)}
+        self.prior_states = [x for x in (prior.states or []) if x.kind == "mode_end" and x.t <= start.t]
+        self.resume_t = float(start.t)
+
     def state(self, snapshots) -> None:
         """Rewrite ``state.parquet`` with every snapshot so far (called at each mode end and at the end)."""
         from .state import STATE_FILE, write_states
 
         model = self.backend.model
-        write_states(self.folder / STATE_FILE, snapshots, model.lattice.shape, getattr(model, "bonds", None),
-                     model.contacts if model.contact.has_stick else None)
+        write_states(self.folder / STATE_FILE, [*self.prior_states, *snapshots], model.lattice.shape,
+                     getattr(model, "bonds", None), model.contacts if model.contact.has_stick else None)
+
+    def combined(self, result: "RunResult") -> "RunResult":
+        """The whole run so far: ``result`` (this writer's run) after the runs it continues."""
+        if self.prior is None:
+            return result
+        from .base import Statistics
+
+        df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
+        df[COL.mode] = df[COL.mode].astype("int8")
+        prior_segments = self.prior.metadata.get("segments") or [_segment(self.prior, None)]
+        segments = [*prior_segments, _segment(result, self.resume_t)]
+        # Statistics' own counters add up over the runs; a back end's other figures (heyoka's
+        # smallest step, its mean contact set, …) are the last run's, each run's in segments
+        stats = dict(result.statistics)
+        for name in Statistics.__dataclass_fields__:
+            stats[name] = sum(seg["statistics"].get(name, 0) for seg in segments)
+        meta = {**result.metadata, "segments": segments}
+        return RunResult(df, stats, result.status, result.message, meta,
+                         max(float(self.prior.max_kinetic_ratio), float(result.max_kinetic_ratio)),
+                         [*self.prior_states, *(result.states or [])], result.stop_signal)
 
     def _write_json(self, payload):
         # who writes and when it last did (issue 21): a reader tells a run killed with SIGKILL,
@@ -266,10 +316,16 @@ class RunWriter:
         self.lock.release()
 
     def __call__(self, rows, final=False, result: RunResult | None = None):
+        if self.offsets:
+            # a continued run: its first sample is the prior's last (the same state), and its
+            # integrals and stored energies count from the restart
+            rows = [{**r, **{c: r[c] + v for c, v in self.offsets.items()}} for r in rows
+                    if r[COL.t] > self.resume_t + 1e-12 * max(1.0, abs(self.resume_t))]
         self.rows.extend(rows)
         df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
         _atomic_write_bytes(self.folder / "samples.parquet", lambda p: write_samples(df, p))
         if result is not None:
+            result = self.combined(result)
             payload = {"status": result.status, "message": result.message, "metadata": result.metadata,
                        "statistics": result.statistics, "max_kinetic_ratio": result.max_kinetic_ratio,
                        "summary": result.summary()}
@@ -281,6 +337,15 @@ class RunWriter:
         self._write_json(payload)
         if final:
             self.close()
+
+
+def _segment(result: "RunResult", t_start) -> dict:
+    """One run of a resumed chain, for ``metadata["segments"]``."""
+    s = result.samples
+    t0 = float(s[COL.t].iloc[0]) if t_start is None and len(s) else t_start
+    return {"t_start_s": t0, "t_end_s": float(s[COL.t].iloc[-1]) if len(s) else t0, "status": result.status,
+            "message": result.message, "statistics": dict(result.statistics),
+            "created": result.metadata.get("created")}
 
 
 def _iso(t: float) -> str:

@@ -19,15 +19,22 @@ import os
 
 from .units import SceneError
 
-__all__ = ["ALLOW_LARGE_ENV", "estimate_memory", "available_memory", "check_memory"]
+__all__ = ["ALLOW_LARGE_ENV", "MATRIX_FREE_ABOVE", "estimate_memory", "available_memory", "check_memory"]
 
 #: set to 1 to run a case whose estimate exceeds the available memory
 ALLOW_LARGE_ENV = "MACROMOL_ALLOW_LARGE"
 
 #: bytes per particle of the model and the figures ``show`` computes (positions, masses,
 #: the KD-tree and its pair query, the sparse rest matrices K and C and the ARPACK vectors
-#: of the stability limit): measured 57 kB per particle on 61x21x21 (1.5 GB peak)
+#: of the stability limit): measured 57 kB per particle on 61x21x21 (1.5 GB peak) ...
 _PER_PARTICLE = 64_000
+#: above this many particles Model.critical_time_step applies the rest matrices matrix-free:
+#: assembled they would take ~57 kB per particle (2.9 GB here)
+MATRIX_FREE_ABOVE = 50_000
+#: ... and above MATRIX_FREE_ABOVE particles, where the limit's Lanczos applies
+#: the rest matrices matrix-free (Model.rest_operators): 6.3 kB per particle on 97x33x33
+#: (662 MB peak, interpreter included)
+_PER_PARTICLE_MATRIX_FREE = 8_000
 #: bytes per pair candidate kept by a back end (compiled neighbour list, pair state)
 _PER_PAIR = 200
 #: implicit back ends factor a sparse matrix whose fill lies in a band of the bar's
@@ -65,7 +72,7 @@ def estimate_memory(scene, backend: str | None = None) -> dict:
     pairs = n * _neighbours_per_particle(reach) // 2
     dof = 3 * n
     fill = 0
-    total = _PER_PARTICLE * n
+    total = (_PER_PARTICLE_MATRIX_FREE if n > MATRIX_FREE_ABOVE else _PER_PARTICLE) * n
     if backend is not None:
         total += _PER_PAIR * pairs
         if backend in _IMPLICIT:

@@ -18,6 +18,7 @@ import scipy.sparse as sp
 
 from .contact import ContactParameters, contact_forces
 from .forcelaw import ForceLaw, StaircaseLaw, lattice_distances, shear_stiffness_factor, staircase_pairs
+from .memory import MATRIX_FREE_ABOVE
 from .units import SceneError
 from .grips import GripContacts, SocketGuard, contact_candidates, glued_layers, saint_venant_stiffness, socket_guard, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
@@ -64,6 +65,7 @@ class Evaluation:
     slip_rate: np.ndarray | None = None
     stick_rate: np.ndarray | None = None  # elastic-stick friction: ξ̇ (M, 2) of the contact candidates
     stick_terms: dict | None = None       # and its per-contact terms (core.stick.stick_forces / stick_jacobian)
+    pair_terms: "PairOperator | None" = None  # evaluate(..., pair_jacobian=False): the pair blocks, matrix-free
 
 
 @dataclass(frozen=True)
@@ -197,7 +199,7 @@ class Model:
         return tangent_basis(self.contacts.local_normal)
 
     def evaluate(self, q, v, theta_R: float, omega_R: float, jacobian: bool = False, slip=None,
-                 stick=None) -> Evaluation:
+                 stick=None, pair_jacobian: bool = True) -> Evaluation:
         """Reference right-hand side of paper eq. (2) at one state (pure numpy).
 
         ``m_j r̈_j = Σ_k F_jk + F_j,left + F_j,right (+ m_j g)`` with F_jk from eq. (3) along
@@ -210,6 +212,11 @@ class Model:
         displacement ξ of the contact candidates (zeros when None): the tangential force is
         :func:`~macromol.core.stick.stick_forces`' (its energy joins U_contact, its dissipation
         D_friction) and ``Evaluation.stick_rate`` is ξ̇ (the Jacobian is taken at fixed ξ).
+
+        ``pair_jacobian=False`` (with ``jacobian``) leaves the pair blocks out of
+        ``ev.stiffness`` and ``ev.damping`` and keeps what they are made of in ``ev.pair_terms``
+        instead (a :class:`PairOperator`, which applies them without assembling: at 10⁶
+        particles the assembled pair blocks would take ~30 GB).
         """
         q = np.asarray(q, dtype=float)
         v = np.asarray(v, dtype=float)
@@ -320,8 +327,11 @@ class Model:
             ev.stick_rate = stick_terms["rate"]
             ev.stick_terms = stick_terms
         if jacobian:
-            ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, law.damping_coefficient_derivative(x) * xdot,
-                                                      inside, ct, omega_L)
+            kdamp = law.damping_coefficient_derivative(x) * xdot
+            ev.stiffness, ev.damping = self._jacobian(x, u, F, w, fcoef, kdamp, inside, ct, omega_L, pairs=pair_jacobian)
+            if not pair_jacobian:
+                ev.pair_terms = PairOperator(self.slot[j], self.slot[k], x, u, F, w, fcoef,
+                                             law.stiffness(x, **self._staircase_kw) + kdamp, self.ndof)
             if bond_terms is not None:
                 ev.stiffness = ev.stiffness + self._bond_stiffness(bu, bx, bond_terms)
         return ev
@@ -340,29 +350,29 @@ class Model:
                 _blocks(rows, cols, vals, sa[ok], sb[ok], sign * B[ok])
         return _csr(rows, cols, vals, (self.ndof, self.ndof))
 
-    def _jacobian(self, x, u, F, w, fcoef, kdamp, inside, ct, omega_L):
-        """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks.
+    def _jacobian(self, x, u, F, w, fcoef, kdamp, inside, ct, omega_L, pairs: bool = True):
+        """Analytic ∂Q/∂q and ∂Q/∂v (CSR), assembled from 3×3 pair and contact blocks
+        (``pairs=False``: without the pair blocks, see :class:`PairOperator`).
 
         ``kdamp`` = (dc/dx) ẋ: the damping's share of the bond stiffness (zero for the
         literal weight, which is constant inside the cutoff)."""
         law = self.law
-        n3 = 3 * self.n_free
         rows_K, cols_K, vals_K = [], [], []
         rows_C, cols_C, vals_C = [], [], []
-        I3 = np.eye(3)
-        # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
-        kpos = law.stiffness(x, **self._staircase_kw) + kdamp
-        Pu = I3[None] - u[:, :, None] * u[:, None, :]
-        wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
-        Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)
-        Bvv = -fcoef[:, None, None] * u[:, :, None] * u[:, None, :]
-        sj, sk = self.slot[self.pairs[:, 0]], self.slot[self.pairs[:, 1]]
-        for a, sa in (("j", sj), ("k", sk)):
-            for b, sb in (("j", sj), ("k", sk)):
-                sign = 1.0 if a == b else -1.0
-                ok = (sa >= 0) & (sb >= 0)
-                _blocks(rows_K, cols_K, vals_K, sa[ok], sb[ok], sign * Brr[ok])
-                _blocks(rows_C, cols_C, vals_C, sa[ok], sb[ok], sign * Bvv[ok])
+        if pairs:
+            # pair block ∂F_j/∂r_j = -[u (k uᵀ + f wᵀ(I-uuᵀ)/x) + F (I-uuᵀ)/x]
+            kpos = law.stiffness(x, **self._staircase_kw) + kdamp
+            Pu = np.eye(3)[None] - u[:, :, None] * u[:, None, :]
+            wP = np.einsum("mi,mij->mj", w, Pu) / x[:, None]
+            Brr = -(u[:, :, None] * (kpos[:, None] * u + fcoef[:, None] * wP)[:, None, :] + (F / x)[:, None, None] * Pu)
+            Bvv = -fcoef[:, None, None] * u[:, :, None] * u[:, None, :]
+            sj, sk = self.slot[self.pairs[:, 0]], self.slot[self.pairs[:, 1]]
+            for a, sa in (("j", sj), ("k", sk)):
+                for b, sb in (("j", sj), ("k", sk)):
+                    sign = 1.0 if a == b else -1.0
+                    ok = (sa >= 0) & (sb >= 0)
+                    _blocks(rows_K, cols_K, vals_K, sa[ok], sb[ok], sign * Brr[ok])
+                    _blocks(rows_C, cols_C, vals_C, sa[ok], sb[ok], sign * Bvv[ok])
         if ct is not None:
             cs = self.slot[self.contacts.particle]
             ok = cs >= 0
@@ -398,7 +408,25 @@ class Model:
         """
         q, v = self.initial_state()
         ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True)
-        K, C = -ev.stiffness, -ev.damping
+        return self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
+
+    def rest_operators(self, include_contact: bool = True):
+        """K and C of :meth:`rest_matrices` as ``scipy.sparse.linalg.LinearOperator`` s, with
+        the pairs applied matrix-free (:class:`PairOperator`): the same matrices, in memory
+        O(pairs) vectors instead of 36 assembled entries per pair and matrix."""
+        from scipy.sparse.linalg import LinearOperator
+
+        q, v = self.initial_state()
+        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True, pair_jacobian=False)
+        K_rest, C_rest = self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
+        pairs = ev.pair_terms
+        n = self.ndof
+        K = LinearOperator((n, n), matvec=lambda x: K_rest @ x + pairs.stiffness(x), dtype=float)
+        C = LinearOperator((n, n), matvec=lambda x: C_rest @ x + pairs.damping(x), dtype=float)
+        return K, C
+
+    def _with_rest_contacts(self, K, C, include_contact: bool):
+        """K and C (CSR) plus, with ``include_contact``, every facing candidate's linearised contact."""
         if include_contact and len(self.contacts.particle) and self.scene is not None:
             k_lin, c_lin = self.contact_linear
             cs = self.slot[self.contacts.particle]
@@ -427,7 +455,7 @@ class Model:
         k_lin = c.stiffness * c.exponent * d_ref ** (c.exponent - 1.0)
         return k_lin, c.damping
 
-    def critical_time_step(self) -> dict:
+    def critical_time_step(self, matrix_free: bool | None = None) -> dict:
         """Explicit stability limit from the largest eigenvalue of M⁻¹K at rest.
 
         Returns ``critical_dt`` = 2/ω_max (central difference, undamped), ``omega_max``,
@@ -435,13 +463,20 @@ class Model:
         smallest ``(2/ω)(√(1+ζ²) − ζ)`` over the modes (dense) or over the top mode and the
         left-grip rotor (large models); ``modes_omega`` and ``modes_zeta``, the modes that
         entered it (ω > 0), so a back end can apply its own scheme's damped limit.
+
+        Up to 2 500 DOF a dense eigen-solve; above, ARPACK's Lanczos on the assembled sparse
+        matrices or, above :data:`~macromol.core.memory.MATRIX_FREE_ABOVE` particles (or with ``matrix_free=True``),
+        on :meth:`rest_operators` (the same λ to 1e-10; ~7× slower per product in numpy, but
+        ~6 kB per particle instead of ~57 kB: 10⁶ particles fit in this machine's 24 GB).
         """
-        K, C = self.rest_matrices()
+        if matrix_free is None:
+            matrix_free = self.lattice.n > MATRIX_FREE_ABOVE
         m = self.mass_vector
         s = 1.0 / np.sqrt(m)
-        Kt = sp.diags(s) @ K @ sp.diags(s)
-        Ct = sp.diags(s) @ C @ sp.diags(s)
-        if self.ndof <= 2500:
+        if self.ndof <= 2500 and not matrix_free:
+            K, C = self.rest_matrices()
+            Kt = sp.diags(s) @ K @ sp.diags(s)
+            Ct = sp.diags(s) @ C @ sp.diags(s)
             lam, vec = np.linalg.eigh(Kt.toarray())
             lam = np.maximum(lam, 0.0)
             omega = np.sqrt(lam)
@@ -452,12 +487,18 @@ class Model:
             pos = omega > 0
             return {"critical_dt": 2.0 / omega[i], "omega_max": float(omega[i]), "zeta_max": float(zeta[i]),
                     "critical_dt_damped": float(dts.min()), "modes_omega": omega[pos], "modes_zeta": zeta[pos]}
-        from scipy.sparse.linalg import eigsh
+        from scipy.sparse.linalg import LinearOperator, eigsh
 
-        lam, vec = eigsh(Kt, k=1, which="LA")
+        # large models: Lanczos (ARPACK) on M^-1/2 K M^-1/2, assembled or applied matrix-free
+        # (the assembled pair blocks take ~57 kB per particle, 58 GB at 10⁶; rest_operators)
+        K, C = self.rest_operators() if matrix_free else self.rest_matrices()
+        Kt = LinearOperator(K.shape, matvec=lambda x: s * (K @ (s * x)), dtype=float)
+        # tol 1e-10 (relative, on λ): ~330 products instead of ~520 at machine precision on
+        # 61x21x21, the same λ to 14 digits there
+        lam, vec = eigsh(Kt, k=1, which="LA", tol=1e-10)
         omega = float(np.sqrt(lam[0]))
         x = vec[:, 0]
-        zeta = float(x @ (Ct @ x)) / (2 * omega)
+        zeta = float(x @ (s * (C @ (s * x)))) / (2 * omega)
         dt = 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta)
         modes = [(omega, zeta)]
         if self.rotor is not None:
@@ -509,6 +550,75 @@ def _rotate_x(p, theta):
 
 def _moment_x(p, F):
     return p[:, 1] * F[:, 2] - p[:, 2] * F[:, 1]
+
+
+class PairOperator:
+    """The pair blocks of ``−∂Q/∂q`` and ``−∂Q/∂v`` applied to a vector, never assembled.
+
+    Per pair (slots ``sj``, ``sk``; −1 for a glued particle, whose rows and columns are not
+    DOFs) the stiffness block is ``A = u (k uᵀ + f wᵀ(I − uuᵀ)/x) + (F/x)(I − uuᵀ)`` and the
+    damping block ``f uuᵀ`` (:meth:`Model._jacobian`'s ``−Brr`` and ``−Bvv``); with
+    ``d = y_j − y_k``, ``A d = (k − F/x)(u·d) u + (F/x) d + (f/x)(w⊥·d) u`` goes to j and
+    ``−A d`` to k. Memory: ~12 floats and 2 slots per pair (the assembled pair blocks of K
+    and C: 72 entries of 24 bytes per pair). Components are kept as separate 1-D arrays:
+    numpy's gathers and sums are 2–3× faster on them than on (P, 3) rows.
+    """
+
+    def __init__(self, sj, sk, x, u, F, w, fcoef, kpos, ndof):
+        sj, sk = np.asarray(sj), np.asarray(sk)
+        keep = (sj >= 0) | (sk >= 0)
+        self.n_free = int(ndof) // 3
+        self.ndof = int(ndof)
+        # a glued particle's slot → n_free: a zero entry when gathering, a dropped bin when scattering
+        self.sj = np.where(sj[keep] >= 0, sj[keep], self.n_free)
+        self.sk = np.where(sk[keep] >= 0, sk[keep], self.n_free)
+        u = np.asarray(u)[keep]
+        self.u = [np.ascontiguousarray(u[:, a]) for a in range(3)]
+        F_x = (np.asarray(F) / x)[keep]
+        self.F_x = F_x
+        self.radial = np.asarray(kpos)[keep] - F_x  # k − F/x
+        w = np.asarray(w)[keep]
+        wperp = w - np.einsum("mi,mi->m", w, u)[:, None] * u
+        fw = (np.asarray(fcoef)[keep] / x[keep])[:, None] * wperp
+        # at rest w = 0: the velocity term is left out, not multiplied by zeros
+        self.fw = [np.ascontiguousarray(fw[:, a]) for a in range(3)] if np.any(fw) else None
+        self.f = np.asarray(fcoef)[keep]
+
+    def _gather(self, y):
+        """The components of d = y_j − y_k per pair (a glued particle's part is zero)."""
+        y = np.asarray(y, dtype=float)
+        out = []
+        for a in range(3):
+            Y = np.zeros(self.n_free + 1)
+            Y[: self.n_free] = y[a: 3 * self.n_free: 3]
+            out.append(np.take(Y, self.sj) - np.take(Y, self.sk))
+        return out
+
+    def _scatter(self, b):
+        """Σ over pairs: +b at j, −b at k (a vector of ndof; glued particles and the rotor get 0)."""
+        out = np.zeros(self.ndof)
+        n = self.n_free
+        for a in range(3):
+            out[a: 3 * n: 3] = (np.bincount(self.sj, weights=b[a], minlength=n + 1)
+                                - np.bincount(self.sk, weights=b[a], minlength=n + 1))[:n]
+        return out
+
+    def _dot(self, v, d):
+        return v[0] * d[0] + v[1] * d[1] + v[2] * d[2]
+
+    def stiffness(self, y) -> np.ndarray:
+        """(pair part of K) @ y."""
+        d = self._gather(y)
+        c = self.radial * self._dot(self.u, d)
+        if self.fw is not None:
+            c += self._dot(self.fw, d)
+        return self._scatter([c * self.u[a] + self.F_x * d[a] for a in range(3)])
+
+    def damping(self, y) -> np.ndarray:
+        """(pair part of C) @ y."""
+        d = self._gather(y)
+        c = self.f * self._dot(self.u, d)
+        return self._scatter([c * self.u[a] for a in range(3)])
 
 
 def _blocks(rows, cols, vals, si, sj, B):

@@ -51,7 +51,7 @@ def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status
     # after the run ended found Python's own handlers back (exit −2, seen on a loaded machine)
     slow = ["--set", "load.rate_deg_s=0.25"] if backend == "numba-hht" else []
     proc = subprocess.Popen([sys.executable, "-m", "macromol.cli", "run", "--lattice", "16", "--backend", backend,
-                             "--out", str(out), "--no-progress", *slow], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             "--out", str(out), "--no-progress", "--json", *slow], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             env=_env())
     try:
         deadline = time.monotonic() + 180
@@ -63,7 +63,7 @@ def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status
         time.sleep(rng.uniform(0.0, 2.0))
         assert proc.poll() is None
         proc.send_signal(getattr(signal, signame))
-        _, err = proc.communicate(timeout=60)
+        stdout, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -83,6 +83,9 @@ def test_a_signal_at_a_random_instant_leaves_readable_files_and_the_right_status
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"macromol: interrupted by {signame} at t = ") and str(out) in last, err
     assert meta["status"] == "interrupted" and meta["signal"] == signame
+    # --json still prints the figures of the part that ran, with its status
+    printed = json.loads(stdout.decode())
+    assert printed["status"] == "interrupted" and printed["outputs"]
     assert not run_is_alive(out)
     result = RunResult.load(out)
     assert result.status == "interrupted" and result.stop_signal == signame

@@ -33,7 +33,8 @@ def stick16():
 
 @pytest.fixture(scope="module", params=["events", "select"])
 def prepared(request, stick16):
-    b = get_backend("heyoka")(stick16, tol=1e-12, switches=request.param)
+    # every contact candidate compiled in (contact_skin 1e9 l): the comparisons cover them all
+    b = get_backend("heyoka")(stick16, tol=1e-12, switches=request.param, contact_skin=1e9)
     b.prepare()
     return b
 
@@ -260,3 +261,82 @@ def test_socket_at_the_scene_rate_agrees_with_hht():
     a, b = r.summary(), h.summary()
     assert a["peak_torque_Nm"]["2"] == pytest.approx(b["peak_torque_Nm"]["2"], rel=1e-4)
     assert abs(a["residual_twist_deg"]["3"] - b["residual_twist_deg"]["3"]) < 1e-3
+
+
+def test_only_the_contacts_near_their_faces_are_compiled(stick16):
+    """``contact_skin``: the candidates within skin·l of their faces are compiled in; at a control
+    instant one that comes within skin/2 is added, one beyond 2·skin dropped (the state carried
+    over: ξ per candidate, flags from the geometry), and one left out that reaches its face
+    stops the run naming the option — never a contact acting unseen."""
+    from macromol.backends.base import Divergence
+
+    m = stick16
+    l = m.lattice.spacing
+    skin = 1e-3
+    b = get_backend("heyoka")(m, tol=1e-9, contact_skin=skin)
+    b.prepare()
+    q, v = m.initial_state()
+    theta = m.controller.theta_start  # this scene starts with the grips at contact
+    b._start(q, v, 0.0, theta)
+    delta = b._contact_penetrations(q, theta, 0.0)
+    assert np.array_equal(b.system.contact_index, np.nonzero(delta > -skin * l)[0])
+    assert 0 < len(b.system.contact_index) < len(m.contacts.particle)
+    # centred grips (the scene with its initial backlash): every face ≥ 0.002 l away, none
+    # compiled in (and so no stick constant in par[])
+    m = socket("load.initial_backlash=true")
+    b = get_backend("heyoka")(m, tol=1e-9, contact_skin=skin)
+    b.prepare()
+    q, v = m.initial_state()
+    theta = m.controller.theta_start
+    b._start(q, v, 0.0, theta)
+    delta = b._contact_penetrations(q, theta, 0.0)
+    assert len(b.system.contact_index) == 0 and np.all(delta < -2 * skin * l)
+    # a candidate left out moved to 0.4 skin from its face: added at the next control instant
+    out = int(np.nonzero(m.contacts.grip == 0)[0][0])
+    slot, e = int(m.slot[m.contacts.particle[out]]), m.contacts.local_normal[out]  # grip frame = world at θ_L = 0 (left grip)
+    assert m.contacts.grip[out] == 0
+    q2 = q.copy()
+    q2[3 * slot: 3 * slot + 3] += (-delta[out] - 0.4 * skin * l) * e
+    b.q, b.t = q2, 0.0
+    b.ta.state[:] = b.system.to_state(q2, v, np.zeros(5))
+    b._check_contacts(theta)
+    assert out in b.system.contact_index and b.stats.contact_rebuilds == 1
+    # the new system's constants, not the old one's (it had no contact, so no stick constant)
+    S = b.system
+    np.testing.assert_array_equal(np.asarray(b.ta.pars)[3:S.par["pair_flags"]], b.pars0[3:S.par["pair_flags"]])
+    assert b.ta.pars[S.par["inv_stick_c"]] == pytest.approx(1.0 / m.contact.stick().yield_ratio)
+    np.testing.assert_allclose(b.system.from_state(np.asarray(b.ta.state))[0], q2, rtol=0, atol=1e-15)
+    # moved back beyond 2 skin: dropped again
+    b.q = q.copy()
+    b.ta.state[:] = b.system.to_state(q, v, np.zeros(5))
+    b._check_contacts(theta)
+    assert out not in b.system.contact_index and b.stats.contact_rebuilds == 2
+    # pushed onto its face while left out (faster than the control instants can see): stops
+    q3 = q.copy()
+    q3[3 * slot: 3 * slot + 3] += (-delta[out] + 1e-6 * l) * e
+    b.q = q3
+    with pytest.raises(Divergence, match=r"not compiled in.*contact_skin"):
+        b._check_contacts(theta)
+
+
+def test_the_compiled_contact_set_does_not_change_the_run():
+    """The short socket run from centred grips (backlash first), with the candidates compiled
+    in as they come within contact_skin of their faces (rebuilds at control instants), gives
+    the curve of the run with every candidate compiled in: those left out are off their faces,
+    so the equations are the same (to the tolerance: the step sequences differ)."""
+    from macromol.core.columns import COL
+
+    m = socket("load.initial_backlash=true")
+    near = get_backend("heyoka")(m, tol=1e-9, contact_skin=1e-3)
+    r = near.run()
+    assert r.ok, r.message
+    st = r.statistics
+    assert st["contact_rebuilds"] >= 1 and st["max_contacts_compiled"] < st["contact_candidates"]
+    assert st["missed_switches"] == 0
+    full = get_backend("heyoka")(m, tol=1e-9, contact_skin=1e9).run()
+    assert full.ok and full.statistics["mean_contacts_compiled"] == len(m.contacts.particle)
+    peak = np.max(np.abs(full.samples[COL.torque]))
+    assert len(full.samples) == len(r.samples)
+    np.testing.assert_allclose(r.samples[COL.torque], full.samples[COL.torque], rtol=0, atol=1e-7 * peak)
+    np.testing.assert_allclose(r.samples[COL.D_friction], full.samples[COL.D_friction], rtol=1e-5, atol=1e-12)
+    assert r.energy_residual_rel() < 1e-6

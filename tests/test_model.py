@@ -284,6 +284,54 @@ def test_critical_time_step_equals_dense_eigen_solve():
     assert got["critical_dt_damped"] <= got["critical_dt"]
 
 
+@pytest.mark.parametrize("scene,lattice,extra", [
+    ("reversed-torsion", "16", ()), ("clamped-torsion", "63", ()), ("reversed-torsion-stick", "63", ()),
+    ("reversed-torsion-plastic", "63", ()), ("reversed-torsion", "63", ("material.damping_envelope=step",))])
+def test_the_pair_operator_applies_the_assembled_pair_blocks(scene, lattice, extra):
+    """``evaluate(pair_jacobian=False)``: the Jacobian without the pair blocks plus
+    :class:`PairOperator` applied to a vector equals the assembled Jacobian times it, at a
+    deformed, moving state (the velocity term of the blocks included) and at rest
+    (``rest_operators`` against ``rest_matrices``)."""
+    m = build_model(load_scene(scene, overrides=list(extra)), lattice)
+    rng = np.random.default_rng(5)
+    q, v = m.initial_state()
+    l = m.lattice.spacing
+    n3 = 3 * m.n_free
+    q[:n3] += 0.01 * l * rng.standard_normal(n3)
+    v[:n3] += 0.1 * rng.standard_normal(n3)
+    theta = m.controller.theta_start + 0.001
+    full = m.evaluate(q, v, theta, 0.2, jacobian=True)
+    part = m.evaluate(q, v, theta, 0.2, jacobian=True, pair_jacobian=False)
+    assert part.pair_terms is not None and part.pair_terms.fw is not None
+    K_rest, C_rest = m.rest_matrices()
+    K_op, C_op = m.rest_operators()
+    for _ in range(3):
+        y = rng.standard_normal(m.ndof)
+        K_y, C_y = -(full.stiffness @ y), -(full.damping @ y)
+        np.testing.assert_allclose(-(part.stiffness @ y) + part.pair_terms.stiffness(y), K_y, rtol=0, atol=1e-13 * np.max(np.abs(K_y)))
+        np.testing.assert_allclose(-(part.damping @ y) + part.pair_terms.damping(y), C_y, rtol=0, atol=1e-13 * np.max(np.abs(C_y)))
+        np.testing.assert_allclose(K_op @ y, K_rest @ y, rtol=0, atol=1e-13 * np.max(np.abs(K_rest @ y)))
+        np.testing.assert_allclose(C_op @ y, C_rest @ y, rtol=0, atol=1e-13 * np.max(np.abs(C_rest @ y)))
+
+
+def test_critical_time_step_of_a_large_model_is_the_assembled_eigenvalue():
+    """Lanczos on the matrix-free operator (``rest_operators``; the path above 50 000
+    particles): the same ω_max and ζ as ARPACK on the assembled M^-1/2 K M^-1/2."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigsh
+
+    m = model("reversed-torsion", "19x7x7")
+    assert m.ndof > 2500
+    got = m.critical_time_step(matrix_free=True)
+    K, C = m.rest_matrices()
+    s = sp.diags(1.0 / np.sqrt(m.mass_vector))
+    lam, vec = eigsh(s @ K @ s, k=1, which="LA")
+    omega = np.sqrt(lam[0])
+    x = vec[:, 0]
+    assert got["omega_max"] == pytest.approx(omega, rel=1e-10)
+    assert got["zeta_max"] == pytest.approx(x @ (s @ C @ s @ x) / (2 * omega), rel=1e-6)
+
+
 @pytest.mark.parametrize("lattice", ["16", "63", "160"])
 def test_critical_time_step_range(lattice):
     dt = model("reversed-torsion", lattice).critical_time_step()["critical_dt"]

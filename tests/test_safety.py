@@ -138,7 +138,12 @@ def test_bad_output_folder_is_one_line_before_any_work(capsys, tmp_path, command
 
 
 # ---- 4. huge lattices are refused with the estimate ----------------------------------------------------------
-def test_huge_lattice_is_refused_with_the_estimate(capsys):
+def test_huge_lattice_is_refused_with_the_estimate(capsys, monkeypatch):
+    from macromol.core import memory
+
+    # this machine's memory, pinned (24 GB, 2 of them in use): the refusal must not depend on
+    # the machine the suite runs on
+    monkeypatch.setattr(memory, "available_memory", lambda: 22e9)
     t0 = time.perf_counter()
     code, _, err = run_cli(capsys, "show", "--lattice", "301x101x101")
     line = one_error_line(err)
