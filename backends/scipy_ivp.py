@@ -393,6 +393,16 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     om = np.where(grip == 0, omega_L, omega_R)
     J = stick_jacobian(pos[cp], vel[cp], th, om, model.contacts.local_normal, model.contacts.offset,
                        model.contact.radius, xi, model.contact.stick(), basis=model.stick_basis)
+    # inside the window the state's ξ̇ is −ρ ξ and depends on nothing else: zero the flow rule's
+    # ∂ξ̇/∂(q, v, θ_L, ω_L) *before* they are gathered into the CSR blocks below. (Zeroed after,
+    # they stayed in the Jacobian: at a contact opening, BDF's predictor carries |ξ| past the cap
+    # into δ < δ_ε, where those entries reach 1e19 1/s (the release term's (|ξ|/y)ⁿ/δ) against a
+    # true 0, and Newton diverged at every step size down to 3e-15 s: scipy-bdf's step-too-small
+    # at t = 1.147 s of the nine modes on 16.)
+    floor, rate = window
+    shut = ~(J["delta"] > floor)
+    for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
+        J[key][shut] = 0.0
     slot = model.slot[cp]
     free = np.flatnonzero(slot >= 0)
     rows_c = 2 * np.arange(M)[:, None] + np.arange(2)                       # (M, 2): ξ components
@@ -420,10 +430,6 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     dQ = sp.csr_matrix((vals, (r, c)), shape=(n, 2 * M))
     Rq = sp.csr_matrix((vq, (rr, cc)), shape=(2 * M, n))
     Rv = sp.csr_matrix((vv, (rr, cc)), shape=(2 * M, n))
-    floor, rate = window
-    shut = ~(J["delta"] > floor)
-    for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
-        J[key][shut] = 0.0
     dR_dxi = J["dR_dxi"].copy()
     dR_dxi[shut] = -rate * np.eye(2)
     # 2×2 blocks on the diagonal: contact c's rows and columns 2c, 2c + 1
