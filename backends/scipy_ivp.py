@@ -396,9 +396,9 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     # inside the window the state's ξ̇ is −ρ ξ and depends on nothing else: zero the flow rule's
     # ∂ξ̇/∂(q, v, θ_L, ω_L) *before* they are gathered into the CSR blocks below. (Zeroed after,
     # they stayed in the Jacobian: at a contact opening, BDF's predictor carries |ξ| past the cap
-    # into δ < δ_ε, where those entries reach 1e19 1/s (the release term's (|ξ|/y)ⁿ/δ) against a
-    # true 0, and Newton diverged at every step size down to 3e-15 s: scipy-bdf's step-too-small
-    # at t = 1.147 s of the nine modes on 16.)
+    # into δ < δ_ε, where those entries reach 5.5e19 1/s (the release term's (|ξ|/y)ⁿ/δ at
+    # |ξ| = 25 y, δ = 8e-10 m) against a true 0; Newton diverged (increments ±equal) at every step
+    # size down to 3e-15 s: scipy-bdf's step-too-small at t = 1.147 s of the nine modes on 16.)
     floor, rate = window
     shut = ~(J["delta"] > floor)
     for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
@@ -1075,10 +1075,24 @@ class ScipyLSODA(_ScipyBackend):
     options = {**_ScipyBackend.common_options,
                "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
                "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
-                                  "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str)}
+                                  "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str),
+               "max_order": Option(2, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
+                                   "highest order of LSODA's stiff (BDF) method (orders ≥ 3 are not A-stable: module docstring)",
+                                   convert=int)}
 
     def _solver_kwargs(self):
         return {"jac": self._jac} if self.opts["jacobian"] == "analytic" else {}
+
+    def _configure(self, solver):
+        # scipy's LSODA class has no order option, but its Fortran core reads the stiff order
+        # cap MXORDS from IWORK(9) at the first call (istate = 1, before any step): the same
+        # cap as scipy-bdf's, for the same reason (the lattice's lightly damped low modes lie
+        # outside the stability wedges of BDF orders 3-5). Uncapped, LSODA's BDF sat at order
+        # 4 with 1e-7 s steps in grip contact with the stick law (from numba-hht's end of
+        # mode 7 on 16: 83 399 steps, 40 s; capped at 2: 895 steps, 0.9 s).
+        # tests/test_scipy.py checks that the cap holds, so a scipy release that moves the
+        # work array fails a test instead of silently ignoring the option.
+        solver._lsoda_solver._integrator.iwork[8] = self.opts["max_order"]
 
 
 @register

@@ -162,6 +162,63 @@ def test_analytic_jacobian_matches_finite_differences_of_the_rhs(model, dense):
     assert np.all(J[2 * n:2 * n + N_WORK] == 0) and np.all(J[:, 2 * n:2 * n + N_WORK] == 0)
 
 
+def windowed_state(m, seed=0):
+    """:func:`pressed_state` with one left-grip side contact and one right-grip one moved to
+    δ = δ_ε/2 (inside the window, still touching: δ > 0) and their ξ set to 3× the cap there,
+    as scipy-bdf's predictor carries it past the cap when a sliding contact opens (the state
+    that stopped BDF at t = 1.147 s of the nine modes on 16)."""
+    q, v, th, om, xi, d = pressed_state(m, seed)
+    floor, _ = scipy_ivp.stick_window(m, 1e-6)
+    thc = np.where(m.contacts.grip == 0, m.left_angle(q), th)
+    E, _ = face_normals(m.contacts.local_normal, thc)
+    picked = []
+    for grip in (0, 1):
+        c = next(c for c in np.flatnonzero((d > floor) & (m.contacts.grip == grip)) if m.slot[m.contacts.particle[c]] >= 0)
+        s = m.slot[m.contacts.particle[c]]
+        q[3 * s:3 * s + 3] += E[c] * (0.5 * floor - d[c])
+        picked.append(c)
+    M = len(m.contacts.particle)
+    d = m.evaluate(q, v, th, om, stick=np.zeros((M, 2))).stick_terms["delta"]
+    y_cap = m.contact.stick().yield_ratio * np.maximum(d, 0.0)
+    xi = np.where((d > floor)[:, None], xi, 0.0)
+    for c in picked:
+        assert 0 < d[c] < floor
+        xi[c] = 3.0 * y_cap[c] * np.array([0.6, 0.8])
+    return q, v, th, om, xi, d, np.array(picked)
+
+
+def test_jacobian_inside_the_stick_window_is_the_decay_only(model):
+    """Inside δ ≤ δ_ε the state's ξ̇ = −ρ ξ depends on ξ alone (stick_window): the assembled
+    J's rows of such a contact are −ρ I on its own ξ and zero elsewhere, against central
+    differences of the RHS. The flow rule's ∂ξ̇/∂(q, v, θ_L, ω_L) used to stay in those rows
+    (zeroed after assembly): ∂ξ̇/∂q ~ 1.6e10 1/s in this state against a true 0, 5.5e19 1/s in
+    the predictor (|ξ| = 25 y, δ = 8e-10 m) where scipy-bdf's Newton then diverged at every
+    step size down to 3e-15 s across a contact opening."""
+    q, v, th, om, xi, d, picked = windowed_state(model)
+    floor, rho = scipy_ivp.stick_window(model, 1e-6)
+    b = backend_at(model, q, v, th, om, xi, linalg="dense")
+    y = b.y
+    J = b._jac(0.0, y)
+    n, M, N = model.ndof, len(model.contacts.particle), len(y)
+    rd = model.rotor_dof
+    h = np.concatenate([np.full(n, 1e-12 * model.lattice.spacing), np.full(n, 1e-9), np.ones(N_WORK),
+                        np.full(2 * M, 1e-13)])
+    h[rd] = h[n + rd] = 1e-12
+    rows = (2 * n + N_WORK + 2 * picked[:, None] + np.arange(2)).ravel()
+    fd = np.empty((len(rows), N))
+    for j in range(N):
+        e = np.zeros(N)
+        e[j] = h[j]
+        fd[:, j] = (b._rhs(0.0, y + e)[rows] - b._rhs(0.0, y - e)[rows]) / (2 * h[j])
+    expect = np.zeros((len(rows), N))
+    expect[np.arange(len(rows)), rows] = -rho
+    np.testing.assert_allclose(fd, expect, rtol=1e-6, atol=1e-6 * rho)  # the RHS is the decay there
+    np.testing.assert_array_equal(J[rows], expect)
+    # and the contacts outside the window keep their flow-rule rows (the first Jacobian test)
+    live = np.flatnonzero(d > floor)
+    assert np.abs(J[2 * n + N_WORK + 2 * live[0], :2 * n]).max() > 0
+
+
 def test_stick_blocks_rotor_row_is_minus_g_dot_dF_dxi(model):
     """The left grip's torque T = −F·g: ∂T/∂ξ = −gᵀ ∂F/∂ξ, only for grip 0's candidates."""
     from macromol.core.stick import stick_jacobian
