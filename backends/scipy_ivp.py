@@ -33,7 +33,11 @@ The drive angle is linear within a schedule segment, ``θ_R(t) = θ_a + ω (t �
   158 000 steps, 56 s; capped at 2: 3 970 steps, 1.3 s).
 * ``scipy-lsoda`` (automatic Adams/BDF switching) takes a Jacobian dense or not at all (its
   Fortran core has no sparse path): ``jacobian="analytic"`` hands it the dense ``J``,
-  ``"fd"`` lets it difference.
+  ``"fd"`` lets it difference. Its stiff (BDF) order is capped by ``max_order`` as scipy-bdf's
+  is: 2 by default with the elastic-stick law, where uncapped it sat at order 4 in grip
+  contact with ~1e-7 s steps and did not finish the nine modes on 16 in 900 s (capped: 54 s);
+  LSODA's own 5 with the regularised law, whose LSODA figures in the docs were measured so
+  (capped there: 11 702 steps against 27 304 on 16, same peaks, ledger 2.6e-5 against 3.9e-6).
 * ``scipy-dop853`` (explicit Dormand–Prince, order 8) is the explicit high-order comparison:
   its step is bounded by the stability limit (``≈ 2/ω_max``, see
   :meth:`Model.critical_time_step`) and, in grip contact, by the stiff stick branch of the
@@ -72,7 +76,16 @@ left rotor's ∂T/∂ξ = −gᵀ∂F/∂ξ, ∂ξ̇/∂(q, v, θ_L, ω_L, ξ));
 penetration (:func:`stick_scale`). Where δ ≤ δ_ε = 100·rtol·d the state's ξ decays to 0
 instead of following the flow rule, whose stiffness grows like 1/δ at contact opening and
 closing (:func:`stick_window`: why, and what it changes). Restarts take ξ from the snapshot
-(``start_stick``); ``stick_state()`` is the state's ξ (M, 2).
+(``start_stick``); ``stick_state()`` is the state's ξ (M, 2). Inside the window the analytic
+Jacobian's ξ rows are −ρ I and nothing else, as the RHS's are: the flow rule's
+∂ξ̇/∂(q, v, θ_L, ω_L) must not leak into them. They once did (zeroed after the blocks were
+assembled), and scipy-bdf stopped at the first grip opening of the nine modes on 16 (t =
+1.147 s, "step too small"): a contact sliding at its cap opened through δ_ε, the BDF
+predictor carried its |ξ| to 25 y at δ = 8e-10 m, the Jacobian evaluated there had
+∂ξ̇/∂q ≈ 5.5e19 1/s against a true 0, and Newton diverged (two equal and opposite
+increments) at every step size down to 3e-15 s; with a fresh, correct Jacobian the same
+solve converges quadratically. LSODA, which had stalled at 4.9 % of the nine modes in 900 s,
+reached 52 % in 200 s with the correct rows (and then sat in its order-4 BDF: ``max_order``).
 
 No events for the law's kinks. The scipy back ends locate only the schedule's conditions
 (contact, zero torque), not the model's switches (contact onset, the regularised friction's
@@ -1076,23 +1089,31 @@ class ScipyLSODA(_ScipyBackend):
                "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
                "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
                                   "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str),
-               "max_order": Option(2, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
-                                   "highest order of LSODA's stiff (BDF) method (orders ≥ 3 are not A-stable: module docstring)",
+               "max_order": Option(None, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
+                                   "highest order of LSODA's stiff (BDF) method (orders ≥ 3 are not A-stable: module docstring; "
+                                   "default 2 with contact.friction_law = 'elastic-stick', LSODA's own 5 otherwise)",
                                    convert=int)}
 
     def _solver_kwargs(self):
         return {"jac": self._jac} if self.opts["jacobian"] == "analytic" else {}
 
     def _configure(self, solver):
-        # scipy's LSODA class has no order option, but its Fortran core reads the stiff order
-        # cap MXORDS from IWORK(9) at the first call (istate = 1, before any step): the same
-        # cap as scipy-bdf's, for the same reason (the lattice's lightly damped low modes lie
-        # outside the stability wedges of BDF orders 3-5). Uncapped, LSODA's BDF sat at order
-        # 4 with 1e-7 s steps in grip contact with the stick law (from numba-hht's end of
-        # mode 7 on 16: 83 399 steps, 40 s; capped at 2: 895 steps, 0.9 s).
-        # tests/test_scipy.py checks that the cap holds, so a scipy release that moves the
-        # work array fails a test instead of silently ignoring the option.
-        solver._lsoda_solver._integrator.iwork[8] = self.opts["max_order"]
+        # scipy's LSODA class has no order option, but its core reads the stiff order cap
+        # MXORDS from IWORK(9) at the first call (istate = 1, before any step): the cap of
+        # scipy-bdf, for the same reason (the lattice's lightly damped low modes lie outside
+        # the stability wedges of BDF orders 3-5). With the stick law LSODA's BDF sat at order
+        # 4 with ~1e-7 s steps in grip contact (from numba-hht's end of mode 7 on 16: 83 399
+        # steps, 40 s; capped at 2: 895 steps, 0.9 s), and the nine modes did not finish in
+        # 900 s. The regularised law completes uncapped, and its published LSODA figures
+        # (docs/benchmarks.md, docs/verification.md) were measured so: its default stays
+        # LSODA's own 5 until they are re-measured (capped: 11 702 steps against 27 304 on 16,
+        # same peaks, ledger 2.6e-5 against 3.9e-6). tests/test_scipy.py checks that the cap
+        # holds, so a scipy release that moves the work array fails a test instead of
+        # silently ignoring the option.
+        cap = self.opts["max_order"]
+        if cap is None:
+            cap = 2 if self.nx else 5
+        solver._lsoda_solver._integrator.iwork[8] = cap
 
 
 @register

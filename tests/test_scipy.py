@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.integrate as si
 import pytest
 
 from macromol.core.columns import COL
@@ -63,8 +64,9 @@ def test_registered_with_rtol_as_the_knob():
 
 
 @pytest.mark.parametrize("name,option,value", [(RADAU, "rtol", 0.0), (RADAU, "linalg", "lu"), ("scipy-bdf", "max_order", 6),
-                                               ("scipy-lsoda", "jacobian", "sparse"), (RADAU, "restart", "never")],
-                         ids=["rtol", "linalg", "max_order", "lsoda-jacobian", "restart"])
+                                               ("scipy-lsoda", "jacobian", "sparse"), ("scipy-lsoda", "max_order", 0),
+                                               (RADAU, "restart", "never")],
+                         ids=["rtol", "linalg", "max_order", "lsoda-jacobian", "lsoda-max_order", "restart"])
 def test_bad_option_value_names_option_value_and_allowed(name, option, value, clamped):
     with pytest.raises(BackendError) as err:
         get_backend(name)(clamped, **{option: value})
@@ -253,6 +255,28 @@ def test_bdf_order_cap_holds():
         seen[cap] = max(orders)
     assert seen[2] == 2 and seen[5] > 2
     assert bdf.MAX_ORDER == 5
+
+
+def test_lsoda_stiff_order_cap_holds():
+    """The cap writes LSODA's MXORDS (IWORK(9)) before the first step: check that its stiff
+    (BDF) steps keep to it, and that the uncapped solver does go past it on the same problem."""
+    import types
+
+    lam = np.array([-1.0, -1e4])
+    seen = {}
+    for cap in (2, 5):
+        s = si.LSODA(lambda t, y: lam * y + np.sin(t), 0.0, np.ones(2), 20.0, rtol=1e-8, atol=1e-11,
+                     jac=lambda t, y: np.diag(lam))
+        scipy_ivp.ScipyLSODA._configure(types.SimpleNamespace(opts={"max_order": cap}, nx=0), s)
+        it = s._lsoda_solver._integrator
+        stiff = []
+        while s.status == "running":
+            s.step()
+            if it.iwork[18] == 2:  # MUSED: the step was a BDF one
+                stiff.append(int(it.iwork[13]))  # NQU: its order
+        assert len(stiff) > 20, cap  # LSODA did switch to BDF on this problem
+        seen[cap] = max(stiff)
+    assert seen[2] == 2 and seen[5] > 2
 
 
 # ---- failures -------------------------------------------------------------------------------------
