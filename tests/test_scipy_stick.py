@@ -324,6 +324,23 @@ def test_restart_takes_xi_from_the_snapshot(hht_short_run):
     assert torques["with"] != pytest.approx(torques["zeroed"], rel=1e-3)
 
 
+#: the nine-mode scene's backlash transit and first grip contact on 16, then 0.05° of torsion:
+#: the stretch where scipy-bdf stopped with the flow rule's rows in the window's Jacobian
+FIRST_CONTACT = ("load.schedule=one-way", "load.angles_deg=[0.05]", "load.unload=false")
+
+
+def test_bdf_passes_the_first_grip_contact_of_the_nine_modes():
+    """scipy-bdf from rest through the 3° backlash and the first grip contact with the stick
+    law (~1.2 s simulated): a side contact that touches and opens again while sliding at its
+    cap stopped it with step-too-small at t = 1.147 s (the stick window's Jacobian rows,
+    :func:`test_jacobian_inside_the_stick_window_is_the_decay_only`)."""
+    m = build_model(load_scene("reversed-torsion-stick", overrides=list(FIRST_CONTACT)), "16")
+    r = get_backend("scipy-bdf")(m).run()
+    assert r.ok, r.message
+    assert r.modes_seen() == [1, 2]
+    assert float(r.samples[COL.t].iloc[-1]) > 1.2
+
+
 # ---- runs of the short reversed case (slow: ~1–2 min each on a quiet 2-core machine) --------------------
 @pytest.fixture(scope="module")
 def hht_short(hht_short_run):
@@ -362,3 +379,31 @@ def test_a_restart_continues_the_stick_history():
     assert again.ok, again.message
     end = lambda r: math.degrees(float(r.samples[COL.twist].iloc[-1]))
     assert end(again) == pytest.approx(end(whole), abs=0.01)
+
+
+@pytest.fixture(scope="module")
+def nine_modes_hht():
+    """numba-hht on the nine modes of ``reversed-torsion-stick`` on 16 (~10 s)."""
+    m = build_model(load_scene("reversed-torsion-stick"), "16")
+    r = get_backend("numba-hht")(m).run()
+    assert r.ok, r.message
+    return m, r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["scipy-bdf", "scipy-lsoda"])
+def test_nine_modes_complete_with_the_stick_law_and_agree_with_hht(name, nine_modes_hht):
+    """The nine modes of ``reversed-torsion-stick`` on 16 (BDF ~30 s, LSODA ~1 min): BDF stopped
+    at t = 1.147 s (the stick window's Jacobian rows), LSODA ground at 4.9 % and, with the rows
+    right, in its order-4 BDF at the fifth mode (``max_order``). Peaks within 1 % of numba-hht,
+    residual twists within 0.1°, and the ledger closed."""
+    m, ref = nine_modes_hht
+    r = get_backend(name)(m).run()
+    assert r.ok, r.message
+    assert r.modes_seen() == list(range(1, 10))
+    s, h = r.summary(), ref.summary()
+    for mode in ("2", "5", "8"):
+        assert s["peak_torque_Nm"][mode] == pytest.approx(h["peak_torque_Nm"][mode], rel=1e-2), mode
+    for mode in ("3", "6", "9"):
+        assert abs(s["residual_twist_deg"][mode] - h["residual_twist_deg"][mode]) < 0.1, mode
+    assert abs(r.energy_residual_rel()) < 1e-4
