@@ -93,8 +93,8 @@ stick branch, the damping cutoff): those are C⁰ or C¹ in the RHS and the step
 them. The stick law's switches — the sign of u̇·ξ (slip term), the sign of δ̇ (release or
 stiffen) — are of the same kind: every bracket of the flow rule is zero on its switch
 surface, so ξ̇ is continuous across it and only its Jacobian jumps. Measured on the nine
-modes on 16 (rtol 1e-6): Radau completes with 14 509 steps (14 547 recorded before the
-window's Jacobian rows were fixed) against the regularised law's 6 305 and closes the ledger
+modes on 16 (rtol 1e-6): Radau completes with 14 509 steps (15 709 before the window's
+Jacobian rows were fixed, same peaks and residuals) against the regularised law's 6 305 and closes the ledger
 to 3e-8, BDF with 16 979 against 6 721 (ledger 3e-5), LSODA with 41 912, with no step
 collapse at the kinks; what did stop the solvers was the 1/δ singularity at δ → 0, which the
 window removes, and the window's Jacobian rows, not a kink (docs/benchmarks.md "Friction
