@@ -33,7 +33,11 @@ The drive angle is linear within a schedule segment, ``θ_R(t) = θ_a + ω (t �
   158 000 steps, 56 s; capped at 2: 3 970 steps, 1.3 s).
 * ``scipy-lsoda`` (automatic Adams/BDF switching) takes a Jacobian dense or not at all (its
   Fortran core has no sparse path): ``jacobian="analytic"`` hands it the dense ``J``,
-  ``"fd"`` lets it difference.
+  ``"fd"`` lets it difference. Its stiff (BDF) order is capped by ``max_order`` as scipy-bdf's
+  is: 2 by default with the elastic-stick law, where uncapped it sat at order 4 in grip
+  contact with ~1e-7 s steps and did not finish the nine modes on 16 in 900 s (capped: 54 s);
+  LSODA's own 5 with the regularised law, whose LSODA figures in the docs were measured so
+  (capped there: 11 702 steps against 27 304 on 16, same peaks, ledger 2.6e-5 against 3.9e-6).
 * ``scipy-dop853`` (explicit Dormand–Prince, order 8) is the explicit high-order comparison:
   its step is bounded by the stability limit (``≈ 2/ω_max``, see
   :meth:`Model.critical_time_step`) and, in grip contact, by the stiff stick branch of the
@@ -72,7 +76,16 @@ left rotor's ∂T/∂ξ = −gᵀ∂F/∂ξ, ∂ξ̇/∂(q, v, θ_L, ω_L, ξ));
 penetration (:func:`stick_scale`). Where δ ≤ δ_ε = 100·rtol·d the state's ξ decays to 0
 instead of following the flow rule, whose stiffness grows like 1/δ at contact opening and
 closing (:func:`stick_window`: why, and what it changes). Restarts take ξ from the snapshot
-(``start_stick``); ``stick_state()`` is the state's ξ (M, 2).
+(``start_stick``); ``stick_state()`` is the state's ξ (M, 2). Inside the window the analytic
+Jacobian's ξ rows are −ρ I and nothing else, as the RHS's are: the flow rule's
+∂ξ̇/∂(q, v, θ_L, ω_L) must not leak into them. They once did (zeroed after the blocks were
+assembled), and scipy-bdf stopped at the first grip opening of the nine modes on 16 (t =
+1.147 s, "step too small"): a contact sliding at its cap opened through δ_ε, the BDF
+predictor carried its |ξ| to 25 y at δ = 8e-10 m, the Jacobian evaluated there had
+∂ξ̇/∂q ≈ 5.5e19 1/s against a true 0, and Newton diverged (two equal and opposite
+increments) at every step size down to 3e-15 s; with a fresh, correct Jacobian the same
+solve converges quadratically. LSODA, which had stalled at 4.9 % of the nine modes in 900 s,
+reached 52 % in 200 s with the correct rows (and then sat in its order-4 BDF: ``max_order``).
 
 No events for the law's kinks. The scipy back ends locate only the schedule's conditions
 (contact, zero torque), not the model's switches (contact onset, the regularised friction's
@@ -80,9 +93,12 @@ stick branch, the damping cutoff): those are C⁰ or C¹ in the RHS and the step
 them. The stick law's switches — the sign of u̇·ξ (slip term), the sign of δ̇ (release or
 stiffen) — are of the same kind: every bracket of the flow rule is zero on its switch
 surface, so ξ̇ is continuous across it and only its Jacobian jumps. Measured on the nine
-modes on 16 (rtol 1e-6): Radau completes with 14 547 steps against the regularised law's
-6 305 and closes the ledger to 5e-8, with no step collapse at the kinks; what did stop the
-solvers was the 1/δ singularity at δ → 0, which the window removes, not a kink.
+modes on 16 (rtol 1e-6): Radau completes with 14 509 steps (15 709 before the window's
+Jacobian rows were fixed, same peaks and residuals) against the regularised law's 6 305 and closes the ledger
+to 3e-8, BDF with 16 979 against 6 721 (ledger 3e-5), LSODA with 41 912, with no step
+collapse at the kinks; what did stop the solvers was the 1/δ singularity at δ → 0, which the
+window removes, and the window's Jacobian rows, not a kink (docs/benchmarks.md "Friction
+law, damping weight and cost").
 
 Stepping and the schedule
 -------------------------
@@ -393,6 +409,16 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     om = np.where(grip == 0, omega_L, omega_R)
     J = stick_jacobian(pos[cp], vel[cp], th, om, model.contacts.local_normal, model.contacts.offset,
                        model.contact.radius, xi, model.contact.stick(), basis=model.stick_basis)
+    # inside the window the state's ξ̇ is −ρ ξ and depends on nothing else: zero the flow rule's
+    # ∂ξ̇/∂(q, v, θ_L, ω_L) *before* they are gathered into the CSR blocks below. (Zeroed after,
+    # they stayed in the Jacobian: at a contact opening, BDF's predictor carries |ξ| past the cap
+    # into δ < δ_ε, where those entries reach 5.5e19 1/s (the release term's (|ξ|/y)ⁿ/δ at
+    # |ξ| = 25 y, δ = 8e-10 m) against a true 0; Newton diverged (increments ±equal) at every step
+    # size down to 3e-15 s: scipy-bdf's step-too-small at t = 1.147 s of the nine modes on 16.)
+    floor, rate = window
+    shut = ~(J["delta"] > floor)
+    for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
+        J[key][shut] = 0.0
     slot = model.slot[cp]
     free = np.flatnonzero(slot >= 0)
     rows_c = 2 * np.arange(M)[:, None] + np.arange(2)                       # (M, 2): ξ components
@@ -420,10 +446,6 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     dQ = sp.csr_matrix((vals, (r, c)), shape=(n, 2 * M))
     Rq = sp.csr_matrix((vq, (rr, cc)), shape=(2 * M, n))
     Rv = sp.csr_matrix((vv, (rr, cc)), shape=(2 * M, n))
-    floor, rate = window
-    shut = ~(J["delta"] > floor)
-    for key in ("dR_dp", "dR_dv", "dR_dtheta", "dR_domega"):
-        J[key][shut] = 0.0
     dR_dxi = J["dR_dxi"].copy()
     dR_dxi[shut] = -rate * np.eye(2)
     # 2×2 blocks on the diagonal: contact c's rows and columns 2c, 2c + 1
@@ -1069,10 +1091,32 @@ class ScipyLSODA(_ScipyBackend):
     options = {**_ScipyBackend.common_options,
                "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
                "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
-                                  "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str)}
+                                  "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str),
+               "max_order": Option(None, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
+                                   "highest order of LSODA's stiff (BDF) method (orders ≥ 3 are not A-stable: module docstring; "
+                                   "default 2 with contact.friction_law = 'elastic-stick', LSODA's own 5 otherwise)",
+                                   convert=int)}
 
     def _solver_kwargs(self):
         return {"jac": self._jac} if self.opts["jacobian"] == "analytic" else {}
+
+    def _configure(self, solver):
+        # scipy's LSODA class has no order option, but its core reads the stiff order cap
+        # MXORDS from IWORK(9) at the first call (istate = 1, before any step): the cap of
+        # scipy-bdf, for the same reason (the lattice's lightly damped low modes lie outside
+        # the stability wedges of BDF orders 3-5). With the stick law LSODA's BDF sat at order
+        # 4 with ~1e-7 s steps in grip contact (from numba-hht's end of mode 7 on 16: 83 399
+        # steps, 40 s; capped at 2: 895 steps, 0.9 s), and the nine modes did not finish in
+        # 900 s. The regularised law completes uncapped, and its published LSODA figures
+        # (docs/benchmarks.md, docs/verification.md) were measured so: its default stays
+        # LSODA's own 5 until they are re-measured (capped: 11 702 steps against 27 304 on 16,
+        # same peaks, ledger 2.6e-5 against 3.9e-6). tests/test_scipy.py checks that the cap
+        # holds, so a scipy release that moves the work array fails a test instead of
+        # silently ignoring the option.
+        cap = self.opts["max_order"]
+        if cap is None:
+            cap = 2 if self.nx else 5
+        solver._lsoda_solver._integrator.iwork[8] = cap
 
 
 @register

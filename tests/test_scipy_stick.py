@@ -162,6 +162,63 @@ def test_analytic_jacobian_matches_finite_differences_of_the_rhs(model, dense):
     assert np.all(J[2 * n:2 * n + N_WORK] == 0) and np.all(J[:, 2 * n:2 * n + N_WORK] == 0)
 
 
+def windowed_state(m, seed=0):
+    """:func:`pressed_state` with one left-grip side contact and one right-grip one moved to
+    δ = δ_ε/2 (inside the window, still touching: δ > 0) and their ξ set to 3× the cap there,
+    as scipy-bdf's predictor carries it past the cap when a sliding contact opens (the state
+    that stopped BDF at t = 1.147 s of the nine modes on 16)."""
+    q, v, th, om, xi, d = pressed_state(m, seed)
+    floor, _ = scipy_ivp.stick_window(m, 1e-6)
+    thc = np.where(m.contacts.grip == 0, m.left_angle(q), th)
+    E, _ = face_normals(m.contacts.local_normal, thc)
+    picked = []
+    for grip in (0, 1):
+        c = next(c for c in np.flatnonzero((d > floor) & (m.contacts.grip == grip)) if m.slot[m.contacts.particle[c]] >= 0)
+        s = m.slot[m.contacts.particle[c]]
+        q[3 * s:3 * s + 3] += E[c] * (0.5 * floor - d[c])
+        picked.append(c)
+    M = len(m.contacts.particle)
+    d = m.evaluate(q, v, th, om, stick=np.zeros((M, 2))).stick_terms["delta"]
+    y_cap = m.contact.stick().yield_ratio * np.maximum(d, 0.0)
+    xi = np.where((d > floor)[:, None], xi, 0.0)
+    for c in picked:
+        assert 0 < d[c] < floor
+        xi[c] = 3.0 * y_cap[c] * np.array([0.6, 0.8])
+    return q, v, th, om, xi, d, np.array(picked)
+
+
+def test_jacobian_inside_the_stick_window_is_the_decay_only(model):
+    """Inside δ ≤ δ_ε the state's ξ̇ = −ρ ξ depends on ξ alone (stick_window): the assembled
+    J's rows of such a contact are −ρ I on its own ξ and zero elsewhere, against central
+    differences of the RHS. The flow rule's ∂ξ̇/∂(q, v, θ_L, ω_L) used to stay in those rows
+    (zeroed after assembly): ∂ξ̇/∂q ~ 1.6e10 1/s in this state against a true 0, 5.5e19 1/s in
+    the predictor (|ξ| = 25 y, δ = 8e-10 m) where scipy-bdf's Newton then diverged at every
+    step size down to 3e-15 s across a contact opening."""
+    q, v, th, om, xi, d, picked = windowed_state(model)
+    floor, rho = scipy_ivp.stick_window(model, 1e-6)
+    b = backend_at(model, q, v, th, om, xi, linalg="dense")
+    y = b.y
+    J = b._jac(0.0, y)
+    n, M, N = model.ndof, len(model.contacts.particle), len(y)
+    rd = model.rotor_dof
+    h = np.concatenate([np.full(n, 1e-12 * model.lattice.spacing), np.full(n, 1e-9), np.ones(N_WORK),
+                        np.full(2 * M, 1e-13)])
+    h[rd] = h[n + rd] = 1e-12
+    rows = (2 * n + N_WORK + 2 * picked[:, None] + np.arange(2)).ravel()
+    fd = np.empty((len(rows), N))
+    for j in range(N):
+        e = np.zeros(N)
+        e[j] = h[j]
+        fd[:, j] = (b._rhs(0.0, y + e)[rows] - b._rhs(0.0, y - e)[rows]) / (2 * h[j])
+    expect = np.zeros((len(rows), N))
+    expect[np.arange(len(rows)), rows] = -rho
+    np.testing.assert_allclose(fd, expect, rtol=1e-6, atol=1e-6 * rho)  # the RHS is the decay there
+    np.testing.assert_array_equal(J[rows], expect)
+    # and the contacts outside the window keep their flow-rule rows (the first Jacobian test)
+    live = np.flatnonzero(d > floor)
+    assert np.abs(J[2 * n + N_WORK + 2 * live[0], :2 * n]).max() > 0
+
+
 def test_stick_blocks_rotor_row_is_minus_g_dot_dF_dxi(model):
     """The left grip's torque T = −F·g: ∂T/∂ξ = −gᵀ ∂F/∂ξ, only for grip 0's candidates."""
     from macromol.core.stick import stick_jacobian
@@ -267,6 +324,23 @@ def test_restart_takes_xi_from_the_snapshot(hht_short_run):
     assert torques["with"] != pytest.approx(torques["zeroed"], rel=1e-3)
 
 
+#: the nine-mode scene's backlash transit and first grip contact on 16, then 0.05° of torsion:
+#: the stretch where scipy-bdf stopped with the flow rule's rows in the window's Jacobian
+FIRST_CONTACT = ("load.schedule=one-way", "load.angles_deg=[0.05]", "load.unload=false")
+
+
+def test_bdf_passes_the_first_grip_contact_of_the_nine_modes():
+    """scipy-bdf from rest through the 3° backlash and the first grip contact with the stick
+    law (~1.2 s simulated): a side contact that touches and opens again while sliding at its
+    cap stopped it with step-too-small at t = 1.147 s (the stick window's Jacobian rows,
+    :func:`test_jacobian_inside_the_stick_window_is_the_decay_only`)."""
+    m = build_model(load_scene("reversed-torsion-stick", overrides=list(FIRST_CONTACT)), "16")
+    r = get_backend("scipy-bdf")(m).run()
+    assert r.ok, r.message
+    assert r.modes_seen() == [1, 2]
+    assert float(r.samples[COL.t].iloc[-1]) > 1.2
+
+
 # ---- runs of the short reversed case (slow: ~1–2 min each on a quiet 2-core machine) --------------------
 @pytest.fixture(scope="module")
 def hht_short(hht_short_run):
@@ -305,3 +379,31 @@ def test_a_restart_continues_the_stick_history():
     assert again.ok, again.message
     end = lambda r: math.degrees(float(r.samples[COL.twist].iloc[-1]))
     assert end(again) == pytest.approx(end(whole), abs=0.01)
+
+
+@pytest.fixture(scope="module")
+def nine_modes_hht():
+    """numba-hht on the nine modes of ``reversed-torsion-stick`` on 16 (~10 s)."""
+    m = build_model(load_scene("reversed-torsion-stick"), "16")
+    r = get_backend("numba-hht")(m).run()
+    assert r.ok, r.message
+    return m, r
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["scipy-bdf", "scipy-lsoda"])
+def test_nine_modes_complete_with_the_stick_law_and_agree_with_hht(name, nine_modes_hht):
+    """The nine modes of ``reversed-torsion-stick`` on 16 (BDF ~30 s, LSODA ~1 min): BDF stopped
+    at t = 1.147 s (the stick window's Jacobian rows), LSODA ground at 4.9 % and, with the rows
+    right, in its order-4 BDF at the fifth mode (``max_order``). Peaks within 1 % of numba-hht,
+    residual twists within 0.1°, and the ledger closed."""
+    m, ref = nine_modes_hht
+    r = get_backend(name)(m).run()
+    assert r.ok, r.message
+    assert r.modes_seen() == list(range(1, 10))
+    s, h = r.summary(), ref.summary()
+    for mode in ("2", "5", "8"):
+        assert s["peak_torque_Nm"][mode] == pytest.approx(h["peak_torque_Nm"][mode], rel=1e-2), mode
+    for mode in ("3", "6", "9"):
+        assert abs(s["residual_twist_deg"][mode] - h["residual_twist_deg"][mode]) < 0.1, mode
+    assert abs(r.energy_residual_rel()) < 1e-4
