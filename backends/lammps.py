@@ -59,9 +59,13 @@ import os
 import sys
 
 import numpy as np
+from numba import njit
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_CONTACT, AUX_D_FRICTION, AUX_U_CONTACT,
+                      N_AUX, _contact_forces)
 from .layout import AUX
+from .numba_explicit import _slip_after_step
 
 import importlib.util
 
@@ -146,9 +150,11 @@ def unsupported(model) -> str | None:
     from ..core.forcelaw import ForceLaw
 
     scene = model.scene
-    if model.rotor is not None or len(model.contacts.particle):
-        return ("grips.kind = 'socket' (grip contact with friction) is not modelled by the lammps back end yet; "
-                "allowed: grips.kind = 'glued' (the clamped-torsion scene)")
+    socket = model.rotor is not None or len(model.contacts.particle)
+    if socket and model.contact.friction_law != "regularised":
+        # the elastic-stick law's ξ history per contact is not in the callback (_socket_contact)
+        return (f"contact.friction_law = {model.contact.friction_law!r} is not modelled by the lammps back end; "
+                f"allowed: contact.friction_law = 'regularised'")
     if type(model.law) is not ForceLaw:
         # the laws that yield (staircase, slider, …) act on some pairs only, or carry a state of
         # their own: neither is one LAMMPS pair style of the distance
@@ -160,7 +166,7 @@ def unsupported(model) -> str | None:
                 f"(1 - r/rc)^ws, which the STEP weight is not; allowed: 'literal'")
     if model.gravity:
         return (f"environment.gravity_m_s2 = {model.gravity:g} is not modelled by the lammps back end; allowed: 0")
-    if scene is not None and len(model.glued_left) == 0:
+    if scene is not None and not socket and len(model.glued_left) == 0:
         return "the clamped scene needs glued end layers (grips.depth_layers ≥ 1)"
     return None
 
@@ -198,6 +204,137 @@ def write_pair_table(law, path, points: int = TABLE_POINTS, inner: float = TABLE
     with open(path, "w") as fh:
         fh.write(f"# macromol: the pair law of paper eq. (3), SI units (J, N)\n{keyword}\nN {points} RSQ {lo!r} {hi!r}\n\n")
         np.savetxt(fh, table, fmt=["%d", "%.17g", "%.17g", "%.17g"])
+
+
+# ---- the socket scene: grip contact and the left rotor, computed per step by a callback ------
+#: indices of :func:`_socket_contact`'s ``out`` vector (the last evaluation's terms)
+_S_TL, _S_TR, _S_UC, _S_PW, _S_DC, _S_DF, _S_DG, _S_ELEM, _S_OMEGA_USED = range(9)
+_S_N = 9
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _socket_contact(m, mu, x, v, f, tag, nlocal, loc, fext, cx, cy, cz, rot, theta_R, omega_R, h, advance,
+                    aux, out, rates_prev, work):
+    """Grip contact forces of one velocity-Verlet step into ``fext``; the left rotor advanced with it.
+
+    Called from LAMMPS' ``fix external`` (``post_force``) at x_{n+1} with the velocities LAMMPS
+    holds there: the half-step ones u_{n+1/2} in a step, the state's own v_n at a run's set-up.
+
+    * Normal force: :func:`macromol.backends.kernels._contact_forces` (the compiled mirror of
+      :func:`macromol.core.contact.contact_forces`, Adams IMPACT ``Fn = max(0, k δ^e + STEP(δ,0,0,d,c) δ̇)``)
+      with its friction off (``m.c_mu = 0``).
+    * Friction: the regularised Coulomb law ``Fn μ STEP(s, 0, 0, v_s, 1)`` (core.contact.friction_coefficient)
+      taken implicitly on the slip, as ``numba-explicit`` does (its module docstring: in stick the
+      law is a damper of ~1e7 N·s/m no explicit step carries): the slip speed s₊ of the next
+      midpoint velocity u_{n+3/2} = u_{n+1/2} + h F/m solves ``s₊ + (h/m) Fn μ(s₊) = s*``, s* the
+      slip without friction (numba_explicit._slip_after_step), against the predicted slip's direction.
+    * Left rotor ``J θ̈ = T_contact,left − k θ − c θ̇`` (Model.evaluate) by the same velocity
+      Verlet as the particles, its damper at the lagged ω_{n+1/2}: ``rot = [θ, ω, α]`` is the
+      committed state, advanced here when ``advance`` (a step), re-evaluated otherwise (set-up).
+    * Work integrals, trapezoidal per step (driven power −T_R ω_R, D_contact, D_friction,
+      D_grip) into ``work``; ``rates_prev`` holds the last evaluation's rates.
+
+    ``f`` is LAMMPS' force at the callback (the pair styles' only: fix external adds ``fext``
+    after it); ``loc`` (N,) receives the local index of each particle; ``cx, cy, cz`` the contact
+    force (LAMMPS' per-atom property, for the pair dissipation's ledger).
+    """
+    st = m.state
+    for i in range(nlocal):
+        p = tag[i] - 1
+        loc[p] = i
+        for a in range(3):
+            st[p, a] = x[i, a]
+            st[p, 3 + a] = v[i, a]
+            st[p, 6 + a] = 0.0
+    theta = rot[0]
+    omega = rot[1]
+    if advance:
+        omega = rot[1] + 0.5 * h * rot[2]   # ω_{n+1/2}
+        theta = rot[0] + h * omega          # θ_{n+1}
+    _contact_forces(theta, omega, theta_R, omega_R, m, aux, True)
+    TL = aux[AUX_CONTACT_TORQUE_LEFT]
+    TR = aux[AUX_CONTACT_TORQUE_RIGHT]
+    Df = 0.0
+    if mu > 0.0:
+        vs = m.c_vs
+        rad = m.c_radius
+        for c in range(m.c_particle.shape[0]):
+            p = m.c_particle[c]
+            if m.c_grip[c] == 0:
+                th, om = theta, omega
+            else:
+                th, om = theta_R, omega_R
+            ca = math.cos(th)
+            sa = math.sin(th)
+            nx, ny, nz = m.c_normal[c, 0], m.c_normal[c, 1], m.c_normal[c, 2]
+            ex_, ey_, ez_ = nx, ca * ny - sa * nz, sa * ny + ca * nz
+            px, py, pz = st[p, 0], st[p, 1], st[p, 2]
+            delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
+            if not delta > 0.0:
+                continue
+            gy, gz = -pz, py
+            vrx, vry, vrz = st[p, 3], st[p, 4] - om * gy, st[p, 5] - om * gz
+            ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
+            D = min(delta / m.c_depth, 1.0)
+            raw = m.c_k * delta**m.c_exp + m.c_damp * D * D * (3.0 - 2.0 * D) * ddot
+            if not raw > 0.0:
+                continue
+            Fn = raw
+            mi = m.mass[p]
+            i = loc[p]
+            # the next midpoint velocity without (further) friction: u_{n+1/2} + h (pair + contact so far)/m
+            wx = st[p, 3] + h * (f[i, 0] + st[p, 6]) / mi
+            wy = st[p, 4] + h * (f[i, 1] + st[p, 7]) / mi - om * gy
+            wz = st[p, 5] + h * (f[i, 2] + st[p, 8]) / mi - om * gz
+            wn = ex_ * wx + ey_ * wy + ez_ * wz
+            tx, ty, tz = wx - wn * ex_, wy - wn * ey_, wz - wn * ez_
+            s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
+            if s_star <= 0.0:
+                continue
+            s_new = _slip_after_step(s_star, h / mi * Fn, mu, vs)
+            if s_new < vs:
+                d = s_new / vs
+                F = Fn * mu * d * d * (3.0 - 2.0 * d)
+            else:
+                F = Fn * mu
+            fx, fy, fz = -F * tx / s_star, -F * ty / s_star, -F * tz / s_star
+            st[p, 6] += fx
+            st[p, 7] += fy
+            st[p, 8] += fz
+            T = -(fy * gy + fz * gz)
+            if m.c_grip[c] == 0:
+                TL += T
+            else:
+                TR += T
+            # its power on the present slip (what the trapezoidal ledger integrates consistently)
+            Df -= fx * (vrx - ddot * ex_) + fy * (vry - ddot * ey_) + fz * (vrz - ddot * ez_)
+    for i in range(nlocal):
+        p = tag[i] - 1
+        fext[i, 0] = st[p, 6]
+        fext[i, 1] = st[p, 7]
+        fext[i, 2] = st[p, 8]
+        cx[i] = st[p, 6]
+        cy[i] = st[p, 7]
+        cz[i] = st[p, 8]
+    element = m.rotor_k * theta + m.rotor_c * omega
+    alpha = (TL - element) / m.rotor_J
+    rot[0] = theta
+    rot[1] = omega + 0.5 * h * alpha if advance else omega   # ω_{n+1}
+    rot[2] = alpha
+    out[_S_TL] = TL
+    out[_S_TR] = TR
+    out[_S_UC] = aux[AUX_U_CONTACT]
+    out[_S_PW] = -TR * omega_R
+    out[_S_DC] = aux[AUX_D_CONTACT]
+    out[_S_DF] = aux[AUX_D_FRICTION] + Df
+    out[_S_DG] = m.rotor_c * omega * omega
+    out[_S_ELEM] = element
+    out[_S_OMEGA_USED] = omega
+    # trapezoid per step over (driven power, D_contact, D_friction, D_grip); a set-up only restarts it
+    for r in range(4):
+        if advance:
+            work[r] += 0.5 * h * (rates_prev[r] + out[_S_PW + r])
+        rates_prev[r] = out[_S_PW + r]
 
 
 class _Engine:
@@ -449,6 +586,11 @@ class LammpsBackend(Backend):
         reason = unsupported(m)
         if reason is not None:
             raise BackendError(f"lammps cannot run this scene: {reason}")
+        self.socket = m.rotor is not None
+        if self.socket and int(self.opts["ranks"]) != 1:
+            # the contact callback runs in this process, on the atoms of one rank (_socket_contact)
+            raise BackendError(f"lammps option ranks = {self.opts['ranks']} is not allowed with grips.kind = 'socket' "
+                               f"(the grip contact is a callback of this process): ranks = 1")
         dt = self.opts["dt"]
         if dt is not None and self.opts["unsafe_dt"]:
             # the step is the caller's: the eigenvalue problem of the critical step is skipped (at
@@ -531,17 +673,25 @@ class LammpsBackend(Backend):
         self._tmp = tempfile.TemporaryDirectory(prefix="macromol-lammps-")
         table = os.path.join(self._tmp.name, "pair.table")
         write_pair_table(law, table)
-        left, right = _id_ranges(m.glued_left), _id_ranges(m.glued_right)
+        if self.socket:
+            # every particle is free; the grips are the callback's faces (_socket_contact): empty groups
+            groups = ["group mm_left empty", "group mm_right empty", "group mm_glued empty", "group mm_free union all"]
+        else:
+            left, right = _id_ranges(m.glued_left), _id_ranges(m.glued_right)
+            groups = [f"group mm_left id {left}", f"group mm_right id {right}", "group mm_glued union mm_left mm_right",
+                      "group mm_free subtract all mm_glued"]
+        # the contact force of each atom (socket), which the pair dissipation's F^D = f − F^C − F^contact subtracts
+        contact_f = ("-d_mm_cx", "-d_mm_cy", "-d_mm_cz") if self.socket else ("", "", "")
+        socket_fixes = ["fix mm_cf all property/atom d_mm_cx d_mm_cy d_mm_cz",
+                        "fix mm_ext all external pf/callback 1 1"] if self.socket else []
         e.commands("\n".join([
             f"pair_style hybrid/overlay table spline {TABLE_POINTS} gran/hooke 0.0 0.0 {gamma_n!r} 0.0 0.0 0",
             f"pair_coeff * * table {table} MM_LAW {rc!r}",
             "pair_coeff * * gran/hooke",
             f"neighbor {skin!r} bin",
             "neigh_modify every 1 delay 0 check yes",
-            f"group mm_left id {left}",
-            f"group mm_right id {right}",
-            "group mm_glued union mm_left mm_right",
-            "group mm_free subtract all mm_glued",
+            *groups,
+            *socket_fixes,
             "fix mm_nve mm_free nve",
             f"timestep {self.dt!r}",
             f"variable mm_h equal {self.dt!r}",
@@ -557,7 +707,8 @@ class LammpsBackend(Backend):
             # the half-step velocity of the integrated atoms (v_{n+1} − h/2 f/m at the step's end),
             # the grip velocity of the driven ones (fix move sets it before the force), 0 for the held
             "variable mm_vh atom gmask(mm_free)*0.5*v_mm_h/mass",
-            "variable mm_p atom (fx-c_mm_fc[1])*(vx-v_mm_vh*fx)+(fy-c_mm_fc[2])*(vy-v_mm_vh*fy)+(fz-c_mm_fc[3])*(vz-v_mm_vh*fz)",
+            f"variable mm_p atom (fx-c_mm_fc[1]{contact_f[0]})*(vx-v_mm_vh*fx)+(fy-c_mm_fc[2]{contact_f[1]})*(vy-v_mm_vh*fy)"
+            f"+(fz-c_mm_fc[3]{contact_f[2]})*(vz-v_mm_vh*fz)",
             "compute mm_dp all reduce sum v_mm_p",
             # driven power T_drive ω (T_drive = −Σ_right (p × F)_x) and dissipation rate −Σ F^D·v, times h
             "variable mm_pw equal -v_mm_om*c_mm_tr*v_mm_h",
@@ -569,6 +720,56 @@ class LammpsBackend(Backend):
         self._omega = 0.0
         self._moving = False
         self._steps_since_fix = None  # the run-sum fix counts from its first sample
+        if self.socket:
+            self._build_socket()
+
+    def _build_socket(self):
+        """The socket scene's per-step callback (:func:`_socket_contact`) and its state."""
+        from .kernels import flatten_model
+
+        m = self.model
+        args = flatten_model(m)
+        # friction is applied by the callback, implicitly on the slip: the kernel's own is off
+        self._mu = float(args.c_mu)
+        self._cargs = args._replace(c_mu=0.0)
+        n = m.lattice.n
+        self._loc = np.zeros(n, dtype=np.int64)
+        self._rot = np.zeros(3)            # committed left rotor [θ_L, ω_L, α_L]
+        self._sout = np.zeros(_S_N)        # the last evaluation's torques, energy, rates
+        self._saux = np.zeros(N_AUX)
+        self._srates = np.zeros(4)         # last rates of (driven power, D_contact, D_friction, D_grip)
+        self._swork = np.zeros(4)          # their trapezoidal integrals since the start
+        self._swork_read = np.zeros(4)
+        self._last_step = -1
+        # the drive of the run under way: θ_R = θ_a + ω (step − step_a) h
+        self._drive = (0, 0.0, 0.0, self.dt)
+        lmp = self.engine.lmp
+        self._views()
+        lmp.set_fix_external_callback("mm_ext", self._contact_callback, None)
+        # compile (or load) the kernel now, not inside the first run: a throw-away call on copies
+        x = np.array(m.lattice.positions, float)
+        tag = np.arange(1, n + 1, dtype=np.int32)
+        _socket_contact(args._replace(c_mu=0.0, state=np.zeros_like(args.state)), self._mu, x, np.zeros_like(x),
+                        np.zeros_like(x), tag, n, np.zeros(n, dtype=np.int64), np.zeros_like(x), np.zeros(n), np.zeros(n),
+                        np.zeros(n), np.zeros(3), 0.0, 0.0, self.dt, True, np.zeros(N_AUX), np.zeros(_S_N), np.zeros(4),
+                        np.zeros(4))
+
+    def _views(self):
+        """LAMMPS' per-atom arrays the callback reads and writes (views; fetched again before each run)."""
+        npy = self.engine.lmp.numpy
+        self._v_view = npy.extract_atom("v")
+        self._f_view = npy.extract_atom("f")
+        self._c_views = tuple(npy.extract_atom(name) for name in ("d_mm_cx", "d_mm_cy", "d_mm_cz"))
+
+    def _contact_callback(self, caller, ntimestep, nlocal, tag, x, fext):
+        """``fix external`` callback: the grip contact of this step (a set-up when the step is not new)."""
+        step_a, theta_a, omega, h = self._drive
+        advance = ntimestep != self._last_step
+        theta_R = theta_a + omega * ((ntimestep - step_a) * h)
+        cx, cy, cz = self._c_views
+        _socket_contact(self._cargs, self._mu, x, self._v_view, self._f_view, tag, nlocal, self._loc, fext, cx, cy, cz,
+                        self._rot, theta_R, omega, h, advance, self._saux, self._sout, self._srates, self._swork)
+        self._last_step = ntimestep
 
     # ---- the interface ---------------------------------------------------------------------
     def _set_state(self, q, v, theta, omega):
@@ -588,6 +789,14 @@ class LammpsBackend(Backend):
         self._omega = 0.0
         self.engine.commands(f"variable mm_om equal 0.0\nvariable mm_h equal {self._h!r}")
         self._set_state(self.q, self.v, theta, 0.0)
+        if self.socket:
+            rd = self.model.rotor_dof
+            self._rot[:] = (self.q[rd], self.v[rd], 0.0)
+            self._swork[:] = 0.0
+            self._swork_read[:] = 0.0
+            self._last_step = self._ntimestep()  # the set-up below evaluates this step, it does not advance
+            self._drive = (self._last_step, float(theta), 0.0, self._h)
+            self._views()
         # forces of the start state, and the sums' first sample (at this step, counted once)
         self._lmp_run(0, pre=True)
         e = self.engine
@@ -595,6 +804,9 @@ class LammpsBackend(Backend):
         self._drive_torque = -e.compute_scalar("mm_tr")
         self._rate_prev = np.array([0.0, -e.compute_scalar("mm_dp")])
         self.stats.force_evaluations += 1
+
+    def _ntimestep(self) -> int:
+        return int(self.engine.lmp.extract_global("ntimestep"))
 
     def _lmp_run(self, n: int, pre: bool):
         try:
@@ -632,6 +844,10 @@ class LammpsBackend(Backend):
             self._h = h
             e.commands(f"timestep {h!r}\nvariable mm_h equal {h!r}")
         e.commands(f"variable mm_om equal {omega!r}")
+        if self.socket:
+            # no particle is driven: the right grip's faces turn in the callback (self._drive)
+            self._omega = omega
+            return
         if omega != 0.0:
             x = e.gather("x")
             vel = e.gather("v")
@@ -654,8 +870,13 @@ class LammpsBackend(Backend):
         pre = h != self._h or omega != self._omega
         if pre:
             self._set_drive(h, omega)
-            # the trapezoid's start rate: the driven power at the new rate
-            self._rate_prev[0] = self._drive_torque * omega
+            # the trapezoid's start rate: the driven power at the new rate (socket: the callback's
+            # trapezoid carries the driven work, LAMMPS' sum of it is zero)
+            self._rate_prev[0] = 0.0 if self.socket else self._drive_torque * omega
+        if self.socket:
+            # the callback's drive: θ_R = θ_a + ω (step − step_a) h from this run's first step
+            self._drive = (self._ntimestep(), float(theta_a), float(omega), self._h)
+            self._views()
         self._lmp_run(n, pre=pre)
         self._read(self._h)
         sums = self._sums()
@@ -667,6 +888,13 @@ class LammpsBackend(Backend):
         self._sum_prev = sums
         self._rate_prev = self._last_rates.copy()
         self._drive_torque = -float(self._inst[5])
+        if self.socket:
+            # driven work, D_contact, D_friction, D_grip: the callback's trapezoid (WORK_TERMS 0, 2, 3, 4)
+            inc_s = self._swork - self._swork_read
+            self._swork_read = self._swork.copy()
+            self.work[0] += inc_s[0]
+            self.work[2:5] += inc_s[1:4]
+            self._drive_torque = -float(self._sout[_S_TR])
         self.stats.steps += n
         self.stats.force_evaluations += n
         self._theta = theta_a + omega * (t_end - self.t)
@@ -679,6 +907,9 @@ class LammpsBackend(Backend):
         v = self.engine.gather("v")
         self.q = x[m.free].ravel().copy()
         self.v = v[m.free].ravel().copy()
+        if self.socket:  # the left rotor's committed state (the callback's velocity Verlet)
+            self.q = np.append(self.q, self._rot[0])
+            self.v = np.append(self.v, self._rot[1])
         if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.v))):
             raise Divergence(Status.DIVERGED, self.t, "position or velocity became NaN or infinite",
                              f"dt = {self._h:.4g} s vs critical {self.dt_critical_damped:.4g} s")
@@ -689,11 +920,16 @@ class LammpsBackend(Backend):
         if omega != self._omega:
             # forces of this state with the grip at the asked rate (the start, before the first mode)
             self._set_drive(self._h, omega)
+            if self.socket:
+                self._drive = (self._ntimestep(), float(theta), float(omega), self._h)
+                self._views()
             self._lmp_run(0, pre=True)
             self._rate_prev = np.array([-omega * e.compute_scalar("mm_tr"), -e.compute_scalar("mm_dp")])
-        f = e.gather("f")
+        f = e.gather("f")  # with the contact forces: fix external adds them in post_force
         Q = f[m.free].ravel().copy()
         aux = np.zeros(len(AUX))
+        if self.socket:
+            return self._measure_socket(Q, aux, omega)
         torque = e.compute_scalar("mm_tl")
         drive = -e.compute_scalar("mm_tr")
         self._drive_torque = drive
@@ -705,6 +941,36 @@ class LammpsBackend(Backend):
         aux[AUX["KE"]] = e.compute_scalar("mm_ke")
         aux[AUX["driven_power"]] = drive * omega
         aux[AUX["D_pair_rate"]] = -e.compute_scalar("mm_dp")
+        return Q, aux
+
+    def _measure_socket(self, Q, aux, omega):
+        """The socket scene's (Q, aux): the callback's last evaluation plus LAMMPS' pair terms.
+
+        The curve torque is the left element's ``k θ_L + c ω_L`` at the state (θ_L, ω_L of
+        t_{n+1}, as Model.evaluate); the rotor's generalised force is that of the step's own
+        evaluation (its damper at the lagged ω_{n+1/2}).
+        """
+        e = self.engine
+        r = self.model.rotor
+        out = self._sout
+        theta_L, omega_L = float(self._rot[0]), float(self._rot[1])
+        Q = np.append(Q, out[_S_TL] - out[_S_ELEM])
+        element = r.stiffness * theta_L + r.damping * omega_L
+        drive = -float(out[_S_TR])
+        self._drive_torque = drive
+        aux[AUX["torque"]] = element
+        aux[AUX["drive_torque"]] = drive
+        aux[AUX["contact_torque_left"]] = out[_S_TL]
+        aux[AUX["contact_torque_right"]] = out[_S_TR]
+        aux[AUX["U_pair"]] = e.compute_scalar("mm_pe")
+        aux[AUX["U_contact"]] = out[_S_UC]
+        aux[AUX["U_spring"]] = 0.5 * r.stiffness * theta_L**2
+        aux[AUX["KE"]] = e.compute_scalar("mm_ke") + 0.5 * r.inertia * omega_L**2
+        aux[AUX["driven_power"]] = drive * omega
+        aux[AUX["D_pair_rate"]] = -e.compute_scalar("mm_dp")
+        aux[AUX["D_contact_rate"]] = out[_S_DC]
+        aux[AUX["D_friction_rate"]] = out[_S_DF]
+        aux[AUX["D_grip_rate"]] = out[_S_DG]
         return Q, aux
 
 
