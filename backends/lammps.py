@@ -47,9 +47,19 @@ installs it under the environment's ``lib/``. :func:`load_lammps` loads that lib
 (its ``python`` module on ``PYTHONPATH``, its ``liblammps.so`` and MPI on ``LD_LIBRARY_PATH``)
 is used as it is when ``MACROMOL_LAMMPS_MPI=system`` (docs/lammps.md).
 
-What the back end refuses at ``prepare()``, one line each (:func:`unsupported`): socket grips
-(contact and friction are not modelled here yet), any law but the paper's (staircase, slider),
-the "step" damping weight, and gravity.
+Socket scene (``grips.kind = 'socket'``, issue 19): every particle is integrated by ``fix nve``;
+the two sockets' faces, their contact law and the left grip's rotor are a ``fix external
+pf/callback`` of this process (:func:`_socket_contact`), called at every step's force stage. It
+computes the normal force with the core's own compiled kernel (``kernels._contact_forces``, the
+one numba-hht steps with: Adams IMPACT, exact), the regularised Coulomb friction implicitly on the
+slip (as ``numba-explicit``: in stick the law is a damper no explicit step carries), and advances
+the rotor ``J θ̈ = T_contact,left − k θ − c θ̇`` by the same velocity Verlet in the same step (no
+splitting); the right grip's faces turn with ``θ_R(t)`` of the step. LAMMPS' granular walls
+(``fix wall/gran/region``) cannot express this law (docs/lammps.md, "The socket scene"). One rank only.
+
+What the back end refuses at ``prepare()``, one line each (:func:`unsupported`): any law but the
+paper's (staircase, slider), the "step" damping weight, gravity, the elastic-stick friction, and
+``ranks > 1`` with socket grips.
 """
 from __future__ import annotations
 
@@ -760,6 +770,16 @@ class LammpsBackend(Backend):
         self._v_view = npy.extract_atom("v")
         self._f_view = npy.extract_atom("f")
         self._c_views = tuple(npy.extract_atom(name) for name in ("d_mm_cx", "d_mm_cy", "d_mm_cz"))
+
+    def contact_forces(self) -> np.ndarray:
+        """The grip contact force on each particle (N, 3) [N] of the last evaluation, by particle index
+        (socket scene, one rank: what the callback gave LAMMPS)."""
+        if not getattr(self, "socket", False):
+            raise BackendError("lammps back end: contact forces exist in the socket scene only (grips.kind = 'socket')")
+        tag = self.engine.lmp.numpy.extract_atom("id")
+        out = np.zeros((self.model.lattice.n, 3))
+        out[np.asarray(tag) - 1] = np.column_stack([np.asarray(c) for c in self._c_views])
+        return out
 
     def _contact_callback(self, caller, ntimestep, nlocal, tag, x, fext):
         """``fix external`` callback: the grip contact of this step (a set-up when the step is not new)."""

@@ -53,7 +53,8 @@ def require_backend(name: str):
 
 def require_scene(name: str, model) -> None:
     """``NotImplementedError`` (asv: skipped) when back end ``name`` refuses ``model``'s scene at
-    ``prepare()`` — its module's ``unsupported(model)`` gives the reason (lammps: socket grips)."""
+    ``prepare()`` — its module's ``unsupported(model)`` gives the reason (lammps: the elastic-stick friction, the
+    yielding laws, the step damping weight, gravity)."""
     import sys
 
     cls = require_backend(name)

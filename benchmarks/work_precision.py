@@ -62,7 +62,7 @@ SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017"
 KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
     "numba-hht": ("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {}),
     "numba-explicit": ("dt_factor", (1.0, 0.5), {}),
-    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped scene only)
+    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped and socket scenes)
     "scipy-radau": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),

@@ -62,6 +62,9 @@ EXTREME_OVERRIDES = ("load.angles_deg=[0.3]", "grips.backlash_deg=0.2")
 #: default step (explicit: safety × critical), so the ladder follows the lattice.
 LADDERS = {
     "numba-explicit": ("dt_factor", (1.0,)),
+    # velocity Verlet at the explicit rule's step: stability-limited like numba-explicit, so its
+    # default step only (a halving doubles the dearest run of the check; docs/lammps.md)
+    "lammps": ("dt_factor", (1.0,)),
     "numba-hht": ("dt", (4e-5, 2e-5, 1e-5)),
     "scipy-radau": ("rtol", (1e-4, 1e-6, 1e-8)),
     "scipy-bdf": ("rtol", (1e-4, 1e-6, 1e-8)),
@@ -146,7 +149,7 @@ def _refusal(name, scene, lattice, overrides) -> str | None:
     """Why back end ``name`` does not model this case (one line), or None.
 
     A back end whose module says what it cannot express (``unsupported(model)``: lammps and
-    its socket grips) or that refuses the model on construction (heyoka and the staircase law)
+    the elastic-stick friction) or that refuses the model on construction (heyoka and the staircase law)
     is reported as not run, not failed: ``--backend all`` runs every one that can.
     """
     import sys
@@ -409,7 +412,7 @@ def agreement(opts: VerifyOptions) -> list[Record]:
         runs = {}
         for name in _backends(opts):
             reason = _refusal(name, scene, lattice, overrides)
-            if reason:  # lammps: socket grips; "--backend all" goes on with the others
+            if reason:  # lammps: elastic-stick friction; "--backend all" goes on with the others
                 out.append(Record("agreement", {"lattice": lattice, "backend": name}, {}, "info", f"not run: {reason}"))
                 continue
             runs[name] = _CACHE.run(scene, lattice, overrides, name, **_agreement_setting(name, opts.full))
