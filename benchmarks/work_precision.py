@@ -510,7 +510,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     if backends:
         for n, reason in refused.items():  # asked for by name: say why not, in one line
             raise ValueError(f"--backends {n}: {reason}")
-    # every registered one: those that cannot express the scene (lammps: socket grips) stay out
+    # every registered one: those that cannot express the scene (lammps: elastic-stick friction) stay out
     names = [n for n in names if n not in refused]
     for n in ranges:
         if n not in names:

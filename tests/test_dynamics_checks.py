@@ -139,12 +139,13 @@ def test_verify_cli_rejects_unknown_words_and_backends(capsys):
 
 
 def test_a_back_end_that_does_not_model_the_case_is_reported_not_run():
-    # "--backend all" with lammps (socket grips not modelled) and heyoka (no staircase): each is
+    # "--backend all" with lammps (elastic-stick friction not modelled) and heyoka (no staircase): each is
     # an "info" record saying why, and the others still run (issue 19's merge)
     from macromol.verification.dynamics import _refusal
     from macromol.verification.staircase import LAW_OVERRIDES
 
-    assert "grips.kind = 'socket'" in _refusal("lammps", "reversed-torsion", "16", ())
+    assert "contact.friction_law = 'elastic-stick'" in _refusal("lammps", "reversed-torsion-stick", "16", ())
+    assert _refusal("lammps", "reversed-torsion", "16", ()) is None  # the socket scene (issue 19)
     assert _refusal("lammps", "clamped-torsion", "16", ()) is None
     assert _refusal("numba-hht", "reversed-torsion", "16", ()) is None
     assert "staircase" in _refusal("heyoka", "reversed-torsion-plastic", "16", LAW_OVERRIDES["staircase"])
