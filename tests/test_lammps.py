@@ -356,6 +356,8 @@ def test_short_socket_run_ledger_closes_like_numba_explicit(friction, bound):
     # measured: frictionless 1.2e-5 (numba-explicit 1.5e-5), with friction 3.3e-4 (1.6e-4): the
     # friction's power is taken on the present slip while the force is set for the next one
     assert res < bound, res
+    res_n = float(np.max(np.abs(b[COL.residual]))) / float(np.max(np.abs(b[COL.W_driven])))
+    assert res <= 5.0 * res_n, (res, res_n)  # the same order as the same rule in numba-explicit
     assert float(a[COL.D_grip].iloc[-1]) > 0 and float(a[COL.D_contact].iloc[-1]) > 0
     if friction != "0":
         # friction is most of what the drive put in by the end (measured 92 %)
