@@ -57,7 +57,7 @@ def test_loads_the_mpi_library_of_the_mpich_wheel():
     try:
         # the styles the back end uses come with the wheel
         for kind, style in (("pair", "table"), ("pair", "gran/hooke"), ("pair", "hybrid/overlay"), ("fix", "move"),
-                            ("compute", "force/tally"), ("fix", "ave/time")):
+                            ("compute", "force/tally"), ("fix", "ave/time"), ("fix", "external"), ("fix", "property/atom")):
             assert lmp.has_style(kind, style), f"{kind} {style}"
     finally:
         lmp.close()
