@@ -391,8 +391,8 @@ def test_socket_short_case_on_16_within_one_percent_of_numba_hht():
     res = {name: float(np.max(np.abs(r.samples[COL.residual]))) / float(np.max(np.abs(r.samples[COL.W_driven])))
            for name, r in (("lammps", r_l), ("numba-hht", r_h))}
     print(f"\nshort case, 16: peaks lammps {pl}, numba-hht {ph}, relative {rel}; curve distance {dist:.3g}; "
-          f"ledger residual / max W_driven {res}; wall lammps {r_l.stats.wall_s:.1f} s ({r_l.stats.steps} steps), "
-          f"numba-hht {r_h.stats.wall_s:.1f} s")
+          f"ledger residual / max W_driven {res}; wall lammps {r_l.summary()['wall_s']:.1f} s "
+          f"({r_l.summary()['steps']} steps), numba-hht {r_h.summary()['wall_s']:.1f} s")
     # measured (verify agreement, 16): peaks within 1.2e-8, 4.5e-8, 5.5e-9; curve distance 8.5e-8
     assert max(rel.values()) <= 1e-2, rel
     assert dist < 1e-2, dist
