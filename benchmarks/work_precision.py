@@ -62,7 +62,7 @@ SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017"
 KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
     "numba-hht": ("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {}),
     "numba-explicit": ("dt_factor", (1.0, 0.5), {}),
-    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped scene only)
+    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped and socket scenes)
     "scipy-radau": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
     "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
@@ -510,7 +510,7 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
     if backends:
         for n, reason in refused.items():  # asked for by name: say why not, in one line
             raise ValueError(f"--backends {n}: {reason}")
-    # every registered one: those that cannot express the scene (lammps: socket grips) stay out
+    # every registered one: those that cannot express the scene (lammps: elastic-stick friction) stay out
     names = [n for n in names if n not in refused]
     for n in ranges:
         if n not in names:
