@@ -82,7 +82,9 @@ def test_rhs_with_the_smooth_damping_weight_equals_the_kernels(switches):
 
 
 def _rhs_matches_kernels(m, switches):
-    b = get_backend("heyoka")(m, tol=1e-12, switches=switches)
+    # every contact candidate compiled in (contact_skin 1e9 l): _start keeps this integrator
+    # and the comparison covers every candidate
+    b = get_backend("heyoka")(m, tol=1e-12, switches=switches, contact_skin=1e9)
     b.prepare()
     S, ta = b.system, b.ta
     rng = np.random.default_rng(3)

@@ -373,7 +373,9 @@ def test_heyoka_rhs_with_slip_equals_the_kernels(switches):
     from macromol.backends.layout import RATE_INDEX
 
     m = build_model(load_scene("reversed-torsion-plastic", ["contact.stiction_velocity_mm_s=100"]), "16")
-    b = get_backend("heyoka")(m, tol=1e-12, switches=switches)
+    # every contact candidate compiled in (contact_skin 1e9 l): _start keeps this integrator
+    # and the comparison covers every candidate
+    b = get_backend("heyoka")(m, tol=1e-12, switches=switches, contact_skin=1e9)
     b.prepare()
     S, ta = b.system, b.ta
     rng = np.random.default_rng(5)
