@@ -278,7 +278,7 @@ class HeyokaTaylor(Backend):
         self.stats.contact_candidates = len(m.contacts.particle)
         self._contact_steps = 0.0  # Σ steps × contacts compiled (the mean's numerator)
         q0, v0 = m.initial_state()
-        self._compile(np.asarray(m.pairs, dtype=np.int64), self._contacts_near(q0, 0.0, 0.0))
+        self._compile(np.asarray(m.pairs, dtype=np.int64), self._contacts_near(q0, 0.0))
 
     def _compile(self, pairs, contacts):
         """Build the system for a pair list and a set of grip contact candidates (indices into
@@ -328,7 +328,7 @@ class HeyokaTaylor(Backend):
         # the contact candidates near their faces at this start (a restart's state is not the
         # rest lattice _prepare compiled for), and any that carries a stick displacement
         carrying = () if start_xi is None else np.nonzero(np.any(start_xi != 0.0, axis=1))[0]
-        want = self._contacts_near(self.q, theta, self.t, also=carrying)
+        want = self._contacts_near(self.q, theta, also=carrying)
         if not np.array_equal(want, self._contact_index):
             t0 = time.perf_counter()
             self._compile(self._pair_codes_to_pairs(), want)
@@ -613,7 +613,7 @@ class HeyokaTaylor(Backend):
             ta.reset_cooldowns()
 
     # ---- the compiled grip contact candidates ------------------------------------------------
-    def _contact_penetrations(self, q, theta, t):
+    def _contact_penetrations(self, q, theta):
         """δ [m] of every grip contact candidate of the model at (q, θ_R) (core.contact's δ = e·p + r − w
         in the grip's frame; the left grip's angle from q)."""
         from ..core.stick import grip_frame
@@ -627,13 +627,13 @@ class HeyokaTaylor(Backend):
         local, _ = grip_frame(pos, np.zeros_like(pos), th, 0.0)
         return np.einsum("ij,ij->i", c.local_normal, local) + m.contact.radius - c.offset
 
-    def _contacts_near(self, q, theta, t, also=()):
+    def _contacts_near(self, q, theta, also=()):
         """Indices of the candidates within contact_skin·l of their faces (plus ``also``)."""
         n = len(self.model.contacts.particle)
         skin = self.opts["contact_skin"]
         if not math.isfinite(skin) or n == 0:
             return np.arange(n, dtype=np.int64)
-        delta = self._contact_penetrations(q, theta, t)
+        delta = self._contact_penetrations(q, theta)
         near = delta > -skin * self.model.lattice.spacing
         near[np.asarray(also, dtype=np.int64)] = True
         return np.nonzero(near)[0].astype(np.int64)
@@ -648,7 +648,7 @@ class HeyokaTaylor(Backend):
         if not math.isfinite(skin) or n == 0:
             return
         l = self.model.lattice.spacing
-        delta = self._contact_penetrations(self.q, theta, self.t)
+        delta = self._contact_penetrations(self.q, theta)
         compiled = np.zeros(n, bool)
         compiled[self._contact_index] = True
         outside = ~compiled

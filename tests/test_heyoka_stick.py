@@ -278,7 +278,7 @@ def test_only_the_contacts_near_their_faces_are_compiled(stick16):
     q, v = m.initial_state()
     theta = m.controller.theta_start  # this scene starts with the grips at contact
     b._start(q, v, 0.0, theta)
-    delta = b._contact_penetrations(q, theta, 0.0)
+    delta = b._contact_penetrations(q, theta)
     assert np.array_equal(b.system.contact_index, np.nonzero(delta > -skin * l)[0])
     assert 0 < len(b.system.contact_index) < len(m.contacts.particle)
     # centred grips (the scene with its initial backlash): every face ≥ 0.002 l away, none
@@ -289,7 +289,7 @@ def test_only_the_contacts_near_their_faces_are_compiled(stick16):
     q, v = m.initial_state()
     theta = m.controller.theta_start
     b._start(q, v, 0.0, theta)
-    delta = b._contact_penetrations(q, theta, 0.0)
+    delta = b._contact_penetrations(q, theta)
     assert len(b.system.contact_index) == 0 and np.all(delta < -2 * skin * l)
     # a candidate left out moved to 0.4 skin from its face: added at the next control instant
     out = int(np.nonzero(m.contacts.grip == 0)[0][0])
