@@ -147,6 +147,61 @@ class _Toggle:
         return True
 
 
+class _CatchUp:
+    """The flags after event ``index`` fired: the compiled counterpart of
+    ``_flags_from_values(S, S.switch_values(...), flags, use_slope=False, band=0.5)``.
+
+    Every event function g = (2f − 1) h + η of the system, compiled into one heyoka ``cfunc``
+    and evaluated at the event's state with the fired flag flipped: a flag whose g is below η/2
+    (its switch function past the switch by more than half the band) flips too, as the numpy
+    path decides. Gated events (a contact's push/full/slip by its pen flag, the stick law's
+    tload/ngrow by touch) read 1 while their gate is off, so a pass that flips a gate is
+    followed by one more, with the onsets' starting branches set first (push = 1 at a pen onset:
+    raw/(k δ^e) → 1 as δ → 0; tload = 1 at a touch onset: ζ = 0 there, the slip loads the new
+    spring) for the gates caught up, not for the one that fired — as the numpy path does, which
+    takes the fired flag's flip as the flags it starts from. Why: in the elastic-stick law's ring-downs (a contact vibrating at ~280 kHz after
+    a drive reversal, every sign change of δ̇ and u̇·ξ an event, ~0.8 events per step) the numpy
+    switch functions cost ~0.2 ms per event, ~40 % of a Taylor step on 16; this costs ~30 µs.
+    """
+
+    def __init__(self, S, flag_of_event):
+        t0 = time.perf_counter()
+        self.cf = hy.cfunc([expr for expr, _, _ in S.events], vars=[var for var, _ in S.sys], compact_mode=True)
+        self.compile_s = time.perf_counter() - t0
+        self.flag = np.asarray(flag_of_event, dtype=np.int64)
+        self.half_band = 0.5 * np.array([HYSTERESIS[kind] for _, kind, _ in S.events])
+        kinds = [kind for _, kind, _ in S.events]
+        idx = [i for _, _, i in S.events]
+        # gate flag → the flags set to their onset branch when it turns on
+        self.onset = {}
+        for e, (kind, c) in enumerate(zip(kinds, idx)):
+            if kind == "push":
+                self.onset.setdefault(S.contact_flag_index(c, "pen"), []).append(self.flag[e])
+            elif kind == "tload":
+                self.onset.setdefault(S.stick_flag_index(c, "touch"), []).append(self.flag[e])
+
+    def __call__(self, state, pars, tau, index):
+        flags = np.array(pars)
+        flags[index] = 1.0 - flags[index]
+        for _ in range(4):  # a gate flipped in one pass opens its gated events for the next
+            g = self.cf(np.asarray(state), pars=flags, time=tau)
+            past = np.nonzero(g < self.half_band)[0]
+            fl = self.flag[past]
+            fl = fl[fl != index]  # the switch that fired sits on its root: keep its flip
+            if not len(fl):
+                break
+            flags[fl] = 1.0 - flags[fl]
+            self._onsets(flags, fl, index)
+        return flags
+
+    def _onsets(self, flags, flipped, index):
+        for f in flipped:
+            if flags[f] > 0.5:
+                for g in self.onset.get(int(f), ()):
+                    if g != index:
+                        flags[g] = 1.0
+
+
 def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
     """Flag values that agree with the geometry: h > 0 → 1, h < 0 → 0, and inside the
     hysteresis band |h| ≤ band·η the flag as it is (either branch is right there).
@@ -286,7 +341,7 @@ class HeyokaTaylor(Backend):
         t0 = time.perf_counter()
         S = build_system(self.model, pairs, self.opts["switches"], contacts=contacts)
         pars = parameter_values(self.model, S, self.opts["slip_eps"])
-        events = []
+        events, flag_of_event = [], []
         down = hy.event_direction.negative
         for expr, kind, idx in S.events:
             if kind in PAIR_FLAGS:
@@ -298,6 +353,7 @@ class HeyokaTaylor(Backend):
             else:
                 cb = _Toggle(S.contact_flag_index(idx, kind), self)
             events.append(hy.t_event(expr, callback=cb, direction=down, cooldown=EVENT_COOLDOWN))
+            flag_of_event.append(cb.index)
         t1 = time.perf_counter()
         cache0 = _diskcache_size()
         q0, v0 = self.model.initial_state()
@@ -313,6 +369,8 @@ class HeyokaTaylor(Backend):
             self.stats.jit_cache_growth_bytes = growth if self.stats.jit_cache_growth_bytes < 0 else self.stats.jit_cache_growth_bytes + growth
         self.stats.taylor_order = int(ta.order)
         self.system, self.ta, self.pars0 = S, ta, pars
+        self._catch_up = _CatchUp(S, flag_of_event) if events else None
+        self.stats.build_s += self._catch_up.compile_s if events else 0.0
         N = self.model.lattice.n
         self._pair_codes = np.sort(pairs[:, 0] * N + pairs[:, 1])
         self._contact_index = S.contact_index
@@ -392,13 +450,9 @@ class HeyokaTaylor(Backend):
         S = self.system
         pars = ta.pars
         self.n_events += 1
-        flags = np.array(pars)
-        flags[index] = 1.0 - flags[index]
-        sv = S.switch_values(ta.state, flags, ta.time)
         lo = S.par["pair_flags"]
-        new = _flags_from_values(S, sv, flags, use_slope=False, band=0.5)
-        new[index] = flags[index]  # the switch that fired sits on its root: keep its flip
-        self.stats.simultaneous_switches += int(np.count_nonzero(new[lo:] != flags[lo:]))
+        new = self._catch_up(ta.state, pars, ta.time, index)
+        self.stats.simultaneous_switches += int(np.count_nonzero(new[lo:] != pars[lo:])) - 1
         self._reset_stick(pars, new[lo:], lo)
         pars[lo:] = new[lo:]
 

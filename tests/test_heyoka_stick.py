@@ -340,3 +340,46 @@ def test_the_compiled_contact_set_does_not_change_the_run():
     np.testing.assert_allclose(r.samples[COL.torque], full.samples[COL.torque], rtol=0, atol=1e-7 * peak)
     np.testing.assert_allclose(r.samples[COL.D_friction], full.samples[COL.D_friction], rtol=1e-5, atol=1e-12)
     assert r.energy_residual_rel() < 1e-6
+
+
+@pytest.mark.parametrize("friction", ["elastic-stick", "regularised"])
+def test_compiled_catch_up_equals_the_switch_functions(friction):
+    """The event callback's compiled catch-up (``_CatchUp``: every event function in one heyoka
+    cfunc) sets the same flags as the numpy switch functions with half the band
+    (``_flags_from_values``), for every event firing at deformed, moving states with contacts
+    pressed in (both friction laws: the stick law's touch/tload/ngrow, the contacts'
+    pen/push/full/slip, the pairs' inside/envelope), wherever the flags enter the equations."""
+    from macromol.backends.heyoka_taylor import _flags_from_values, _live_mask
+
+    m = socket() if friction == "elastic-stick" else socket(f"contact.friction_law={friction}")
+    b = get_backend("heyoka")(m, tol=1e-12, contact_skin=1e9)
+    b.prepare()
+    S = b.system
+    lo = S.par["pair_flags"]
+    rng = np.random.default_rng(11)
+    checked = 0
+    for seed in (3, 5, 8):
+        q, v, theta, omega = _state(m, seed=seed)
+        xi = None
+        if S.n_stick:
+            delta, ddot, udot = _kinematics(m, q, v, theta, omega)
+            xi = _stick_displacement(m, delta, udot, 0.9, +1.0) * np.where(np.arange(len(delta)) % 2 == 0, 1.0, -0.4)[:, None]
+        b.start_stick = xi
+        b._start(q, v, 0.0, theta)
+        ta = b.ta
+        ta.pars[S.par["omega"]] = omega * S.T0
+        b._sync_flags(count=False, reset=False)
+        # scramble some flags, so that many switch functions sit on the wrong side
+        pars = np.array(ta.pars)
+        flip = rng.random(len(pars) - lo) < 0.2
+        pars[lo:][flip] = 1.0 - pars[lo:][flip]
+        for index in range(lo, len(pars)):
+            new = b._catch_up(ta.state, pars, ta.time, index)
+            flags = np.array(pars)
+            flags[index] = 1.0 - flags[index]
+            old = _flags_from_values(S, S.switch_values(ta.state, flags, ta.time), flags, use_slope=False, band=0.5)
+            old[index] = flags[index]
+            live = _live_mask(S, old[lo:])
+            np.testing.assert_array_equal(new[lo:][live], old[lo:][live], err_msg=f"event of flag {index - lo}")
+            checked += 1
+    assert checked > 100
