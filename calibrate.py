@@ -709,7 +709,7 @@ def precalibrate(exp: Experiment, scene, damping_ratio: float = 0.1) -> dict:
     lattice's C44 equal to it; the finite lattice of the scene is stiffer or softer than the
     continuum (``verification.checks.continuum``), so A0 is scaled by
     k / k_lattice(A0_SV), with k_lattice the static small-angle stiffness of the part with
-    clamped ends (:func:`verification.checks.static_torsional_stiffness`). The socket grips'
+    clamped ends (:func:`core.statics.static_torsional_stiffness`). The socket grips'
     contact compliance is not in that static figure (it softens the 16 and 63 lattices by
     ≈ 18 %): the start is a start.
 
@@ -734,7 +734,7 @@ def precalibrate(exp: Experiment, scene, damping_ratio: float = 0.1) -> dict:
     from .core.forcelaw import shear_stiffness_factor
     from .core.grips import SAINT_VENANT_BETA
     from .core.model import build_model
-    from .verification.checks import static_torsional_stiffness
+    from .core.statics import static_torsional_stiffness
 
     if not (damping_ratio > 0 and math.isfinite(damping_ratio)):
         raise ValueError(f"damping_ratio = {damping_ratio!r} is not allowed: a number > 0")

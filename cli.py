@@ -455,7 +455,8 @@ def _print_summary(s) -> None:
 
 def _cmd_verify(args) -> int:
     from .core.scene import bundled_scenes
-    from .verification.checks import CHECKS, OPT_IN, VerifyOptions
+    from .verification.records import VerifyOptions
+    from .verification.registry import CHECKS, OPT_IN
 
     # positional words are check names, "all", or one scene (a bundled name or a .toml path)
     names, scene = [], args.scene

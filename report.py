@@ -28,12 +28,13 @@ import pandas as pd
 
 from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
 from .core.columns import COL, read_samples
-from .core.curves import curve_figures, observed_order_nonuniform
+from .core.convergence import observed_order_nonuniform
+from .core.curves import curve_figures
 from .core.spectra import corner_psd, free_bar_frequencies
 from .verification.cases import WindowSpec, window_overrides
 
-__all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_arguments", "run_command", "RunStore", "corner_psd",
-           "free_bar_frequencies", "observed_order_nonuniform", "window_overrides", "DEFAULT_OUT"]
+__all__ = ["WindowSpec", "ReportPlan", "make_plan", "build_report", "add_arguments", "run_command", "RunStore", "window_overrides",
+           "DEFAULT_OUT"]
 
 DEFAULT_OUT = "report"
 #: the files of a finished report (what ``macromol report --overwrite`` replaces; ``cache`` stays)
@@ -334,7 +335,7 @@ def _check_records(name: str, opts, cache_dir: Path, refresh: bool) -> tuple[lis
     a new key); a code change is not detected — ``--refresh`` recomputes.
     """
     from .core import load_scene
-    from .verification.checks import CHECKS
+    from .verification.registry import CHECKS
 
     if name not in CHECKS:
         raise ValueError(f"check = {name!r} is not allowed: {', '.join(CHECKS)}")

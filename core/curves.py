@@ -6,15 +6,13 @@ each unloading, hysteresis loop energy, and the L2 distance between two curves o
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pandas as pd
 
 from .columns import COL
 
-__all__ = ["BACKLASH_MODES", "TORSION_MODES", "UNLOADING_MODES", "remove_backlash", "curve_figures", "curve_distance",
-           "observed_order_nonuniform"]
+__all__ = ["BACKLASH_MODES", "TORSION_MODES", "UNLOADING_MODES", "remove_backlash", "curve_figures", "curve_distance"]
 
 BACKLASH_MODES = (1, 4, 7)
 TORSION_MODES = (2, 5, 8)
@@ -97,30 +95,3 @@ def _interp_monotone(seg: pd.DataFrame, grid: np.ndarray) -> np.ndarray:
     T = seg[COL.torque].to_numpy()
     order = np.argsort(tw, kind="stable")
     return np.interp(grid, tw[order], T[order])
-
-
-def observed_order_nonuniform(h, f) -> float:
-    """Observed order p of ``f(h) = f0 + c·h^p`` from the last three (h, f) points, any refinement ratios.
-
-    Solves (f1 − f2)/(f2 − f3) = (h1^p − h2^p)/(h2^p − h3^p) for p (h1 > h2 > h3); NaN when
-    the differences change sign (no asymptotic range) or no root lies in [0.05, 12].
-    """
-    from scipy.optimize import brentq
-
-    h = np.asarray(h, dtype=float)
-    f = np.asarray(f, dtype=float)
-    if len(h) < 3 or not np.all(np.isfinite(f[-3:])):
-        return math.nan
-    (h1, h2, h3), (f1, f2, f3) = h[-3:], f[-3:]
-    d1, d2 = f1 - f2, f2 - f3
-    if d2 == 0 or d1 / d2 <= 0:
-        return math.nan
-    target = d1 / d2
-
-    def g(p):
-        return (h1 ** p - h2 ** p) / (h2 ** p - h3 ** p) - target
-
-    try:
-        return float(brentq(g, 0.05, 12.0))
-    except ValueError:
-        return math.nan

@@ -1,7 +1,8 @@
 """Spectra of the model and of a run: the free bar's natural frequencies and the corner particle's PSD.
 
 Contract: pure functions of a :class:`~macromol.core.model.Model` or a samples DataFrame; the
-report's spectrum figure and the claims check (paper Fig. 10) use the same ones.
+report's spectrum figure, the claims check (paper Fig. 10) and the stability check use the
+same ones.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pandas as pd
 
 from .columns import COL
 
-__all__ = ["corner_psd", "free_bar_frequencies", "power_band"]
+__all__ = ["corner_psd", "free_bar_eigenvalues", "free_bar_spectrum", "free_bar_frequencies", "power_band"]
 
 
 def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
@@ -46,13 +47,74 @@ def corner_psd(samples: pd.DataFrame, segments: int = 16) -> dict:
     return {"f": f, "psd": total, "fs": fs, "nperseg": nperseg, "rms": math.sqrt(rms2)}
 
 
-def free_bar_frequencies(model) -> np.ndarray:
-    """Natural frequencies [Hz] of the free bar at rest (pairs only, the six rigid-body modes dropped)."""
+def free_bar_eigenvalues(model) -> np.ndarray:
+    """Eigenvalues [rad²/s²] of the free bar's mass-normalised stiffness at rest, ascending.
+
+    ``M^{-1/2} K M^{-1/2}`` with K = −∂Q/∂q of the pairs only (no grips, no contact) over the
+    free particles: the linearised eq. (3) lattice. The rotor and glued layers are left out
+    (a socket scene's particles are all free).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    numpy.ndarray
+        All ``3 n_free`` eigenvalues, the six rigid-body zero modes included.
+    """
     K, _ = model.rest_matrices(include_contact=False)
     n3 = 3 * model.n_free
     K = K[:n3, :n3].toarray()
     minv = 1.0 / np.sqrt(model.mass_vector[:n3])
-    lam = np.sort(np.linalg.eigvalsh(0.5 * (K + K.T) * minv[:, None] * minv[None, :]))
+    return np.sort(np.linalg.eigvalsh(0.5 * (K + K.T) * minv[:, None] * minv[None, :]))
+
+
+def free_bar_spectrum(model) -> dict:
+    """The free bar's spectrum at rest summarised: zero, negative and extreme modes, and a verdict.
+
+    Zero modes are those with |λ| ≤ 1e-9 λ_max (:func:`free_bar_eigenvalues`).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    dict
+        ``zero_modes``, ``extra_zero_modes`` (beyond the six rigid-body ones),
+        ``negative_modes``, ``most_negative`` and ``smallest_positive`` [rad²/s²],
+        ``largest`` (max |λ|) and ``verdict``: "stable" = exactly the six rigid-body zero
+        modes and none negative; "marginal" = extra zero modes (mechanisms); "unstable" =
+        a negative eigenvalue.
+    """
+    lam = free_bar_eigenvalues(model)
+    top = float(np.max(np.abs(lam)))
+    tol = 1e-9 * top
+    zero = int(np.sum(np.abs(lam) <= tol))
+    neg = lam[lam < -tol]
+    pos = lam[lam > tol]
+    verdict = "unstable" if len(neg) else ("marginal" if zero > 6 else "stable")
+    return {"zero_modes": zero, "extra_zero_modes": max(zero - 6, 0), "negative_modes": int(len(neg)),
+            "most_negative": float(neg.min()) if len(neg) else 0.0,
+            "smallest_positive": float(pos.min()) if len(pos) else 0.0, "largest": top, "verdict": verdict}
+
+
+def free_bar_frequencies(model) -> np.ndarray:
+    """Natural frequencies [Hz] of the free bar at rest, the six rigid-body modes dropped.
+
+    ``sqrt(λ) / 2π`` of the eigenvalues above 1e-9 λ_max (:func:`free_bar_eigenvalues`).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    numpy.ndarray
+        Ascending frequencies [Hz].
+    """
+    lam = free_bar_eigenvalues(model)
     lam = lam[lam > 1e-9 * np.max(np.abs(lam))]
     return np.sqrt(lam) / (2 * math.pi)
 

@@ -14,7 +14,7 @@ import pytest
 from macromol import calibrate as C
 from macromol.cli import main
 from macromol.core import build_model, load_scene
-from macromol.verification.checks import static_torsional_stiffness
+from macromol.core.statics import static_torsional_stiffness
 
 DATA = Path(__file__).parent / "data"
 

@@ -12,7 +12,7 @@ import pytest
 
 from macromol.cli import main
 from macromol.verification.claims import CHEAP, CLAIMS, VERDICTS, claim_table, claims, lennard_jones, rest_lattice_analysis
-from macromol.verification.checks import CHECKS, OPT_IN
+from macromol.verification.registry import CHECKS, OPT_IN
 from macromol.verification.records import VerifyOptions
 
 

@@ -8,7 +8,8 @@ import pytest
 from macromol.core.columns import COL
 
 from macromol.verification import dynamics
-from macromol.verification.checks import CHECKS, VerifyOptions
+from macromol.verification.records import VerifyOptions
+from macromol.verification.registry import CHECKS
 
 TINY = ("load.angles_deg=[0.2,-0.1,0.05]", "grips.backlash_deg=0.1")
 
@@ -51,9 +52,9 @@ def test_explicit_blows_up_just_above_its_own_damped_critical_step():
     """The damped limit comes from the scheme's own amplification matrix: runs at 0.95× the
     predicted step complete, at 1.1× they diverge (both damping-velocity rules)."""
     from macromol.backends import get_backend
-    from macromol.verification.records import _model
+    from macromol.verification.records import case_model
 
-    m = _model("clamped-torsion", "16", ["load.angles_deg=[0.2]", "load.time_scale=100"])
+    m = case_model("clamped-torsion", "16", ["load.angles_deg=[0.2]", "load.time_scale=100"])
     E = get_backend("numba-explicit")
     for rule in ("extrapolated", "lagged"):
         probe = E(m, damping_velocity=rule)

@@ -156,13 +156,13 @@ def test_almg6_yield_strain_is_about_a_degree_on_the_part():
 
 def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
     from macromol import cli
-    from macromol.verification import checks
+    from macromol.verification import registry
 
     called = []
-    for name in list(checks.CHECKS):
-        monkeypatch.setitem(checks.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
+    for name in list(registry.CHECKS):
+        monkeypatch.setitem(registry.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
     assert cli.main(["verify", "--json"]) == 0
-    assert [n for n, _ in called] == [n for n in checks.CHECKS if n not in checks.OPT_IN]
+    assert [n for n, _ in called] == [n for n in registry.CHECKS if n not in registry.OPT_IN]
     called.clear()
     assert cli.main(["verify", "plasticity", "--lattice", "16", "--cache", "none", "--json"]) == 0
     (name, opts), = called

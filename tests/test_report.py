@@ -21,8 +21,9 @@ import pytest
 
 from macromol.core.columns import COL
 
-from macromol.report import (WindowSpec, _FIGURE_TITLES, _matching_run, build_report, corner_psd, make_plan,
-                             observed_order_nonuniform, window_overrides)
+from macromol.core.convergence import observed_order_nonuniform
+from macromol.core.spectra import corner_psd
+from macromol.report import WindowSpec, _FIGURE_TITLES, _matching_run, build_report, make_plan, window_overrides
 
 # nine modes in ≈ 0.03 s at the scene's 5 °/s; samples every 0.0005° of drive (100 µs)
 TINY = ("load.angles_deg=[0.02,-0.012,0.006]", "grips.backlash_deg=0.01", "output.sample_angle_deg=0.0005",

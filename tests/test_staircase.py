@@ -200,6 +200,6 @@ def test_loop_figures_of_a_real_short_run():
 
 
 def test_verify_staircase_is_registered_opt_in():
-    from macromol.verification.checks import CHECKS, OPT_IN
+    from macromol.verification.registry import CHECKS, OPT_IN
 
     assert "staircase" in CHECKS and "staircase" in OPT_IN

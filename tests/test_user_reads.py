@@ -264,14 +264,14 @@ def test_verify_says_each_finished_check(capsys):
 def test_verify_bar_counts_the_runs_of_a_check(capsys, monkeypatch):
     from macromol.backends import get_backend
     from macromol.core import build_model, load_scene
-    from macromol.verification import checks
+    from macromol.verification import registry
     from macromol.verification.records import Record
 
     def one_run(opts):
         m = build_model(load_scene("clamped-torsion", overrides=["load.angles_deg=[1.0]", "load.time_scale=20"]))
         r = get_backend("numba-hht")(m).run()
         return [Record("equilibrium", {"lattice": "16"}, {"status": r.status}, "pass")]
-    monkeypatch.setitem(checks.CHECKS, "equilibrium", one_run)
+    monkeypatch.setitem(registry.CHECKS, "equilibrium", one_run)
     code, _, err = run_cli(capsys, "verify", "equilibrium")
     assert code == 0
     assert "verify [1/1] equilibrium: 1 runs" in err and "last: numba-hht 4x2x2 completed" in err

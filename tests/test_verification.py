@@ -6,7 +6,8 @@ import json
 import pytest
 
 from macromol.cli import main
-from macromol.verification.checks import VerifyOptions, continuum, equilibrium, stability
+from macromol.verification.checks import continuum, equilibrium, stability
+from macromol.verification.records import VerifyOptions
 
 
 def test_equilibrium_passes_on_the_rest_lattices():

@@ -1,4 +1,4 @@
-"""The verification catalogue: each check measures figures and returns verdicts.
+"""The checks that need no run (equilibrium, stability, continuum), and the checks' contract.
 
 Contract: a check is a function ``check(options) -> list[Record]``; a :class:`Record` holds
 the check name, the case (its parameters), named figures and a verdict ("pass"/"fail" for
@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.sparse.linalg as spla
 
-from .records import Record, VerifyOptions, _model, material_overrides
+from ..core.forcelaw import ForceLaw, lattice_distances
+from ..core.spectra import free_bar_spectrum
+from ..core.statics import static_torsional_stiffness
+from .records import Record, VerifyOptions, case_model, material_overrides
 
-__all__ = ["Record", "VerifyOptions", "CHECKS", "equilibrium", "stability", "continuum", "static_torsional_stiffness"]
+__all__ = ["STATIC_CHECKS", "equilibrium", "stability", "continuum"]
 
 
 # ---- 1. equilibrium ------------------------------------------------------------------------------
@@ -28,7 +30,7 @@ def equilibrium(opts: VerifyOptions) -> list[Record]:
     for lattice in opts.lattice_list():
         for R in (2, 3):
             for scene in ("reversed-torsion", "clamped-torsion"):
-                m = _model(scene, lattice, [*opts.overrides, f"material.range={R}"])
+                m = case_model(scene, lattice, [*opts.overrides, f"material.range={R}"])
                 q, v = m.initial_state()
                 ev = m.evaluate(q, v, m.controller.theta_start, 0.0)
                 n3 = 3 * m.n_free
@@ -40,30 +42,6 @@ def equilibrium(opts: VerifyOptions) -> list[Record]:
 
 
 # ---- 2. stability ---------------------------------------------------------------------------------
-def free_bar_spectrum(m) -> dict:
-    """Eigenvalues of the free bar's stiffness at rest (pairs only, no grips), M-normalised.
-
-    Returns the count of zero modes (|λ| ≤ 1e-9 λ_max), the smallest positive and the most
-    negative eigenvalue (rad²/s²) and the verdict: stable = exactly the six rigid-body zero
-    modes and none negative; marginal = extra zero modes (mechanisms); unstable = negative.
-    """
-    K, _ = m.rest_matrices(include_contact=False)
-    n3 = 3 * m.n_free
-    K = K[:n3, :n3].toarray()
-    # the rotor and glued layers are left out: a socket scene's particles are all free
-    Minv = 1.0 / np.sqrt(m.mass_vector[:n3])
-    lam = np.sort(np.linalg.eigvalsh(0.5 * (K + K.T) * Minv[:, None] * Minv[None, :]))
-    top = float(np.max(np.abs(lam)))
-    tol = 1e-9 * top
-    zero = int(np.sum(np.abs(lam) <= tol))
-    neg = lam[lam < -tol]
-    pos = lam[lam > tol]
-    verdict = "unstable" if len(neg) else ("marginal" if zero > 6 else "stable")
-    return {"zero_modes": zero, "extra_zero_modes": max(zero - 6, 0), "negative_modes": int(len(neg)),
-            "most_negative": float(neg.min()) if len(neg) else 0.0,
-            "smallest_positive": float(pos.min()) if len(pos) else 0.0, "largest": top, "verdict": verdict}
-
-
 def stability(opts: VerifyOptions) -> list[Record]:
     """Spectrum of the free lattice at rest over p ∈ {0,1,2,3}, s ∈ (0.5, 1), R ∈ {2, 3};
     and the bond stiffness F′ at each lattice distance against the paper's claim (positive at all four)."""
@@ -73,13 +51,11 @@ def stability(opts: VerifyOptions) -> list[Record]:
         for R in (2, 3):
             for p in (0, 1, 2, 3):
                 for s in s_values:
-                    m = _model("reversed-torsion", lattice, [*opts.overrides, f"material.range={R}", f"material.p={p}", f"material.s={s}"])
+                    m = case_model("reversed-torsion", lattice, [*opts.overrides, f"material.range={R}", f"material.p={p}", f"material.s={s}"])
                     spec = free_bar_spectrum(m)
                     verdict = spec.pop("verdict")
                     out.append(Record("stability", {"lattice": lattice, "range": R, "p": p, "s": s}, spec, verdict))
     # stiffness at the roots (lattice-independent: l = 1, A0 = 1)
-    from ..core.forcelaw import ForceLaw, lattice_distances
-
     for R in (2, 3):
         for p in (0, 1, 2, 3):
             for s in s_values:
@@ -103,19 +79,6 @@ def _dname(x):
 
 
 # ---- 6. continuum ---------------------------------------------------------------------------------
-def static_torsional_stiffness(m, angle: float = 1e-7) -> float:
-    """Small-angle torsional stiffness T/θ of a glued (clamped) model by one static linear solve.
-
-    The right layer is turned by θ; ``K u = Q(q0, θ)`` gives the free particles'
-    displacement (K = −∂Q/∂q at rest), and T is the reaction torque of the left layer.
-    """
-    K, _ = m.rest_matrices(include_contact=False)
-    q0, v0 = m.initial_state()
-    f = m.evaluate(q0, v0, angle, 0.0).force
-    u = spla.spsolve(K.tocsc(), f)
-    return float(m.evaluate(q0 + u, v0, angle, 0.0).torque / angle)
-
-
 def continuum(opts: VerifyOptions) -> list[Record]:
     """Lattice torsional stiffness (static solve, grips clamped) against Saint-Venant with the
     lattice's own C44, as the lattice refines; Richardson extrapolation of the ratio in l.
@@ -126,7 +89,7 @@ def continuum(opts: VerifyOptions) -> list[Record]:
     lattices = ["16", "63", "160", "13x5x5"] + (["19x7x7", "25x9x9"] if opts.full else [])
     rows = []
     for lat in lattices:
-        m = _model("clamped-torsion", lat, material_overrides(opts.overrides))
+        m = case_model("clamped-torsion", lat, material_overrides(opts.overrides))
         k = static_torsional_stiffness(m)
         rows.append((lat, m.lattice.spacing, k, m.saint_venant))
     out = []
@@ -154,28 +117,5 @@ def continuum(opts: VerifyOptions) -> list[Record]:
     return out
 
 
-CHECKS = {"equilibrium": equilibrium, "stability": stability, "continuum": continuum}
-
-
-#: checks that run only when named (or with ``all``): ``macromol verify`` alone runs the seven
-#: others in a few minutes; the plasticity map is a measurement campaign of its own
-OPT_IN = ("plasticity", "slider", "staircase", "claims")
-
-
-def _register_dynamic():
-    """energy, convergence, agreement, extremes: the checks that need runs (:mod:`.dynamics`);
-    plasticity (:mod:`.plasticity`), the yielding laws slider and staircase (:mod:`.staircase`) and the paper's claims
-    (:mod:`.claims`), opt-in."""
-    from .dynamics import DYNAMIC_CHECKS
-    from .plasticity import PLASTICITY_CHECKS
-    from .staircase import STAIRCASE_CHECKS
-    from .claims import CLAIMS_CHECKS
-
-    order = ("equilibrium", "stability", "energy", "convergence", "agreement", "continuum", "extremes", "plasticity", "slider",
-             "staircase", "claims")
-    merged = {**CHECKS, **DYNAMIC_CHECKS, **PLASTICITY_CHECKS, **STAIRCASE_CHECKS, **CLAIMS_CHECKS}
-    CHECKS.clear()
-    CHECKS.update({k: merged[k] for k in order})
-
-
-_register_dynamic()
+#: the checks of this module (the registry of all of them: :mod:`.registry`)
+STATIC_CHECKS = {"equilibrium": equilibrium, "stability": stability, "continuum": continuum}

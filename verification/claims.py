@@ -28,11 +28,12 @@ import numpy as np
 import pandas as pd
 
 from ..core.columns import COL
-from ..core.curves import BACKLASH_MODES, TORSION_MODES, UNLOADING_MODES, curve_distance, curve_figures, \
-    observed_order_nonuniform, remove_backlash
+from ..core.convergence import observed_order_nonuniform
+from ..core.curves import BACKLASH_MODES, TORSION_MODES, UNLOADING_MODES, curve_distance, curve_figures, remove_backlash
 from ..core.forcelaw import ForceLaw, force_roots, lattice_distances
 from ..core.step import eq4_polynomial, step, step_derivative
 from ..core.units import format_duration
+from .checks import continuum, equilibrium
 from .records import Record, VerifyOptions, material_overrides
 
 __all__ = ["VERDICTS", "CLAIMS", "LATTICES", "ClaimData", "gather", "claims", "claim_table", "format_claims",
@@ -360,8 +361,6 @@ def _rec(n: int, figures: dict, verdict: str, note: str) -> Record:
 # ---- the claims ---------------------------------------------------------------------------------
 def claim_1(data: ClaimData) -> Record:
     """Net force on every particle of the resting lattice, relative to A0·l² (criterion ≤ 1e-12)."""
-    from .checks import equilibrium
-
     recs = equilibrium(VerifyOptions(scene=data.scene, lattices=data.lattices, overrides=material_overrides(data.overrides)))
     worst = max(r.figures["max_net_force_rel"] for r in recs)
     ok = all(r.verdict == "pass" for r in recs)
@@ -663,8 +662,6 @@ def _spacing_mm(data: ClaimData, lat) -> float:
 
 def claim_10(data: ClaimData) -> Record:
     """Peaks of the three torsion modes over the lattices (monotone? order?) and the static stiffness against Saint-Venant."""
-    from .checks import continuum
-
     lats = list(data.lattices)
     figs = {lat: curve_figures(data.nine_mode[lat].samples)["peak_torque_Nm"] for lat in lats}
     h = [_spacing_mm(data, lat) for lat in lats]

@@ -44,8 +44,10 @@ import numpy as np
 from ..backends import BACKENDS, BackendError, get_backend
 from ..backends.base import Status
 from ..core.columns import COL
+from ..core.convergence import pairwise_orders
 from ..core.curves import curve_distance
-from .records import Record, VerifyOptions, _model, material_overrides
+from ..core.statics import static_torsional_stiffness
+from .records import Record, VerifyOptions, case_model, material_overrides
 
 __all__ = ["RunCache", "LADDERS", "energy", "convergence", "agreement", "extremes", "SHORT_OVERRIDES"]
 
@@ -122,7 +124,7 @@ class RunCache:
     def model(self, scene, lattice, overrides):
         key = (scene, lattice, tuple(overrides))
         if key not in self._models:
-            self._models[key] = _model(scene, lattice, overrides)
+            self._models[key] = case_model(scene, lattice, overrides)
         return self._models[key]
 
     def run(self, scene, lattice, overrides, backend, **options):
@@ -191,14 +193,6 @@ def _backends(opts: VerifyOptions):
     return tuple(opts.backends)
 
 
-def _observed_order(knobs, errors):
-    """Slopes log(e_i/e_{i+1}) / log(k_i/k_{i+1}) of error against the knob."""
-    out = []
-    for (k0, e0), (k1, e1) in zip(zip(knobs, errors), zip(knobs[1:], errors[1:])):
-        out.append(math.log(e0 / e1) / math.log(k0 / k1) if e0 > 0 and e1 > 0 and k0 != k1 else float("nan"))
-    return out
-
-
 # ---- 3. energy ------------------------------------------------------------------------------------
 def energy(opts: VerifyOptions) -> list[Record]:
     """Energy-ledger residual (relative to the driven work) per back end and setting.
@@ -227,7 +221,7 @@ def energy(opts: VerifyOptions) -> list[Record]:
             ok = all(s == "completed" for s in statuses) and residuals[-1] < 1e-2 and falls
             verdict = "pass" if ok else ("unfinished" if Status.WALL_LIMIT.value in statuses else "fail")
             figures = {f"residual_rel[{key}={v:g}]": e for v, e in zip(values, residuals)}
-            orders = _observed_order(values, residuals)
+            orders = pairwise_orders(values, residuals)
             figures.update({f"observed_order_{i}": p for i, p in enumerate(orders)})
             note = ""
             if name == "numba-hht":
@@ -272,7 +266,7 @@ def convergence(opts: VerifyOptions) -> list[Record]:
                 r = _CACHE.run(scene, lattice, overrides, name, **{key: value}, **_on_control_instants(name))
                 statuses.append(r.status)
                 errors.append(curve_distance(r.samples, ref.samples) if r.ok else float("nan"))
-            orders = _observed_order(values, errors)
+            orders = pairwise_orders(values, errors)
             nominal = get_backend(name).capabilities.order
             # quasi-static: the curves sit at the 1e-6 floor (sampling, Newton tolerance), so
             # the criterion is accuracy, not the order (see the vibration case for that)
@@ -318,7 +312,7 @@ def _vibration_reference(m, amplitude=1e-6):
 def _convergence_in_vibration(opts: VerifyOptions) -> list[Record]:
     from ..backends.layout import AUX
 
-    m = _model("clamped-torsion", "16", material_overrides(opts.overrides))
+    m = case_model("clamped-torsion", "16", material_overrides(opts.overrides))
     qa, va, qe, ve, t_end = _vibration_reference(m)
     exact = m.evaluate(qe, ve, 0.0, 0.0).torque
     out = []
@@ -345,7 +339,7 @@ def _convergence_in_vibration(opts: VerifyOptions) -> list[Record]:
             except Exception as exc:  # a back end that cannot take this case says why
                 errors.append(float("nan"))
                 out.append(Record("convergence", {"kind": "vibration", "backend": name, key: value}, {}, "fail", str(exc)))
-        orders = _observed_order([v if key != "dt_factor" else v for v in values], errors)
+        orders = pairwise_orders([v if key != "dt_factor" else v for v in values], errors)
         nominal = cls.capabilities.order
         finite = [p for p in orders if math.isfinite(p)]
         ok = errors[-1] < errors[0]
@@ -360,12 +354,10 @@ def _convergence_in_vibration(opts: VerifyOptions) -> list[Record]:
 
 
 def _convergence_in_space(opts: VerifyOptions) -> list[Record]:
-    from .checks import static_torsional_stiffness  # lazy: checks imports this module
-
     lattices = ["16", "63", "160"] + (["13x5x5"] if opts.full else [])
     rows = []
     for lat in lattices:
-        m = _model("clamped-torsion", lat, material_overrides(opts.overrides))
+        m = case_model("clamped-torsion", lat, material_overrides(opts.overrides))
         k = static_torsional_stiffness(m)
         # the whole curve: a short reversed schedule at the physical rate with numba-hht
         r = _CACHE.run(opts.scene, lat, (*SHORT_OVERRIDES[:1], *opts.overrides), "numba-hht")
@@ -480,7 +472,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
     out = []
     lattice = opts.lattices[0] if opts.lattices else "16"
     # explicit blow-up factor, on the clamped scene (no contact: the lattice's own limit)
-    m = _model("clamped-torsion", lattice, ["load.angles_deg=[0.2]", "load.time_scale=100", *material_overrides(opts.overrides)])
+    m = case_model("clamped-torsion", lattice, ["load.angles_deg=[0.2]", "load.time_scale=100", *material_overrides(opts.overrides)])
     Explicit = get_backend("numba-explicit")
     probe = Explicit(m)
     probe.prepare()
@@ -517,7 +509,7 @@ def extremes(opts: VerifyOptions) -> list[Record]:
         overrides = [*EXTREME_OVERRIDES, *material_overrides(opts.overrides), *extra]
         for name in ("numba-hht", "numba-explicit"):
             try:
-                model = _model("one-way-torsion", lattice, overrides)
+                model = case_model("one-way-torsion", lattice, overrides)
                 backend = get_backend(name)(model)
             except ValueError as exc:  # refused up front with a message: that is a diagnosis too
                 out.append(Record("extremes", {"case": label, "lattice": lattice, "backend": name},

@@ -5,7 +5,7 @@ from dataclasses import asdict, dataclass
 
 from ..core import build_model, load_scene
 
-__all__ = ["Record", "VerifyOptions", "material_overrides"]
+__all__ = ["Record", "VerifyOptions", "material_overrides", "case_model"]
 
 
 @dataclass
@@ -50,9 +50,35 @@ CASE_SECTIONS = ("load.", "grips.", "output.", "scene.", "lattice.")
 
 
 def material_overrides(overrides) -> list:
-    """The overrides that carry over to a check's own case (not load/grips/output)."""
+    """The overrides that carry over to a check's own case (not load/grips/output).
+
+    Parameters
+    ----------
+    overrides : sequence of str
+        ``key=value`` scene overrides.
+
+    Returns
+    -------
+    list of str
+        Those whose key does not start with one of :data:`CASE_SECTIONS`.
+    """
     return [o for o in overrides if not o.strip().startswith(CASE_SECTIONS)]
 
 
-def _model(scene, lattice, overrides=()):
+def case_model(scene, lattice, overrides=()):
+    """The model of a check's case: ``scene`` with ``overrides`` on ``lattice``.
+
+    Parameters
+    ----------
+    scene : str
+        Bundled scene name or TOML path.
+    lattice : str
+        16, 63, 160 or NXxNYxNZ.
+    overrides : sequence of str
+        ``key=value`` scene overrides.
+
+    Returns
+    -------
+    Model
+    """
     return build_model(load_scene(scene, overrides=list(overrides)), lattice)

@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.convergence import richardson
 from ..core.curves import curve_distance, curve_figures, remove_backlash
 from ..core.columns import COL
 from .records import Record, VerifyOptions
 
-__all__ = ["slider", "staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS", "LAW_OVERRIDES"]
+__all__ = ["slider", "staircase", "loop_figures", "STAIRCASE_CHECKS", "LAW_OVERRIDES"]
 
 SCENE = "reversed-torsion-plastic"
 #: what each check sets on its scene: the slider is the plastic scene's own law; the staircase
@@ -203,30 +204,6 @@ def _rate_record(store, opts, lattice, law):
             f"(paper's law, eta0 = 2e9 Pa·s, a Kelvin–Voigt loop) ≤ {worst['viscous']:.2g}")
     return Record(law, {"part": "rate", "lattice": lattice, "rates_deg_s": list(RATES_DEG_S)}, figs,
                   "pass" if ok else "fail", note)
-
-
-def richardson(h, v) -> tuple[float, float]:
-    """Observed order p and limit v∞ of ``v = v∞ + C h^p`` through three (h, v) points.
-
-    Any refinement ratios: p solves ``(v0 - v1)/(v1 - v2) = (h0^p - h1^p)/(h1^p - h2^p)``;
-    NaN where the differences change sign (no asymptotic range) or p falls outside (0.05, 12).
-    """
-    from scipy.optimize import brentq
-
-    d0, d1 = v[0] - v[1], v[1] - v[2]
-    if d0 == 0 or d1 == 0 or (d0 > 0) != (d1 > 0):
-        return float("nan"), float("nan")
-    ratio = d0 / d1
-
-    def gap(p):
-        return (h[0] ** p - h[1] ** p) / (h[1] ** p - h[2] ** p) - ratio
-
-    try:
-        p = brentq(gap, 0.05, 12.0)
-    except ValueError:
-        return float("nan"), float("nan")
-    C = d1 / (h[1] ** p - h[2] ** p)
-    return float(p), float(v[2] - C * h[2] ** p)
 
 
 def _convergence_record(lattices, loops, spacings, law):
