@@ -565,6 +565,50 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
     return records
 
 
+def _calibrate_arguments(p) -> None:
+    """Add the options of ``macromol calibrate`` to its sub-parser ``p`` (the scene arguments come from :func:`_scene_args`)."""
+    from .calibrate import ALL_PARAMETERS
+
+    p.add_argument("--experiment", required=True, metavar="FILE.csv",
+                   help="measured curves: columns twist_deg, torque_Nm [, specimen, mode, time_s] (README 'Calibration data')")
+    p.add_argument("--backlash", action="store_true",
+                   help="the data (without a mode column) still contains the backlash stretches: find and remove them")
+    p.add_argument("--twist-factor", type=float, default=1.0,
+                   help="multiply the measured twist, e.g. 0.3333 for full-specimen angles on the modelled third (default 1)")
+    p.add_argument("--backend", default="numba-hht", help="back end name (default: %(default)s)")
+    p.add_argument("--tol", type=float, help="the back end's tolerance knob")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
+    p.add_argument("--time-scale", type=float, help="run the schedule K times faster (sets load.time_scale)")
+    p.add_argument("--start-A0", type=float, metavar="GPA", help="start A0 [GPa] (default: elastic pre-calibration)")
+    p.add_argument("--start-eta0", type=float, metavar="PA_S", help="start eta0 [Pa·s] (default: from --damping-ratio)")
+    p.add_argument("--damping-ratio", type=float, default=0.1,
+                   help="damping ratio of the highest lattice mode for the eta0 start (default %(default)s)")
+    p.add_argument("--start-yield-shear", type=float, metavar="MPA",
+                   help="start yield stress τ_y [MPa] (laws that yield, material.law = slider or staircase; default: "
+                        "pre-calibrated from the measured peak torque with one probe run at the scene's value)")
+    p.add_argument("--fix", action="append", default=[], choices=list(ALL_PARAMETERS),
+                   help="hold a parameter at its start (repeatable); the fitted set is A0, eta0 for the paper's law "
+                        "and A0, eta0, yield_shear for a law that yields")
+    p.add_argument("--A0-bounds", metavar="LO,HI", help="bounds of A0 [GPa] (default: start ×/÷ 100)")
+    p.add_argument("--eta0-bounds", metavar="LO,HI", help="bounds of eta0 [Pa·s] (default: start ×/÷ 1e4)")
+    p.add_argument("--yield-shear-bounds", metavar="LO,HI",
+                   help="bounds of yield_shear [MPa] (laws that yield; default: start ×/÷ 10, the upper end cut to the "
+                        "largest τ_y the law accepts, which is proportional to A0)")
+    p.add_argument("--points", type=int, default=400, help="twist-grid points per specimen (default %(default)s)")
+    p.add_argument("--max-evals", type=int, default=30, help="objective evaluations of the optimiser (default %(default)s)")
+    p.add_argument("--fd-step", type=float, default=0.03, help="finite-difference step in ln p of every fitted parameter (default %(default)s)")
+    p.add_argument("--scheduler", help="Dask scheduler address, 'local' (a LocalCluster), or 'serial' "
+                                       "(default: a LocalCluster when one run takes 2 s or more, else serial)")
+    p.add_argument("--max-wall", type=float, help="wall-time cap of one model run [s]")
+    p.add_argument("--skip-unit-check", action="store_true", help="accept data whose initial slope looks like the wrong units")
+    p.add_argument("--out", help="output folder (default: runs/calibrate-SCENE-LATTICE-KEY, KEY a hash of the scene, "
+                                 "the data and the options)")
+    p.add_argument("--overwrite", action="store_true", help="replace the calibration in an occupied output folder")
+    p.add_argument("--no-plot", action="store_true", help="no overlay plot")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the fit (parameters, uncertainty, residual) as JSON on stdout")
+
+
 def _cmd_calibrate(args) -> int:
     from .calibrate import run_command
 
@@ -635,8 +679,6 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV), "
                        "and the yield stress τ_y (yield_shear) when the scene's law yields (material.law = slider or staircase)")
     _scene_args(s)
-    from .calibrate import add_arguments as _calibrate_arguments
-
     _calibrate_arguments(s)
     s.set_defaults(func=_cmd_calibrate)
     s = sub.add_parser("report", help="one self-contained HTML report: hysteresis, acceleration and its spectrum, energy, "

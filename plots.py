@@ -26,7 +26,7 @@ from .core.schedule import MODE_NAMES  # noqa: E402
 __all__ = [
     "STYLE", "lattice_colour", "backend_colour", "save_figure", "publish", "knob_series", "hysteresis_figure", "raw_torque_figure",
     "corner_acceleration_figure", "acceleration_psd_figure", "energy_ledger_figure", "convergence_figure",
-    "work_precision_figure", "envelope", "plasticity_figure",
+    "work_precision_figure", "envelope", "plasticity_figure", "calibration_overlay_figure",
 ]
 
 STYLE = {
@@ -788,4 +788,43 @@ def plasticity_figure(records: list, laws: list, yield_twist_deg: float, paper_a
         else:
             ax.text(0.5, 0.5, "no viscous-route records", transform=ax.transAxes, ha="center", va="center")
         fig.tight_layout()
+    return fig
+
+
+def calibration_overlay_figure(exp, branches: dict, start_branches: dict | None = None, title: str = "") -> plt.Figure:
+    """Measured curves (markers, one colour per specimen) under the fitted one (line), paper Fig. 11 form.
+
+    Drawn in matplotlib's default style (not :data:`STYLE`): the calibration's own plot.
+
+    Parameters
+    ----------
+    exp : macromol.calibrate.Experiment
+        The measured branches, backlash removed.
+    branches : dict
+        Branch → (twist [deg], torque [N·m]) of the fitted run.
+    start_branches : dict, optional
+        The same of the run at the start values (dotted, grey).
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, s in enumerate(exp.specimens):
+        for j, b in enumerate(exp.of(s)):
+            ax.plot(b.twist, b.torque, ".", ms=2.5, color=colours[i % len(colours)], alpha=0.6,
+                    label=f"measured, specimen {s}" if j == 0 else None)
+    if start_branches:
+        for j, (_, (tw, T)) in enumerate(sorted(start_branches.items())):
+            ax.plot(tw, T, ":", color="grey", lw=1.2, label="start" if j == 0 else None)
+    for j, (_, (tw, T)) in enumerate(sorted(branches.items())):
+        ax.plot(tw, T, "-", color="black", lw=1.5, label="fitted" if j == 0 else None)
+    ax.set_xlabel("twist, backlash removed [deg]")
+    ax.set_ylabel("torque [N·m]")
+    ax.axhline(0, color="0.8", lw=0.8)
+    ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
     return fig

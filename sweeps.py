@@ -6,13 +6,17 @@ on this machine (two single-threaded worker processes) and closes it afterwards;
 ``scheduler=ADDRESS`` submits to an existing cluster instead; ``scheduler="serial"`` runs
 the tasks in this process, one after the other (the reference a distributed sweep must
 reproduce). No process pool of our own: Dask owns workers, retries and the dashboard.
+A caller whose tasks come in rounds keeps one LocalCluster over all of them with
+:class:`LocalClusterSession` (the calibration's Jacobians), passing its address as ``scheduler``.
 """
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any, Callable, Iterable, Sequence
 
-__all__ = ["run_tasks", "SERIAL", "DEFAULT_WORKERS", "worker_environment"]
+__all__ = ["run_tasks", "SERIAL", "DEFAULT_WORKERS", "worker_environment", "start_local_cluster", "dask_available",
+           "LocalClusterSession"]
 
 #: ``scheduler`` value that runs the tasks in the calling process, without Dask
 SERIAL = "serial"
@@ -25,14 +29,48 @@ _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THR
 
 
 def worker_environment() -> dict:
-    """The environment variables :func:`run_tasks` gives LocalCluster workers (callers may extend it)."""
+    """The environment variables :func:`run_tasks` gives LocalCluster workers.
+
+    Returns
+    -------
+    dict
+        Variable → value (a copy: callers may extend it).
+    """
     return dict(_WORKER_ENV)
 
 
+def dask_available() -> bool:
+    """Whether ``dask.distributed`` can be imported (the bench and test extras install it).
+
+    Returns
+    -------
+    bool
+    """
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def start_local_cluster(n_workers: int, dashboard_address=":0"):
-    """A LocalCluster of ``n_workers`` single-threaded worker processes with
-    :func:`worker_environment` (workers inherit the parent's environment at spawn, so it is
-    set for the spawn and restored after)."""
+    """A LocalCluster of ``n_workers`` single-threaded worker processes with :func:`worker_environment`.
+
+    Workers inherit the parent's environment at spawn, so it is set for the spawn and
+    restored after.
+
+    Parameters
+    ----------
+    n_workers : int
+        Worker processes.
+    dashboard_address : str or None
+        ``":0"`` a free port, None no dashboard.
+
+    Returns
+    -------
+    dask.distributed.LocalCluster
+        Running; the caller closes it.
+    """
     from dask.distributed import LocalCluster
 
     saved = {k: os.environ.get(k) for k in _WORKER_ENV}
@@ -46,6 +84,50 @@ def start_local_cluster(n_workers: int, dashboard_address=":0"):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+class LocalClusterSession:
+    """One LocalCluster kept over several :func:`run_tasks` calls, started on first use.
+
+    Starting two worker processes (and loading the numba cache in each) takes a few seconds:
+    a caller that submits in rounds (the calibration: one Jacobian per iteration) would pay
+    that every round with a cluster per call.
+
+    Parameters
+    ----------
+    n_workers : int
+        Worker processes of the cluster.
+    """
+
+    def __init__(self, n_workers: int = DEFAULT_WORKERS):
+        self.n_workers = n_workers
+        self._cluster = None
+
+    @property
+    def started(self) -> bool:
+        """Whether the cluster is running."""
+        return self._cluster is not None
+
+    def address(self) -> str:
+        """The scheduler address, the cluster started now if it is not running (no dashboard).
+
+        Returns
+        -------
+        str
+            An address :func:`run_tasks` takes as ``scheduler``.
+        """
+        if self._cluster is None:
+            with warnings.catch_warnings():
+                # "Port 8787 is already in use": another cluster on the machine; a free port is taken
+                warnings.simplefilter("ignore", UserWarning)
+                self._cluster = start_local_cluster(self.n_workers, dashboard_address=None)
+        return self._cluster.scheduler_address
+
+    def close(self) -> None:
+        """Close the cluster if it runs (idempotent)."""
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
 
 
 def run_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], scheduler: str | None = None, progress: bool = True,

@@ -182,13 +182,13 @@ def test_precalibration_inverts_saint_venant_and_the_lattice_stiffness(tmp_path)
     glued = scene.replace(grips=dataclasses.replace(scene.grips, kind="glued", backlash=0.0),
                           load=dataclasses.replace(scene.load, initial_backlash=False))
     A_true = 1.7e13
-    k = static_torsional_stiffness(build_model(C._with_material(glued, A_true, 5e3)))  # N·m/rad
+    k = static_torsional_stiffness(build_model(C.with_material(glued, A_true, 5e3)))  # N·m/rad
     exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=k * math.pi / 180)))
     pre = C.precalibrate(exp, scene, damping_ratio=0.3)
     assert pre["A0"] == pytest.approx(A_true, rel=1e-6)
     # the eta0 start gives the highest lattice mode the damping ratio asked for
-    m = build_model(C._with_material(scene, pre["A0"], pre["eta0"]))
-    assert C._top_mode_damping_ratio(m) == pytest.approx(0.3, rel=1e-9)
+    m = build_model(C.with_material(scene, pre["A0"], pre["eta0"]))
+    assert C.top_mode_damping_ratio(m) == pytest.approx(0.3, rel=1e-9)
     with pytest.raises(ValueError, match="damping_ratio"):
         C.precalibrate(exp, scene, damping_ratio=-1)
 
@@ -307,9 +307,9 @@ def test_the_parameter_list_follows_the_law():
         # the limit κ·A0 is the law's own: 0.1 % below it is built, 0.1 % above it is refused
         kappa = C.yield_limit_ratio(scene)
         for A0 in (2e13, 5e12):
-            build_model(C._with_material(scene, A0, 5e3, 0.999 * kappa * A0))
+            build_model(C.with_material(scene, A0, 5e3, 0.999 * kappa * A0))
             with pytest.raises(ValueError, match="too large"):
-                build_model(C._with_material(scene, A0, 5e3, 1.001 * kappa * A0))
+                build_model(C.with_material(scene, A0, 5e3, 1.001 * kappa * A0))
     with pytest.raises(ValueError, match="material.law = 'paper' has no yield stress"):
         C.precalibrate_yield(None, paper, A_TRUE, 5e3)
 
@@ -323,7 +323,7 @@ def test_elastic_precalibration_of_a_yielding_law_far_below_its_limit(tmp_path):
                           load=dataclasses.replace(scene.load, initial_backlash=False))
     A_soft = 5e11
     assert C.yield_limit_ratio(scene) * A_soft < scene.material.yield_shear
-    k = static_torsional_stiffness(build_model(C._with_material(glued, A_soft, 5e3, 1e6)))
+    k = static_torsional_stiffness(build_model(C.with_material(glued, A_soft, 5e3, 1e6)))
     exp = C.read_experiment(write(tmp_path, elastic_loop_csv(k=k * math.pi / 180)))
     assert C.precalibrate(exp, scene)["A0"] == pytest.approx(A_soft, rel=1e-6)
 

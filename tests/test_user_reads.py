@@ -68,7 +68,8 @@ _OLD_LITERAL = re.compile(r"""(?<!AUX)\[["'](%s)["']\]""" % "|".join(
     n for n in (*LEGACY_NAMES, "twist_nb") if n not in ("residual", "torque", "t")))
 
 
-@pytest.mark.parametrize("module", ["report.py", "calibrate.py", "plots.py", "core/curves.py", "backends/results.py",
+@pytest.mark.parametrize("module", ["report.py", *[f"calibrate/{p.name}" for p in (ROOT / "calibrate").glob("*.py")],
+                                    "plots.py", "core/curves.py", "backends/results.py",
                                     "backends/base.py", *[f"verification/{p.name}" for p in (ROOT / "verification").glob("*.py")],
                                     *[f"benchmarks/{p.name}" for p in (ROOT / "benchmarks").glob("*.py")]])
 def test_readers_use_the_column_constants(module):
