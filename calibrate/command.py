@@ -28,7 +28,23 @@ def _bounds_arg(text: str | None, name: str, unit_factor: float):
 
 
 def run_command(args, print_json) -> int:
-    """``macromol calibrate``: read, fit, report; exit 0 converged, 1 stopped or failed."""
+    """``macromol calibrate``: read, fit, report.
+
+    The data is read and the output folder claimed (refused when occupied without
+    ``--overwrite``) before any model run.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The ``macromol calibrate`` arguments (:mod:`macromol.cli`).
+    print_json : callable
+        Prints the report with ``--json``.
+
+    Returns
+    -------
+    int
+        Exit status: 0 converged and the fitted run completed, 1 stopped or failed.
+    """
     from ..core import load_scene
 
     overrides = list(args.overrides)

@@ -49,7 +49,16 @@ _UNIT_WINDOW = 30.0
 
 
 def branch_of_mode(mode: int) -> int:
-    """Branch index (0 = first loading, 1 = first reversal, ...) of a paper mode 1–9."""
+    """Branch index (0 = first loading, 1 = first reversal, ...) of a paper mode 1–9.
+
+    Parameters
+    ----------
+    mode : int
+
+    Returns
+    -------
+    int
+    """
     return _BRANCH[int(mode)]
 
 
@@ -78,6 +87,7 @@ class Branch:
 
     @property
     def span(self) -> float:
+        """Twist range of the branch [deg] (0 for an empty one)."""
         return float(np.ptp(self.twist)) if len(self.twist) else 0.0
 
 
@@ -112,9 +122,26 @@ class Experiment:
         return float(max(np.max(np.abs(b.torque)) for b in self.branches))
 
     def of(self, specimen: str) -> list:
+        """The branches of one specimen, in file order.
+
+        Parameters
+        ----------
+        specimen : str
+
+        Returns
+        -------
+        list of Branch
+        """
         return [b for b in self.branches if b.specimen == specimen]
 
     def summary(self) -> dict:
+        """What the report says about the data: per specimen its points, branches, twist range,
+        peak torque and backlash removed; whether modes were given; the peak torque.
+
+        Returns
+        -------
+        dict
+        """
         return {"path": self.path, "specimens": {
             s: {"points": self.points[s], "branches": [b.index for b in self.of(s)],
                 "twist_range_deg": [float(min(b.twist.min() for b in self.of(s))),
@@ -344,7 +371,17 @@ def _split_by_reversals(spec, line, tw, T, backlash):
 def initial_slope(b: Branch) -> float:
     """Initial slope dT/dθ of a loading branch [N·m/deg]: a line through its lower 30 % of torque.
 
-    Real AlMg6 curves yield early; the low-torque part is the elastic one.
+    Real AlMg6 curves yield early; the low-torque part is the elastic one (with fewer than
+    three points there, the first tenth of the branch).
+
+    Parameters
+    ----------
+    b : Branch
+
+    Returns
+    -------
+    float
+        NaN where the points have no twist range.
     """
     T, tw = b.torque, b.twist
     peak = float(np.max(np.abs(T)))

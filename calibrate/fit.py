@@ -57,6 +57,16 @@ class _Log:
 
 
 def json_default(o):
+    """``json`` default of the calibration's files: numpy integers, floats and arrays as Python values, else ``str``.
+
+    Parameters
+    ----------
+    o : object
+
+    Returns
+    -------
+    int, float, list or str
+    """
     if isinstance(o, np.integer):
         return int(o)
     if isinstance(o, np.floating):
@@ -155,6 +165,243 @@ class _Runner:
         return [self.cache[key(p)] for p in params]
 
 
+def _free_parameters(names, law_name: str, fix: list, start, bounds, max_evals, fd_step) -> list:
+    """The fitted parameters (``names`` less ``fix``), after the request's names and numbers are checked.
+
+    Everything that can be refused before a run is refused here, one line each naming the
+    value and what is allowed: a held, started or bounded name the law does not have, nothing
+    left to fit, ``max_evals`` not an integer ≥ 1, ``fd_step`` outside (0, 1). The bound
+    values are checked once the start is known (:func:`~macromol.calibrate.parameters.parse_bounds`).
+    """
+    for name in fix:
+        if name not in names:
+            why = f" for material.law = {law_name!r}" if name in ALL_PARAMETERS else ""
+            raise ValueError(f"fix = {name!r} is not allowed{why}: one of {', '.join(names)}")
+    free = [p for p in names if p not in fix]
+    if not free:
+        raise ValueError(f"fix: all of {', '.join(names)} are fixed; nothing to calibrate")
+    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
+        raise ValueError(f"max_evals = {max_evals!r} is not allowed: an integer ≥ 1")
+    if not (0 < fd_step < 1):
+        raise ValueError(f"fd_step = {fd_step!r} is not allowed: a number in (0, 1)")
+    for p in (bounds or {}):  # names only here, before any run; the values once the start is known
+        if p not in names:
+            what = (f"{p} is not a parameter of material.law = {law_name!r}" if p in ALL_PARAMETERS
+                    else f"unknown parameter {p!r}")
+            raise ValueError(f"bounds: {what}; allowed: {', '.join(names)}")
+    for p in (start or {}):
+        if p not in names:
+            why = f" for material.law = {law_name!r}" if p in ALL_PARAMETERS else ""
+            raise ValueError(f"start {p} is not allowed{why}: start values of {', '.join(names)}")
+    return free
+
+
+def _first_loading_warnings(experiment: Experiment, scene) -> list:
+    """Warnings where a specimen's first loading does not reach the scene's first torsion angle (±10 %).
+
+    Raises
+    ------
+    ValueError
+        A first loading of the opposite sign to the scene's first angle.
+    """
+    warnings = []
+    first_angle = math.degrees(scene.load.angles[0])
+    for s in experiment.specimens:
+        b0 = experiment.of(s)[0]
+        reach = float(b0.twist[np.argmax(np.abs(b0.twist))])
+        if reach * first_angle < 0:
+            raise ValueError(f"{experiment.path} specimen {s!r}: the first loading twists to {reach:.4g}°, the scene's "
+                             f"load.angles_deg starts with {first_angle:g}°; allowed: the same sign (flip the data's "
+                             f"signs or set load.angles_deg)")
+        if abs(abs(reach) - abs(first_angle)) > 0.1 * abs(first_angle):
+            warnings.append(f"specimen {s!r}: the first loading reaches {reach:.4g}°, the scene's first torsion angle is "
+                            f"{first_angle:g}° (set load.angles_deg to the test's schedule)")
+    return warnings
+
+
+def _elastic_start(experiment: Experiment, scene, start: dict, source: dict, damping_ratio: float, kappa) -> dict | None:
+    """Fill the missing A0, eta0 of ``start`` (and ``source``) from :func:`precalibrate`; check every start value.
+
+    Returns the pre-calibration's report (None when both were given).
+
+    Raises
+    ------
+    ValueError
+        A start value that is not a finite number > 0, or a τ_y the law refuses at the start A0.
+    """
+    pre = None
+    if any(p not in start for p in PARAMETERS):
+        pre = precalibrate(experiment, scene, damping_ratio)
+        for p in PARAMETERS:
+            if p not in start:
+                start[p] = pre[p]
+                source[p] = "pre-calibration"
+    for p in start:
+        if not (start[p] > 0 and math.isfinite(start[p])):
+            raise ValueError(f"start {p} = {start[p]!r} is not allowed: a finite number > 0")
+    if "yield_shear" in start:
+        limit0 = kappa * start["A0"] * (1.0 - LIMIT_MARGIN)
+        if start["yield_shear"] > limit0:
+            raise ValueError(f"start yield_shear = {start['yield_shear']:.4g} Pa is not allowed for material.law = "
+                             f"{scene.material.law!r} at the start A0 = {start['A0']:.4g} Pa: the law refuses τ_y above "
+                             f"{kappa:.4g} × A0; allowed: below {limit0:.4g} Pa ({limit0 / 1e6:.4g} MPa)")
+    return pre
+
+
+def _yield_start(experiment: Experiment, scene, start: dict, source: dict, kappa: float, runner, warnings: list) -> dict:
+    """Fill τ_y of ``start`` (and ``source``) from :func:`precalibrate_yield`'s probe run through ``runner``.
+
+    The start is kept at 0.9 × the law's limit at the start A0 when the data asks for more
+    (a warning says so). Returns the pre-calibration's report.
+    """
+    pre_yield = precalibrate_yield(experiment, scene, start["A0"], start["eta0"],
+                                   run=lambda a, e, y: runner.run([(a, e, y)], "precalibration")[0])
+    if pre_yield["note"]:
+        warnings.append(f"yield_shear pre-calibration: {pre_yield['note']}")
+    cap = 0.9 * kappa * start["A0"]
+    if pre_yield["yield_shear"] > cap:
+        # the data is stronger than the law can be at this A0: start inside the limit
+        warnings.append(f"yield_shear pre-calibration: {pre_yield['yield_shear'] / 1e6:.4g} MPa is above 0.9 × the "
+                        f"law's limit at the start A0 ({kappa * start['A0'] / 1e6:.4g} MPa); starting at {cap / 1e6:.4g} MPa")
+    start["yield_shear"] = min(pre_yield["yield_shear"], cap)
+    source["yield_shear"] = "pre-calibration"
+    return pre_yield
+
+
+class _LogSpace:
+    """The optimiser's coordinates x = ln(p / p_start) of the free parameters, and the way back.
+
+    ``lo``, ``hi``: the box bounds in x. A τ_y past the law's limit at a point's A0 (reachable
+    only when A0 is below its upper bound) is run on the limit (:meth:`project`): the refusal
+    acts as a bound that moves with A0.
+    """
+
+    def __init__(self, start: dict, names, free, bnd: dict, kappa, fd_step: float):
+        self.start, self.names, self.free, self.kappa, self.fd_step = start, tuple(names), list(free), kappa, fd_step
+        self.i_y = self.names.index("yield_shear") if "yield_shear" in self.names else None
+        self.lo = np.array([math.log(bnd[n][0] / start[n]) for n in free])
+        self.hi = np.array([math.log(bnd[n][1] / start[n]) for n in free])
+
+    def raw_params(self, x) -> dict:
+        """Every parameter's value at x (the held ones at their start), not projected."""
+        v = dict(self.start)
+        for name, xi in zip(self.free, x):
+            v[name] = self.start[name] * math.exp(float(xi))
+        return v
+
+    def x_limit(self, x) -> float:
+        """The largest x of yield_shear the law accepts at this point's A0 (+inf: none)."""
+        if self.i_y is None or "yield_shear" not in self.free:
+            return math.inf
+        return math.log(self.kappa * self.raw_params(x)["A0"] * (1.0 - LIMIT_MARGIN) / self.start["yield_shear"])
+
+    def project(self, x):
+        """x with τ_y moved onto the law's limit where it is past it."""
+        x = np.array(x, dtype=float)
+        if self.i_y is not None and "yield_shear" in self.free:
+            j = self.free.index("yield_shear")
+            x[j] = min(x[j], self.x_limit(x))
+        return x
+
+    def params(self, x) -> tuple:
+        """The parameter tuple run at x (the order of ``names``)."""
+        v = self.raw_params(self.project(x))
+        return tuple(v[n] for n in self.names)
+
+    def steps(self, x):
+        """Finite-difference steps at x: forward, backward where the forward one would leave
+        the bounds (or, for yield_shear, pass the law's limit, where the distance is flat)."""
+        top = self.hi.copy()
+        if self.i_y is not None and "yield_shear" in self.free:
+            j = self.free.index("yield_shear")
+            top[j] = min(top[j], self.x_limit(x))
+        return np.array([self.fd_step if x[i] + self.fd_step <= top[i] else -self.fd_step for i in range(len(x))])
+
+    def profile_points(self, x):
+        """The profile check's points (one parameter ×/÷ PROFILE_FACTOR, within the bounds) and
+        their keys (name, sign, factor actually taken)."""
+        pts, keys = [], []
+        for i, name in enumerate(self.free):
+            for sign in (-1.0, 1.0):
+                xi = np.array(x, dtype=float)
+                xi[i] = min(max(xi[i] + sign * math.log(PROFILE_FACTOR), self.lo[i]), self.hi[i])
+                xi = self.project(xi)
+                pts.append(xi)
+                keys.append((name, sign, float(math.exp(xi[i] - x[i]))))
+        return pts, keys
+
+
+def _uncertainty(J, r, free, inflation: float, prof_keys, prof_runs) -> dict:
+    """Gauss–Newton uncertainty of x = ln p at the fit, and the profile check's Δχ².
+
+    Covariance s² (JᵀJ)⁻¹ with s² = Σr²/(N − k), inflated where the grid is denser than the
+    data (interpolated points are not independent errors); Δχ² < 4 both ways: the data cannot
+    tell the parameter apart over a factor PROFILE_FACTOR (2σ).
+
+    Returns
+    -------
+    dict
+        ``std_ln``, ``correlation`` (two parameters only), ``correlation_matrix``,
+        ``sensitivity_rms_rel_per_ln``, ``identifiable`` and ``profile``, by parameter.
+    """
+    n, k = len(r), len(free)
+    s2 = float(r @ r) / max(n - k, 1) * inflation
+    JTJ = J.T @ J
+    sens = {name: float(np.linalg.norm(J[:, i])) for i, name in enumerate(free)}  # RMS d(e)/d(ln p)
+    try:
+        cov = s2 * np.linalg.inv(JTJ)
+        if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
+            raise np.linalg.LinAlgError
+    except np.linalg.LinAlgError:
+        cov = np.full((k, k), np.inf)
+    std = {name: float(math.sqrt(cov[i, i])) if math.isfinite(cov[i, i]) else float("inf") for i, name in enumerate(free)}
+    corr_matrix = None
+    if k >= 2 and np.all(np.isfinite(np.diag(cov))) and np.all(np.diag(cov) > 0):
+        d = np.sqrt(np.diag(cov))
+        corr_matrix = {a: {b: float(cov[i, j] / (d[i] * d[j])) for j, b in enumerate(free)} for i, a in enumerate(free)}
+    # the one correlation of a two-parameter fit (the report's key since issue 9)
+    corr = corr_matrix[free[0]][free[1]] if (k == 2 and corr_matrix is not None) else None
+    rb2 = float(r @ r)
+    profile = {}
+    for (name, sign, factor), pr in zip(prof_keys, prof_runs):
+        dchi2 = (float(pr["residual"] @ pr["residual"]) - rb2) / max(s2, 1e-300)
+        entry = profile.setdefault(name, {})
+        entry["low" if sign < 0 else "high"] = {"factor": factor, "rms_rel": pr["rms_rel"], "delta_chi2": dchi2,
+                                                "status": pr["status"]}
+    identifiable = {name: bool(std[name] < 0.5 and min(profile[name]["low"]["delta_chi2"],
+                                                       profile[name]["high"]["delta_chi2"]) > 4.0) for name in free}
+    return {"std_ln": std, "correlation": corr, "correlation_matrix": corr_matrix, "sensitivity_rms_rel_per_ln": sens,
+            "identifiable": identifiable, "profile": profile}
+
+
+def _fit_warnings(free, std, sens, profile, identifiable, on_limit: bool) -> list:
+    """Warnings of a finished fit: each parameter the data cannot identify (and why), and a
+    profile point clearly below the fit (not at a minimum)."""
+    warnings = []
+    for name in free:
+        if not identifiable[name]:
+            other = [o for o in free if o != name]
+            ratio = f"; d(curve)/d(ln {name}) is {sens[name] / sens[other[0]]:.2g}× d(curve)/d(ln {other[0]})" if other and sens[other[0]] > 0 else ""
+            why = {"eta0": " — the pair damping acts only through velocities: at a quasi-static rate the curve hardly depends "
+                           "on it; fix it (--fix eta0) or fit data taken at a rate where the damping shows",
+                   "yield_shear": (" — it ended on the law's limit, where the distance is flat by construction (next warning)"
+                                   if on_limit else
+                                   " — the yield stress shows only where the curve yields: the test must twist past the "
+                                   "point where the first loading leaves its initial slope; otherwise fix it (--fix yield_shear)"),
+                   }.get(name, "")
+            dch = min(profile[name]["low"]["delta_chi2"], profile[name]["high"]["delta_chi2"])
+            warnings.append(f"{name} is not identifiable from these curves: std of ln {name} = {std[name]:.3g}, "
+                            f"Δχ² = {dch:.3g} for {name} ×/÷ {PROFILE_FACTOR:g}{ratio}{why}")
+    for name in free:
+        for side in ("low", "high"):
+            e = profile[name][side]
+            if e["delta_chi2"] < -4.0:
+                warnings.append(f"the fit is not at a minimum: {name} × {e['factor']:.3g} lowers the distance to "
+                                f"{e['rms_rel']:.4g} (Δχ² = {e['delta_chi2']:.3g}); start {name} nearer that value "
+                                f"or allow more evaluations")
+    return warnings
+
+
 def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "numba-hht",
               backend_options: dict | None = None, start: dict | None = None, fix: Sequence[str] = (),
               bounds: dict | None = None, damping_ratio: float = 0.1, points: int = 400, max_evals: int = 30,
@@ -240,60 +487,15 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     names = parameters_for(scene)
     kappa = yield_limit_ratio(scene)
     fix = list(fix)
-    for name in fix:
-        if name not in names:
-            why = f" for material.law = {law_name!r}" if name in ALL_PARAMETERS else ""
-            raise ValueError(f"fix = {name!r} is not allowed{why}: one of {', '.join(names)}")
-    free = [p for p in names if p not in fix]
-    if not free:
-        raise ValueError(f"fix: all of {', '.join(names)} are fixed; nothing to calibrate")
-    if isinstance(max_evals, bool) or not isinstance(max_evals, int) or max_evals < 1:
-        raise ValueError(f"max_evals = {max_evals!r} is not allowed: an integer ≥ 1")
-    if not (0 < fd_step < 1):
-        raise ValueError(f"fd_step = {fd_step!r} is not allowed: a number in (0, 1)")
-    for p in (bounds or {}):  # names only here, before any run; the values once the start is known
-        if p not in names:
-            what = (f"{p} is not a parameter of material.law = {law_name!r}" if p in ALL_PARAMETERS
-                    else f"unknown parameter {p!r}")
-            raise ValueError(f"bounds: {what}; allowed: {', '.join(names)}")
+    free = _free_parameters(names, law_name, fix, start, bounds, max_evals, fd_step)
     start = dict(start or {})
-    for p in start:
-        if p not in names:
-            why = f" for material.law = {law_name!r}" if p in ALL_PARAMETERS else ""
-            raise ValueError(f"start {p} is not allowed{why}: start values of {', '.join(names)}")
-    warnings = []
     unit_ratio = check_units(experiment, scene) if unit_check else None
-    first_angle = math.degrees(scene.load.angles[0])
-    for s in experiment.specimens:
-        b0 = experiment.of(s)[0]
-        reach = float(b0.twist[np.argmax(np.abs(b0.twist))])
-        if reach * first_angle < 0:
-            raise ValueError(f"{experiment.path} specimen {s!r}: the first loading twists to {reach:.4g}°, the scene's "
-                             f"load.angles_deg starts with {first_angle:g}°; allowed: the same sign (flip the data's "
-                             f"signs or set load.angles_deg)")
-        if abs(abs(reach) - abs(first_angle)) > 0.1 * abs(first_angle):
-            warnings.append(f"specimen {s!r}: the first loading reaches {reach:.4g}°, the scene's first torsion angle is "
-                            f"{first_angle:g}° (set load.angles_deg to the test's schedule)")
+    warnings = _first_loading_warnings(experiment, scene)
     folder = Path(out) if out is not None else None
     log = _Log(folder)
 
-    pre = None
     source = {p: "given" for p in start}
-    if any(p not in start for p in PARAMETERS):
-        pre = precalibrate(experiment, scene, damping_ratio)
-        for p in PARAMETERS:
-            if p not in start:
-                start[p] = pre[p]
-                source[p] = "pre-calibration"
-    for p in start:
-        if not (start[p] > 0 and math.isfinite(start[p])):
-            raise ValueError(f"start {p} = {start[p]!r} is not allowed: a finite number > 0")
-    if "yield_shear" in start:
-        limit0 = kappa * start["A0"] * (1.0 - LIMIT_MARGIN)
-        if start["yield_shear"] > limit0:
-            raise ValueError(f"start yield_shear = {start['yield_shear']:.4g} Pa is not allowed for material.law = "
-                             f"{law_name!r} at the start A0 = {start['A0']:.4g} Pa: the law refuses τ_y above "
-                             f"{kappa:.4g} × A0; allowed: below {limit0:.4g} Pa ({limit0 / 1e6:.4g} MPa)")
+    pre = _elastic_start(experiment, scene, start, source, damping_ratio, kappa)
     objective = Objective(experiment, points)
     base = {"scene": scene, "backend": backend, "options": dict(backend_options or {}), "max_wall_s": max_wall_s}
     # validate the back end and its options here, not in a worker
@@ -304,58 +506,14 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     pre_yield = None
     try:
         if "yield_shear" in names and "yield_shear" not in start:
-            pre_yield = precalibrate_yield(experiment, scene, start["A0"], start["eta0"],
-                                           run=lambda a, e, y: runner.run([(a, e, y)], "precalibration")[0])
-            if pre_yield["note"]:
-                warnings.append(f"yield_shear pre-calibration: {pre_yield['note']}")
-            cap = 0.9 * kappa * start["A0"]
-            if pre_yield["yield_shear"] > cap:
-                # the data is stronger than the law can be at this A0: start inside the limit
-                warnings.append(f"yield_shear pre-calibration: {pre_yield['yield_shear'] / 1e6:.4g} MPa is above 0.9 × the "
-                                f"law's limit at the start A0 ({kappa * start['A0'] / 1e6:.4g} MPa); starting at {cap / 1e6:.4g} MPa")
-            start["yield_shear"] = min(pre_yield["yield_shear"], cap)
-            source["yield_shear"] = "pre-calibration"
+            pre_yield = _yield_start(experiment, scene, start, source, kappa, runner, warnings)
         bnd = parse_bounds(bounds, start, names, law_name, kappa, fix)
     except BaseException:
         runner.close()
         raise
     i_y = names.index("yield_shear") if "yield_shear" in names else None
-    lo = np.array([math.log(bnd[n][0] / start[n]) for n in free])
-    hi = np.array([math.log(bnd[n][1] / start[n]) for n in free])
-
-    def raw_params(x) -> dict:
-        v = dict(start)
-        for name, xi in zip(free, x):
-            v[name] = start[name] * math.exp(float(xi))
-        return v
-
-    def x_limit(x) -> float:
-        """The largest x of yield_shear the law accepts at this point's A0 (+inf: none)."""
-        if i_y is None or "yield_shear" not in free:
-            return math.inf
-        return math.log(kappa * raw_params(x)["A0"] * (1.0 - LIMIT_MARGIN) / start["yield_shear"])
-
-    def project(x):
-        # a τ_y past the law's limit at this A0 (reachable only when A0 is below its upper
-        # bound) is run on the limit: the refusal acts as a bound that moves with A0
-        x = np.array(x, dtype=float)
-        if i_y is not None and "yield_shear" in free:
-            j = free.index("yield_shear")
-            x[j] = min(x[j], x_limit(x))
-        return x
-
-    def params(x) -> tuple:
-        v = raw_params(project(x))
-        return tuple(v[n] for n in names)
-
-    def steps(x):
-        # forward step, backward where the forward one would leave the bounds (or, for
-        # yield_shear, pass the law's limit, where the distance is flat)
-        top = hi.copy()
-        if i_y is not None and "yield_shear" in free:
-            j = free.index("yield_shear")
-            top[j] = min(top[j], x_limit(x))
-        return np.array([fd_step if x[i] + fd_step <= top[i] else -fd_step for i in range(len(x))])
+    space = _LogSpace(start, names, free, bnd, kappa, fd_step)
+    lo, hi, project, params, steps = space.lo, space.hi, space.project, space.params, space.steps
 
     def fun(x):
         return runner.run([params(x)], "point")[0]["residual"]
@@ -376,17 +534,6 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     log.write_json("calibration.json", status_payload)
     x0 = np.zeros(len(free))
 
-    def profile_points(x):
-        pts, keys = [], []
-        for i, name in enumerate(free):
-            for sign in (-1.0, 1.0):
-                xi = np.array(x, dtype=float)
-                xi[i] = min(max(xi[i] + sign * math.log(PROFILE_FACTOR), lo[i]), hi[i])
-                xi = project(xi)
-                pts.append(xi)
-                keys.append((name, sign, float(math.exp(xi[i] - x[i]))))
-        return pts, keys
-
     restarts, nfev, njev, x_from = [], 0, 0, x0
     try:
         while True:
@@ -399,7 +546,7 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
             best = runner.run([params(x_fit)], "point")[0]
             # profile check, robust where the finite-difference Jacobian only sees integrator
             # noise: the distance with one parameter ×/÷ PROFILE_FACTOR (the others at the fit)
-            prof_x, prof_keys = profile_points(x_fit)
+            prof_x, prof_keys = space.profile_points(x_fit)
             prof_runs = runner.run([params(x) for x in prof_x], "profile")
             # a profile point clearly better than the fit: the optimiser stopped on a plateau
             # (d(curve)/d(ln eta0) → 0 as eta0 → 0, so a start far below the damping that
@@ -420,58 +567,12 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
         runner.close()
     A0_fit, eta0_fit = fit["A0"], fit["eta0"]
     r = best["residual"]
-    n, k = len(r), len(free)
-    # Gauss–Newton covariance of x = ln p: s² (JᵀJ)⁻¹, s² = Σr²/(N − k), inflated where the
-    # grid is denser than the data (interpolated points are not independent errors)
-    s2 = float(r @ r) / max(n - k, 1) * objective.inflation
-    JTJ = J.T @ J
-    sens = {name: float(np.linalg.norm(J[:, i])) for i, name in enumerate(free)}  # RMS d(e)/d(ln p)
-    try:
-        cov = s2 * np.linalg.inv(JTJ)
-        if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
-            raise np.linalg.LinAlgError
-    except np.linalg.LinAlgError:
-        cov = np.full((k, k), np.inf)
-    std = {name: float(math.sqrt(cov[i, i])) if math.isfinite(cov[i, i]) else float("inf") for i, name in enumerate(free)}
-    corr_matrix = None
-    if k >= 2 and np.all(np.isfinite(np.diag(cov))) and np.all(np.diag(cov) > 0):
-        d = np.sqrt(np.diag(cov))
-        corr_matrix = {a: {b: float(cov[i, j] / (d[i] * d[j])) for j, b in enumerate(free)} for i, a in enumerate(free)}
-    # the one correlation of a two-parameter fit (the report's key since issue 9)
-    corr = corr_matrix[free[0]][free[1]] if (k == 2 and corr_matrix is not None) else None
-    # Δχ² < 4: the data cannot tell the parameter apart over a factor PROFILE_FACTOR (2σ)
-    rb2 = float(r @ r)
-    profile = {}
-    for (name, sign, factor), pr in zip(prof_keys, prof_runs):
-        dchi2 = (float(pr["residual"] @ pr["residual"]) - rb2) / max(s2, 1e-300)
-        entry = profile.setdefault(name, {})
-        entry["low" if sign < 0 else "high"] = {"factor": factor, "rms_rel": pr["rms_rel"], "delta_chi2": dchi2,
-                                                "status": pr["status"]}
-    identifiable = {name: bool(std[name] < 0.5 and min(profile[name]["low"]["delta_chi2"],
-                                                       profile[name]["high"]["delta_chi2"]) > 4.0) for name in free}
+    n = len(r)
+    u = _uncertainty(J, r, free, objective.inflation, prof_keys, prof_runs)
+    std, sens, profile, identifiable = u["std_ln"], u["sensitivity_rms_rel_per_ln"], u["profile"], u["identifiable"]
     on_limit = (i_y is not None and "yield_shear" in free
                 and fit["yield_shear"] >= kappa * A0_fit * (1.0 - 2 * LIMIT_MARGIN))
-    for name in free:
-        if not identifiable[name]:
-            other = [o for o in free if o != name]
-            ratio = f"; d(curve)/d(ln {name}) is {sens[name] / sens[other[0]]:.2g}× d(curve)/d(ln {other[0]})" if other and sens[other[0]] > 0 else ""
-            why = {"eta0": " — the pair damping acts only through velocities: at a quasi-static rate the curve hardly depends "
-                           "on it; fix it (--fix eta0) or fit data taken at a rate where the damping shows",
-                   "yield_shear": (" — it ended on the law's limit, where the distance is flat by construction (next warning)"
-                                   if on_limit else
-                                   " — the yield stress shows only where the curve yields: the test must twist past the "
-                                   "point where the first loading leaves its initial slope; otherwise fix it (--fix yield_shear)"),
-                   }.get(name, "")
-            dch = min(profile[name]["low"]["delta_chi2"], profile[name]["high"]["delta_chi2"])
-            warnings.append(f"{name} is not identifiable from these curves: std of ln {name} = {std[name]:.3g}, "
-                            f"Δχ² = {dch:.3g} for {name} ×/÷ {PROFILE_FACTOR:g}{ratio}{why}")
-    for name in free:
-        for side in ("low", "high"):
-            e = profile[name][side]
-            if e["delta_chi2"] < -4.0:
-                warnings.append(f"the fit is not at a minimum: {name} × {e['factor']:.3g} lowers the distance to "
-                                f"{e['rms_rel']:.4g} (Δχ² = {e['delta_chi2']:.3g}); start {name} nearer that value "
-                                f"or allow more evaluations")
+    warnings += _fit_warnings(free, std, sens, profile, identifiable, on_limit)
     yield_limit = None
     if i_y is not None:
         at_fit = kappa * A0_fit
@@ -518,7 +619,7 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
                                   "s² = residual variance × grid/data inflation; assumes independent errors",
                         "std_ln": std, "rel_std_pct": {n_: 100.0 * (math.exp(v) - 1.0) if math.isfinite(v) and v < 50 else float("inf")
                                                        for n_, v in std.items()},
-                        "correlation": corr, "correlation_matrix": corr_matrix,
+                        "correlation": u["correlation"], "correlation_matrix": u["correlation_matrix"],
                         "sensitivity_rms_rel_per_ln": sens, "identifiable": identifiable,
                         "inflation": objective.inflation, "profile": profile,
                         "profile_note": f"distance with one parameter ×/÷ {PROFILE_FACTOR:g} (others at the fit); "

@@ -59,7 +59,17 @@ class Objective:
         self.inflation = max(1.0, self.n / max(n_data, 1))
 
     def errors(self, branches: dict) -> np.ndarray:
-        """Relative errors (T_model − T_exp)/T_peak at every grid point (a missing branch: T_model = 0)."""
+        """Relative errors (T_model − T_exp)/T_peak at every grid point (a missing branch: T_model = 0).
+
+        Parameters
+        ----------
+        branches : dict
+            Branch → (twist [deg], torque [N·m]) of a computed curve (:func:`~macromol.calibrate.data.model_branches`).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         out = []
         for _, b, grid, T_exp, _ in self.grids:
             if b in branches:
@@ -70,10 +80,32 @@ class Objective:
         return np.concatenate(out) / self.scale
 
     def residual(self, branches: dict) -> np.ndarray:
+        """The least-squares residual: :meth:`errors` / sqrt(N), its norm the RMS relative distance.
+
+        Parameters
+        ----------
+        branches : dict
+            Branch → (twist [deg], torque [N·m]) of a computed curve (:func:`~macromol.calibrate.data.model_branches`).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
         return self.errors(branches) / math.sqrt(self.n)
 
     def per_specimen(self, branches: dict) -> dict:
-        """RMS relative distance of the computed curve to each specimen."""
+        """RMS relative distance of the computed curve to each specimen.
+
+        Parameters
+        ----------
+        branches : dict
+            Branch → (twist [deg], torque [N·m]) of a computed curve (:func:`~macromol.calibrate.data.model_branches`).
+
+        Returns
+        -------
+        dict
+            Specimen → distance (relative to the peak measured torque).
+        """
         e = self.errors(branches)
         out, k = {}, 0
         acc: dict[str, list] = {}
@@ -90,6 +122,12 @@ class Objective:
 
         For each branch measured on two or more specimens, the curves are compared on their
         common twist range; ``rms_rel`` is relative to the peak torque.
+
+        Returns
+        -------
+        dict
+            ``specimens``, ``branches`` used, ``rms_rel`` and ``rms_Nm``; with fewer than two
+            specimens or no shared branch ``rms_rel`` is None and a ``note`` says why.
         """
         specs = self.exp.specimens
         if len(specs) < 2:

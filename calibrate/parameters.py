@@ -54,7 +54,17 @@ def parameters_for(scene) -> tuple:
 
 
 def report_key(name: str) -> str:
-    """Report/log key of a parameter with its SI unit: ``A0_Pa``, ``eta0_Pa_s``, ``yield_shear_Pa``."""
+    """Report/log key of a parameter with its SI unit: ``A0_Pa``, ``eta0_Pa_s``, ``yield_shear_Pa``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`ALL_PARAMETERS`.
+
+    Returns
+    -------
+    str
+    """
     return f"{name}_{_UNIT[name]}"
 
 
@@ -102,7 +112,19 @@ def yield_limit_ratio(scene) -> float | None:
 def with_material(scene, A0: float, eta0: float, yield_shear: float | None = None):
     """The scene with the lattice-independent pair constants replaced (validated again).
 
-    ``yield_shear`` [Pa] replaces ``material.yield_shear`` when given (laws that yield).
+    Parameters
+    ----------
+    scene : Scene
+    A0 : float
+        [Pa]
+    eta0 : float
+        [Pa·s]
+    yield_shear : float, optional
+        [Pa]; replaces ``material.yield_shear`` when given (laws that yield).
+
+    Returns
+    -------
+    Scene
     """
     changes = {"A0": float(A0), "eta0": float(eta0)}
     if yield_shear is not None:

@@ -19,7 +19,16 @@ __all__ = ["top_mode_damping_ratio", "precalibrate", "precalibrate_yield"]
 
 
 def top_mode_damping_ratio(model) -> float:
-    """Damping ratio ζ = φᵀCφ/(2ω) of the highest mode of the free lattice at rest (pairs only)."""
+    """Damping ratio ζ = φᵀCφ/(2ω) of the highest mode of the free lattice at rest (pairs only).
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    float
+    """
     K, C = model.rest_matrices(include_contact=False)
     n3 = 3 * model.n_free
     m = model.mass_vector[:n3]
