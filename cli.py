@@ -83,7 +83,19 @@ def _load(args):
 
 
 def describe_law(model) -> dict:
-    """The pair law in words and figures: the paper's, or a law that yields (slider, staircase) and where."""
+    """The pair law in words and figures: the paper's, or a law that yields (slider, staircase) and where.
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    dict
+        ``kind`` ("paper", "slider" or "staircase"); for a law that yields its yield stress
+        and strain, hardening, the bond classes with their yield stretch (and teeth), and the
+        continuum's first-yield twist of the specimen (the ``law`` entry of ``macromol show --json``).
+    """
     law = model.law
     classes = getattr(law, "plastic_classes", ())
     spec = model.scene.specimen if model.scene is not None else None
@@ -112,7 +124,20 @@ def describe_law(model) -> dict:
 
 
 def describe_model(model) -> dict:
-    """The figures ``macromol show --json`` prints: the model a user is about to run."""
+    """The figures ``macromol show --json`` prints: the model a user is about to run.
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    dict
+        Scene and its hash, lattice, masses, roots and cutoff, material (lattice-independent
+        and raw), the law (:func:`describe_law`), pair and contact candidates, elastic
+        constants, Saint-Venant stiffness, critical steps, contact, grips, load schedule and
+        its segments, and the model's warnings.
+    """
     from .core.model import model_warnings
 
     law, lat = model.law, model.lattice
@@ -422,6 +447,17 @@ def rate_warnings(result, model) -> list[str]:
     with the rate long before (×10: loop energy 77× that of ×1). The share measures the rate
     only for the paper's elastic law; a yielding law's teeth or sliders and its Coulomb sliding
     dissipate at any rate (there `macromol verify staircase` runs it 10× faster instead).
+
+    Parameters
+    ----------
+    result : RunResult
+    model : Model
+        The model the run was made with (its law and rate decide the advice).
+
+    Returns
+    -------
+    list of str
+        One line per warning, each with what to change; empty for a quasi-static run.
     """
     from .backends.results import RATE_DISSIPATION_WARNING
 
@@ -615,6 +651,26 @@ def _cmd_calibrate(args) -> int:
     return run_command(args, _print_json)
 
 
+def _report_arguments(p) -> None:
+    """Add the arguments of ``macromol report`` to its sub-parser ``p``."""
+    from .report import DEFAULT_BENCH, DEFAULT_OUT
+
+    p.add_argument("scene", nargs="?", default="reversed-torsion", help="bundled scene name or .toml path (default: %(default)s)")
+    p.add_argument("--lattices", help="comma-separated lattices of the nine-mode runs (default 16,63,160; --quick: 16,63)")
+    p.add_argument("--out", default=DEFAULT_OUT, help="output folder: report.html, figures/, cache/ (default: %(default)s)")
+    p.add_argument("--quick", action="store_true", help="a complete report from the 16 and 63 lattices in a few minutes")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene override for every run and check (repeatable)")
+    p.add_argument("--runs", default="runs", help="folder of `macromol run` outputs to reuse (default: %(default)s)")
+    p.add_argument("--bench", help=f"work–precision CSV, or a folder holding one (default: {DEFAULT_BENCH} when it holds one); "
+                   "without one the report runs a small `bench work-precision` sweep of its own")
+    p.add_argument("--refresh", action="store_true", help="recompute runs and checks even when they are cached")
+    p.add_argument("--overwrite", action="store_true", help="replace the report in an occupied output folder (its cache is "
+                   "reused; --refresh recomputes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+
+
 def _cmd_report(args) -> int:
     from .report import run_command
 
@@ -628,6 +684,12 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``macromol`` argument parser: one sub-parser per verb, each with its ``func``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     p = argparse.ArgumentParser(prog="macromol", description="Macro-molecule model of the reversed torsion of an AlMg6 bar: "
                                 "run it, check it, measure what each integrator's answer costs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -683,8 +745,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_calibrate)
     s = sub.add_parser("report", help="one self-contained HTML report: hysteresis, acceleration and its spectrum, energy, "
                        "convergence, work–precision, tables")
-    from .report import add_arguments as _report_arguments
-
     _report_arguments(s)
     s.set_defaults(func=_cmd_report)
     s = sub.add_parser("bench", help="benchmarks: work-precision sweeps, scaling with the lattice, kernel speed")
@@ -696,6 +756,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the ``macromol`` command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 done, 1 a run or fit that did not complete, 2 bad input (one line
+        ``macromol: error: …`` naming the key, the value and what is allowed), 130 interrupted.
+    """
     from .backends.base import BackendError
     from .core.scene import SceneError
 

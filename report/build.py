@@ -30,7 +30,15 @@ __all__ = ["PartsBar", "build_report"]
 
 @dataclass
 class PartsBar:
-    """One tqdm bar over the report's parts (the back ends draw their own bar under it)."""
+    """One tqdm bar over the report's parts (the back ends draw their own bar under it).
+
+    Attributes
+    ----------
+    total : int
+        Parts of the report.
+    enabled : bool
+        False: every method does nothing.
+    """
 
     total: int
     enabled: bool
@@ -44,10 +52,17 @@ class PartsBar:
             self.bar = tqdm(total=self.total, desc="report", unit="part", position=0, leave=True)
 
     def set_description(self, text):
+        """Show ``report: TEXT`` beside the bar."""
         if self.bar is not None:
             self.bar.set_description(f"report: {text}")
 
     def step(self, text=""):
+        """Finish the current part (the rest of it, when it moved in fractions); ``text`` describes the next.
+
+        Parameters
+        ----------
+        text : str
+        """
         if self.bar is not None:
             # the rest of the part (a part that advanced in fractions already has moved the bar)
             self.bar.update(1 - self._part)
@@ -56,7 +71,13 @@ class PartsBar:
                 self.set_description(text)
 
     def fraction(self, done: int, total: int, text: str = ""):
-        """Move within the current part: ``done`` of its ``total`` runs are finished."""
+        """Move within the current part: ``done`` of its ``total`` runs are finished.
+
+        Parameters
+        ----------
+        done, total : int
+        text : str
+        """
         if self.bar is not None and total > 0:
             f = min(done / total, 1.0)
             self.bar.update(f - self._part)
@@ -65,6 +86,7 @@ class PartsBar:
                 self.set_description(text)
 
     def close(self):
+        """Close the bar."""
         if self.bar is not None:
             self.bar.close()
 

@@ -22,18 +22,52 @@ __all__ = ["fmt", "run_label", "caption_hysteresis", "caption_raw", "caption_acc
 
 
 def run_label(r: StoredRun | None) -> str:
+    """A run's label in captions and legends: ``"PARTICLES (NXxNYxNZ)"``; ``""`` for None.
+
+    Parameters
+    ----------
+    r : StoredRun or None
+
+    Returns
+    -------
+    str
+    """
     if r is None:
         return ""
     return f"{r.particles} ({r.shape})"
 
 
 def fmt(x, digits=3) -> str:
+    """``x`` to ``digits`` significant digits; "n/a" for None or a non-finite float.
+
+    Parameters
+    ----------
+    x : float or None
+    digits : int
+
+    Returns
+    -------
+    str
+    """
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     return f"{x:.{digits}g}"
 
 
 def caption_hysteresis(full, plastic=None) -> str:
+    """Caption of the hysteresis figure: peak torque, residual twist and loop energy of every run.
+
+    Parameters
+    ----------
+    full : dict
+        Lattice → :class:`StoredRun` of the paper's law.
+    plastic : dict, optional
+        The same with the slider law (the right panel).
+
+    Returns
+    -------
+    str
+    """
     def figures_of(runs):
         parts = []
         for r in runs.values():
@@ -53,6 +87,17 @@ def caption_hysteresis(full, plastic=None) -> str:
 
 
 def caption_raw(r: StoredRun) -> str:
+    """Caption of the raw-torque figure: the drive's travel in each backlash mode.
+
+    Parameters
+    ----------
+    r : StoredRun
+        The finest lattice's nine-mode run.
+
+    Returns
+    -------
+    str
+    """
     s = r.result.samples
     spans = s.groupby(COL.mode)[COL.theta_R].agg(["min", "max"])
     bl = [f"mode {m}: {math.degrees(spans.loc[m, 'max'] - spans.loc[m, 'min']):.3g}°" for m in (1, 4, 7) if m in spans.index]
@@ -67,6 +112,21 @@ def _burst(s: pd.DataFrame) -> pd.Series:
 
 
 def caption_acceleration(full: StoredRun, window: StoredRun | None, plan: ReportPlan) -> str:
+    """Caption of the corner-acceleration figure (paper Fig. 10): the largest |a| of the run and per mode of the window.
+
+    Parameters
+    ----------
+    full : StoredRun
+        The finest nine-mode run.
+    window : StoredRun or None
+        The high-rate window run.
+    plan : ReportPlan
+        Its window settings are quoted.
+
+    Returns
+    -------
+    str
+    """
     pf = _burst(full.result.samples)
     text = (f"Acceleration of the corner particle (right grip, lower right-hand corner, paper Fig. 10) against time, "
             f"modes shaded and numbered. (a) the nine-mode run of {run_label(full)} at its sample instants: largest |a| "
@@ -82,6 +142,20 @@ def caption_acceleration(full: StoredRun, window: StoredRun | None, plan: Report
 
 
 def caption_psd(info, coarse) -> str:
+    """Caption of the acceleration PSD: sampling, resolution, highest vibration peak and the free-bar frequencies.
+
+    Parameters
+    ----------
+    info : list of (StoredRun, dict, ndarray)
+        Per window run: the run, its :func:`~macromol.core.spectra.corner_psd` and its
+        :func:`~macromol.core.spectra.free_bar_frequencies`.
+    coarse : dict
+        :func:`~macromol.core.spectra.corner_psd` of the nine-mode run's own samples (aliased).
+
+    Returns
+    -------
+    str
+    """
     parts = []
     for w, spec, eig in info:
         f, P = spec["f"], spec["psd"]
@@ -100,6 +174,18 @@ def caption_psd(info, coarse) -> str:
 
 
 def caption_energy(full, finest: StoredRun) -> str:
+    """Caption of the energy-ledger figure: the finest run's terms at the end and every run's residual.
+
+    Parameters
+    ----------
+    full : dict
+        Lattice → :class:`StoredRun`.
+    finest : StoredRun
+
+    Returns
+    -------
+    str
+    """
     s = finest.result.samples
     last = s.iloc[-1]
     res = []
@@ -113,6 +199,26 @@ def caption_energy(full, finest: StoredRun) -> str:
 
 
 def convergence_data(records: list[dict]):
+    """The convergence figure's data and caption from the convergence check's records.
+
+    Parameters
+    ----------
+    records : list of dict
+        ``convergence`` check records (``Record.as_dict()``).
+
+    Returns
+    -------
+    space : list of dict
+        Per lattice, coarse → fine: label, spacing [mm], stiffness ratio to Saint-Venant and
+        peak torques; the first holds the observed orders in l
+        (:func:`~macromol.core.convergence.observed_order_nonuniform`).
+    time : list of dict
+        The quasi-static records in time.
+    vibration : list of dict
+        The free-vibration records.
+    text : str
+        The caption.
+    """
     from ..plots import knob_series
 
     space_rows = [r for r in records if r["case"].get("kind") == "space" and "spacing_mm" in r["figures"]]
@@ -171,7 +277,22 @@ def _switch_shift(a_path, b_path) -> float | None:
 
 
 def draw_plasticity(records: list, figdir: Path):
-    """The plasticity figure and its caption from the check's records (verification/plasticity.py)."""
+    """Draw the plasticity figure (:func:`macromol.plots.plasticity_figure`) and write its caption.
+
+    Parameters
+    ----------
+    records : list of dict
+        ``plasticity`` check records (verification/plasticity.py).
+    figdir : path
+        Where the PNG and SVG go.
+
+    Returns
+    -------
+    files : dict
+        ``{"png": path, "svg": path}``.
+    text : str
+        The caption, with the onset range found.
+    """
     from .. import plots
     from ..verification import plasticity as P
 
@@ -193,6 +314,21 @@ def draw_plasticity(records: list, figdir: Path):
 
 
 def caption_wp(wp: pd.DataFrame, source: str, refs: dict) -> str:
+    """Caption of the work–precision figure: each back end's best setting and the reference's independent check.
+
+    Parameters
+    ----------
+    wp : pandas.DataFrame
+        The work–precision table (completed rows are used).
+    source : str
+        Where the table came from.
+    refs : dict
+        Lattice → the sweep's reference record (:func:`~macromol.report.store.bench_references`).
+
+    Returns
+    -------
+    str
+    """
     parts = []
     if "status" in wp.columns:
         wp = wp[wp["status"] == "completed"]

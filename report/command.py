@@ -11,7 +11,28 @@ __all__ = ["run_command"]
 
 
 def run_command(args, print_json) -> int:
-    """``macromol report``: build the report of the parsed ``args``; exit status 0."""
+    """``macromol report``: build the report of the parsed ``args``.
+
+    The output folder is claimed (refused when occupied without ``--overwrite``, or locked by
+    another report) before any run; an unfinished report's cache is continued from.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The ``macromol report`` arguments (:mod:`macromol.cli`).
+    print_json : callable
+        Prints the result with ``--json``.
+
+    Returns
+    -------
+    int
+        Exit status 0.
+
+    Raises
+    ------
+    ValueError
+        A ``--bench`` that holds no work–precision table, a bad plan or folder.
+    """
     plan = make_plan(args.scene, args.lattices, quick=args.quick, overrides=args.overrides)
     bench = args.bench if args.bench is not None else (DEFAULT_BENCH if Path(DEFAULT_BENCH).exists() else None)
     if args.bench is not None and find_bench_table(args.bench) is None:

@@ -62,6 +62,25 @@ def _table_html(name: str, df: pd.DataFrame) -> str:
 
 
 def report_html(plan: ReportPlan, figures, captions, tables, meta) -> str:
+    """The page: header, contents, the paper's claims, every figure (base64 PNG, SVG link) with its caption, the tables.
+
+    Parameters
+    ----------
+    plan : ReportPlan
+    figures : dict
+        Figure key (of :data:`FIGURE_TITLES`) → ``{"png": path, "svg": path}``.
+    captions : dict
+        Figure key → caption.
+    tables : dict
+        Title → :class:`pandas.DataFrame`; "the paper's claims" comes first.
+    meta : dict
+        ``created`` (the timestamp the header quotes).
+
+    Returns
+    -------
+    str
+        The HTML.
+    """
     from ..core import load_scene
 
     sc = load_scene(plan.scene, overrides=list(plan.overrides))

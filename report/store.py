@@ -30,20 +30,60 @@ _FINAL = {"completed", "diverged", "newton-failed", "step-too-small", "schedule-
 
 
 def canonical_json(obj) -> str:
+    """``obj`` as JSON with sorted keys (numpy values converted): the text cache keys are made of.
+
+    Parameters
+    ----------
+    obj : object
+
+    Returns
+    -------
+    str
+    """
     return json.dumps(obj, sort_keys=True, default=_jsonable)
 
 
 def cache_key(obj) -> str:
+    """Twelve hex digits of the SHA-256 of :func:`canonical_json` of ``obj``.
+
+    Parameters
+    ----------
+    obj : object
+
+    Returns
+    -------
+    str
+    """
     return hashlib.sha256(canonical_json(obj).encode()).hexdigest()[:12]
 
 
 def write_json(path: Path, payload) -> None:
+    """Write ``payload`` as indented JSON to ``path``, atomically.
+
+    Parameters
+    ----------
+    path : path
+    payload : object
+    """
     _atomic_write_bytes(Path(path), lambda p: Path(p).write_text(json.dumps(payload, indent=1, default=_jsonable)))
 
 
 @dataclass
 class StoredRun:
-    """A run the report uses: its result, where it came from, and what it was asked for."""
+    """A run the report uses: its result, where it came from, and what it was asked for.
+
+    Attributes
+    ----------
+    label : str
+    lattice : str
+    backend : str
+    options : dict
+    overrides : tuple
+    result : RunResult
+    folder : Path
+    source : str
+        "reused" (found on disk) or "computed".
+    """
 
     label: str
     lattice: str
@@ -56,10 +96,12 @@ class StoredRun:
 
     @property
     def particles(self) -> int:
+        """Particles of the run's lattice."""
         return int(self.result.metadata["particles"])
 
     @property
     def shape(self) -> str:
+        """The lattice as ``NX×NY×NZ``."""
         return "×".join(str(n) for n in self.result.metadata["lattice"])
 
 
@@ -93,7 +135,23 @@ class RunStore:
         self.runs: list[StoredRun] = []
 
     def get(self, label: str, scene: str, lattice: str, overrides=(), backend: str = RUN_BACKEND, **options) -> StoredRun:
-        """The run, from disk or computed now (its ``samples.parquet`` and ``run.json`` are written as it goes)."""
+        """The run, from disk or computed now (its ``samples.parquet`` and ``run.json`` are written as it goes).
+
+        Parameters
+        ----------
+        label : str
+            What the report calls the run (tables, progress bar).
+        scene : str
+        lattice : str
+        overrides : sequence of str
+        backend : str
+        **options
+            Back-end options.
+
+        Returns
+        -------
+        StoredRun
+        """
         from ..backends import get_backend
         from ..core import build_model, load_scene
 
@@ -160,6 +218,19 @@ class _ProgressSink:
 
 
 def matching_run(folder: Path, wanted: dict) -> RunResult | None:
+    """The finished run in ``folder`` if it is the one ``wanted`` describes, else None.
+
+    Parameters
+    ----------
+    folder : Path
+    wanted : dict
+        ``scene_hash``, ``backend`` and validated ``options``.
+
+    Returns
+    -------
+    RunResult or None
+        None also for a missing, unfinished or unreadable run.
+    """
     try:
         meta = json.loads((folder / "run.json").read_text())
     except (OSError, json.JSONDecodeError):
@@ -182,6 +253,25 @@ def check_records(name: str, opts, cache_dir: Path, refresh: bool) -> tuple[list
 
     The key holds the options and the hash of the scene they name (an edited scene file is
     a new key); a code change is not detected — ``--refresh`` recomputes.
+
+    Parameters
+    ----------
+    name : str
+        A check of :data:`macromol.verification.registry.CHECKS`.
+    opts : VerifyOptions
+    cache_dir : Path
+    refresh : bool
+
+    Returns
+    -------
+    records : list of dict
+    info : dict
+        ``check``, ``options``, ``wall_s``, ``created`` and ``source`` ("reused" or "computed").
+
+    Raises
+    ------
+    ValueError
+        An unknown check name.
     """
     from ..core import load_scene
     from ..verification.registry import CHECKS
@@ -215,6 +305,21 @@ _WP_COLUMNS = ("backend", "knob", "value", "error", "wall_s")
 
 
 def read_bench_table(path: Path) -> pd.DataFrame:
+    """The work–precision table of a CSV.
+
+    Parameters
+    ----------
+    path : Path
+
+    Returns
+    -------
+    pandas.DataFrame
+
+    Raises
+    ------
+    ValueError
+        A table without the columns backend, knob, value, error, wall_s.
+    """
     df = pd.read_csv(path)
     missing = [c for c in _WP_COLUMNS if c not in df.columns]
     if missing:
@@ -223,7 +328,17 @@ def read_bench_table(path: Path) -> pd.DataFrame:
 
 
 def bench_references(table: Path) -> dict:
-    """lattice → the bench sweep's reference record (``reference_<lattice>.json`` beside its CSV), where present."""
+    """lattice → the bench sweep's reference record (``reference_<lattice>.json`` beside its CSV), where present.
+
+    Parameters
+    ----------
+    table : Path
+        The work–precision CSV.
+
+    Returns
+    -------
+    dict
+    """
     out = {}
     for path in sorted(Path(table).parent.glob("reference_*.json")):
         try:
@@ -234,7 +349,16 @@ def bench_references(table: Path) -> dict:
 
 
 def find_bench_table(bench) -> Path | None:
-    """A work–precision CSV: ``bench`` itself, or the newest ``*work*precision*.csv`` under it."""
+    """A work–precision CSV: ``bench`` itself, or the newest ``*work*precision*.csv`` under it.
+
+    Parameters
+    ----------
+    bench : path or None
+
+    Returns
+    -------
+    Path or None
+    """
     if bench is None:
         return None
     bench = Path(bench)
@@ -251,6 +375,19 @@ def bench_sweep(plan: ReportPlan, folder: Path, progress: bool, on_run=None) -> 
 
     The bench module's own function, serially (a shared two-core machine) with one timed
     run per point; its points are cached in ``folder/points`` and reused on a re-run.
+
+    Parameters
+    ----------
+    plan : ReportPlan
+        Its ``wp_*`` fields say what the sweep runs.
+    folder : Path
+    progress : bool
+    on_run : callable, optional
+        ``on_run(done, total)`` after each finished run.
+
+    Returns
+    -------
+    Path
     """
     from ..benchmarks.work_precision import work_precision
 

@@ -26,6 +26,28 @@ __all__ = ["report_tables", "reproducibility"]
 
 
 def report_tables(plan, store: RunStore, full, checks, check_info, wp, wp_source) -> dict:
+    """The report's tables, by title: runs, torque–twist figures, plasticity onset, stability,
+    bond stiffness at the roots, agreement, convergence records, work–precision, check costs.
+
+    Parameters
+    ----------
+    plan : ReportPlan
+    store : RunStore
+        Every run the report used (the run-statistics table).
+    full : dict
+        Lattice → :class:`~macromol.report.store.StoredRun` of the nine-mode runs.
+    checks : dict
+        Check name → records (dicts).
+    check_info : dict
+        Check name → source and wall time.
+    wp : pandas.DataFrame
+    wp_source : str
+
+    Returns
+    -------
+    dict
+        Title → :class:`pandas.DataFrame` (a table without records is left out).
+    """
     t = {}
     rows = []
     for r in store.runs:
@@ -117,6 +139,23 @@ def _git_commit() -> str:
 
 
 def reproducibility(plan: ReportPlan, full, wall, check_info, wp_source) -> dict:
+    """The reproducibility table: scene, hashes, overrides, plan, every scene value, versions, commit, platform, command.
+
+    Parameters
+    ----------
+    plan : ReportPlan
+    full : dict
+        Lattice → nine-mode :class:`~macromol.report.store.StoredRun`.
+    wall : float
+        The report's wall time [s].
+    check_info : dict
+    wp_source : str
+
+    Returns
+    -------
+    dict
+        ``table`` (a :class:`pandas.DataFrame` of item, value) and ``created`` (timestamp).
+    """
     from ..core import load_scene
 
     sc = load_scene(plan.scene, overrides=list(plan.overrides))

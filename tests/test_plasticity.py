@@ -174,6 +174,7 @@ def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
 
 def test_check_records_and_figure_for_a_tiny_grid(tmp_path):
     from macromol import report
+    from macromol.report.captions import draw_plasticity
     from macromol.verification.records import VerifyOptions
 
     opts = VerifyOptions(lattices=("16",), cache_dir=str(tmp_path))
@@ -197,7 +198,7 @@ def test_check_records_and_figure_for_a_tiny_grid(tmp_path):
         return json.dumps([r.as_dict() for r in rs], default=str)
 
     assert text(again) == text(recs)
-    files, caption = report._plasticity_figure([r.as_dict() for r in recs], tmp_path / "fig")
+    files, caption = draw_plasticity([r.as_dict() for r in recs], tmp_path / "fig")
     assert files["png"].stat().st_size > 10_000 and "Kelvin–Voigt" in caption
     assert "plasticity" in report.make_plan("reversed-torsion", "16,63").checks
     assert "plasticity" not in report.make_plan("reversed-torsion", "16", quick=True).checks

@@ -23,7 +23,9 @@ from macromol.core.columns import COL
 
 from macromol.core.convergence import observed_order_nonuniform
 from macromol.core.spectra import corner_psd
-from macromol.report import WindowSpec, _FIGURE_TITLES, _matching_run, build_report, make_plan, window_overrides
+from macromol.report import WindowSpec, build_report, make_plan, window_overrides
+from macromol.report.html import FIGURE_TITLES as _FIGURE_TITLES
+from macromol.report.store import matching_run as _matching_run
 
 # nine modes in ≈ 0.03 s at the scene's 5 °/s; samples every 0.0005° of drive (100 µs)
 TINY = ("load.angles_deg=[0.02,-0.012,0.006]", "grips.backlash_deg=0.01", "output.sample_angle_deg=0.0005",

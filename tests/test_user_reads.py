@@ -68,7 +68,8 @@ _OLD_LITERAL = re.compile(r"""(?<!AUX)\[["'](%s)["']\]""" % "|".join(
     n for n in (*LEGACY_NAMES, "twist_nb") if n not in ("residual", "torque", "t")))
 
 
-@pytest.mark.parametrize("module", ["report.py", *[f"calibrate/{p.name}" for p in (ROOT / "calibrate").glob("*.py")],
+@pytest.mark.parametrize("module", [*[f"report/{p.name}" for p in (ROOT / "report").glob("*.py")],
+                                    *[f"calibrate/{p.name}" for p in (ROOT / "calibrate").glob("*.py")],
                                     "plots.py", "core/curves.py", "backends/results.py",
                                     "backends/base.py", *[f"verification/{p.name}" for p in (ROOT / "verification").glob("*.py")],
                                     *[f"benchmarks/{p.name}" for p in (ROOT / "benchmarks").glob("*.py")]])
@@ -243,7 +244,7 @@ def test_work_precision_reports_each_finished_run(tmp_path):
 
 
 def test_report_bar_advances_in_fractions_of_a_part():
-    from macromol.report import _Bar
+    from macromol.report.build import PartsBar as _Bar
 
     bar = _Bar(3, True)
     bar.step()
