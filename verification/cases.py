@@ -48,7 +48,19 @@ class WindowSpec:
 
 
 def window_overrides(scene: str, overrides, spec: WindowSpec) -> tuple:
-    """Scene overrides of the high-rate window run (see :class:`WindowSpec`)."""
+    """Scene overrides of the high-rate window run (see :class:`WindowSpec`).
+
+    Parameters
+    ----------
+    scene : str
+    overrides : sequence of str
+        The report's own overrides (kept).
+    spec : WindowSpec
+
+    Returns
+    -------
+    tuple of str
+    """
     from ..core import load_scene
 
     sc = load_scene(scene, overrides=list(overrides))

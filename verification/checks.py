@@ -25,6 +25,15 @@ def equilibrium(opts: VerifyOptions) -> list[Record]:
     """Net force on every particle of the undeformed lattice, relative to the force scale A0·l².
 
     Criterion: ≤ 1e-12 (every lattice distance inside the cutoff is a root of eq. 3).
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     for lattice in opts.lattice_list():
@@ -44,7 +53,17 @@ def equilibrium(opts: VerifyOptions) -> list[Record]:
 # ---- 2. stability ---------------------------------------------------------------------------------
 def stability(opts: VerifyOptions) -> list[Record]:
     """Spectrum of the free lattice at rest over p ∈ {0,1,2,3}, s ∈ (0.5, 1), R ∈ {2, 3};
-    and the bond stiffness F′ at each lattice distance against the paper's claim (positive at all four)."""
+    and the bond stiffness F′ at each lattice distance against the paper's claim (positive at all four).
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
+    """
     out = []
     s_values = (0.55, 0.65, 0.75, 0.85, 0.95)
     for lattice in opts.lattice_list():
@@ -85,6 +104,15 @@ def continuum(opts: VerifyOptions) -> list[Record]:
 
     Criterion: the ratio falls monotonically towards 1 and the extrapolated ratio is within
     10 % of 1.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     lattices = ["16", "63", "160", "13x5x5"] + (["19x7x7", "25x9x9"] if opts.full else [])
     rows = []

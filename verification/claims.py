@@ -52,6 +52,18 @@ PAPER = "../shared/paper/reversed-torsion-almg6.txt"
 
 @dataclass(frozen=True)
 class Claim:
+    """One claim of the paper: its number, its words, where it stands and the command that checks it.
+
+    Attributes
+    ----------
+    number : int
+    quote : str
+        The paper's words.
+    where : str
+        Section or line of the paper.
+    command : str
+        The ``macromol`` command that reproduces the verdict.
+    """
     number: int
     quote: str
     where: str
@@ -146,7 +158,18 @@ def _cost(result, total_s: float) -> dict:
 
 
 def reference_floors(table: Path) -> dict:
-    """lattice → distance of the work–precision reference from its check (``reference_<lattice>.json`` beside the CSV)."""
+    """lattice → distance of the work–precision reference from its check (``reference_<lattice>.json`` beside the CSV).
+
+    Parameters
+    ----------
+    table : Path
+        The work–precision CSV.
+
+    Returns
+    -------
+    dict
+        Lattice → distance (finite ones only).
+    """
     import json
 
     out = {}
@@ -173,6 +196,17 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
     (``macromol bench work-precision``'s default folder); otherwise a small sweep on the
     coarsest lattice (``numba-hht`` and ``scipy-radau`` against the explicit method at half
     its step, the report's quick sweep) runs into the cache.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+    data : ClaimData, optional
+        Inputs already at hand (the report passes its runs and tables).
+    progress : bool
+
+    Returns
+    -------
+    ClaimData
     """
     from tqdm.auto import tqdm
 
@@ -311,7 +345,18 @@ def rest_lattice_analysis(shape, phi, dphi, cutoff: float) -> dict:
 
 
 def lennard_jones(xi):
-    """Lennard-Jones force φ(ξ) = 12 (ξ⁻⁷ − ξ⁻¹³) in units of ε/l, its minimum (φ = 0) at ξ = 1; and φ′."""
+    """Lennard-Jones force φ(ξ) = 12 (ξ⁻⁷ − ξ⁻¹³) in units of ε/l, its minimum (φ = 0) at ξ = 1; and φ′.
+
+    Parameters
+    ----------
+    xi : array_like
+        Distance / l.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        φ and φ′.
+    """
     xi = np.asarray(xi, dtype=float)
     return 12.0 * (xi ** -7 - xi ** -13), 12.0 * (-7.0 * xi ** -8 + 13.0 * xi ** -14)
 
@@ -360,7 +405,17 @@ def _rec(n: int, figures: dict, verdict: str, note: str) -> Record:
 
 # ---- the claims ---------------------------------------------------------------------------------
 def claim_1(data: ClaimData) -> Record:
-    """Net force on every particle of the resting lattice, relative to A0·l² (criterion ≤ 1e-12)."""
+    """Net force on every particle of the resting lattice, relative to A0·l² (criterion ≤ 1e-12).
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     recs = equilibrium(VerifyOptions(scene=data.scene, lattices=data.lattices, overrides=material_overrides(data.overrides)))
     worst = max(r.figures["max_net_force_rel"] for r in recs)
     ok = all(r.verdict == "pass" for r in recs)
@@ -373,7 +428,17 @@ def claim_1(data: ClaimData) -> Record:
 
 def claim_2(data: ClaimData) -> Record:
     """Lennard-Jones with its minimum at l on the coarsest lattice: at the paper's cutoff 2l the nodes
-    are no equilibrium; cut below √2·l (nearest neighbours only) they are, but not a stable one."""
+    are no equilibrium; cut below √2·l (nearest neighbours only) they are, but not a stable one.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     shape = _shape(data.lattices[0], data.scene, data.overrides)
     lj = lambda xi: lennard_jones(xi)[0]  # noqa: E731
     dlj = lambda xi: lennard_jones(xi)[1]  # noqa: E731
@@ -395,7 +460,17 @@ def claim_2(data: ClaimData) -> Record:
 
 
 def claim_3(data: ClaimData) -> Record:
-    """Spectrum of the scene's law on every lattice (stable?) and φ′ at the four short-range distances."""
+    """Spectrum of the scene's law on every lattice (stable?) and φ′ at the four short-range distances.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     law = _scene_law(data)
     shapes = {lat: _shape(lat, data.scene, data.overrides) for lat in data.lattices}
     spectra = {lat: rest_lattice_analysis(shape, law.phi, law.dphi, float(law.interaction_range))
@@ -422,7 +497,17 @@ def claim_3(data: ClaimData) -> Record:
 
 
 def claim_4(data: ClaimData) -> Record:
-    """Four roots only (the lattice distances) against the seven of eq. (1); and 15 roots for R = 3."""
+    """Four roots only (the lattice distances) against the seven of eq. (1); and 15 roots for R = 3.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     s = _scene_law(data).s
     shape = _shape(data.lattices[0], data.scene, data.overrides)
     out = {}
@@ -450,7 +535,17 @@ def claim_4(data: ClaimData) -> Record:
 
 
 def claim_5(data: ClaimData) -> Record:
-    """Eq. (4)'s cubic against STEP(x, 2sl, 1, 2l, 0) on [2sl, 2l], as printed and with its l read as 2l."""
+    """Eq. (4)'s cubic against STEP(x, 2sl, 1, 2l, 0) on [2sl, 2l], as printed and with its l read as 2l.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     l = 1.0
     printed, read_2l = 0.0, 0.0
     for s in np.linspace(0.55, 0.95, 9):
@@ -468,7 +563,17 @@ def claim_5(data: ClaimData) -> Record:
 
 
 def claim_6(data: ClaimData) -> Record:
-    """The same runs with the pair damping f of eq. (3) and without it (eta0 = 0)."""
+    """The same runs with the pair damping f of eq. (3) and without it (eta0 = 0).
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     figures, parts = {}, []
     completed_all, close_all = True, True
     for label, (damped, undamped) in data.undamped.items():
@@ -491,7 +596,17 @@ def claim_6(data: ClaimData) -> Record:
 
 
 def claim_7(data: ClaimData) -> Record:
-    """Cheapest measured wall time to 1 % and 0.1 % of the torque–twist curve, per back end and its order."""
+    """Cheapest measured wall time to 1 % and 0.1 % of the torque–twist curve, per back end and its order.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     from ..backends import get_backend
     from ..benchmarks.work_precision import cost_to_reach_error
 
@@ -564,7 +679,17 @@ _LOSS = ((3, 4), (6, 7), (9, 10))
 
 
 def claim_8(data: ClaimData) -> Record:
-    """Corner-particle acceleration of the high-rate window run: bursts at contact onset and loss, none in backlash."""
+    """Corner-particle acceleration of the high-rate window run: bursts at contact onset and loss, none in backlash.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     from ..core.spectra import corner_psd, power_band
 
     s = data.window.samples
@@ -628,7 +753,17 @@ def _excess_variation(x: np.ndarray) -> float:
 
 
 def claim_9(data: ClaimData) -> Record:
-    """Oscillation of the damped grip element's torque against the raw contact torque at the left grip."""
+    """Oscillation of the damped grip element's torque against the raw contact torque at the left grip.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     figures, parts = {}, []
     ratios = []
     for label, r in (("window", data.window), ("nine-mode", data.nine_mode[data.lattices[0]])):
@@ -661,7 +796,17 @@ def _spacing_mm(data: ClaimData, lat) -> float:
 
 
 def claim_10(data: ClaimData) -> Record:
-    """Peaks of the three torsion modes over the lattices (monotone? order?) and the static stiffness against Saint-Venant."""
+    """Peaks of the three torsion modes over the lattices (monotone? order?) and the static stiffness against Saint-Venant.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     lats = list(data.lattices)
     figs = {lat: curve_figures(data.nine_mode[lat].samples)["peak_torque_Nm"] for lat in lats}
     h = [_spacing_mm(data, lat) for lat in lats]
@@ -696,7 +841,17 @@ def claim_10(data: ClaimData) -> Record:
 
 
 def claim_11(data: ClaimData) -> Record:
-    """Residual twist after each unloading of the nine-mode runs against the control resolution; the onset of the plasticity check."""
+    """Residual twist after each unloading of the nine-mode runs against the control resolution; the onset of the plasticity check.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     from ..core import load_scene
 
     sc = load_scene(data.scene, overrides=list(data.overrides))
@@ -730,7 +885,17 @@ def claim_11(data: ClaimData) -> Record:
 
 
 def claim_12(data: ClaimData) -> Record:
-    """Curvature of each torsion segment: torque at its end against its small-angle slope × its twist, per lattice."""
+    """Curvature of each torsion segment: torque at its end against its small-angle slope × its twist, per lattice.
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     figures, parts = {}, []
     means = []
     for lat in data.lattices:
@@ -766,7 +931,17 @@ def claim_12(data: ClaimData) -> Record:
 
 
 def claim_13(data: ClaimData) -> Record:
-    """Wall time of the nine modes on the finest lattice per back end (measured, or projected from a slice)."""
+    """Wall time of the nine modes on the finest lattice per back end (measured, or projected from a slice).
+
+    Parameters
+    ----------
+    data : ClaimData
+        The runs, tables and records the claims are measured from (:func:`gather`).
+
+    Returns
+    -------
+    Record
+    """
     finest = data.lattices[-1]
     figures, parts = {}, []
     for name, c in data.cost.items():
@@ -793,6 +968,24 @@ def claims(opts: VerifyOptions, data: ClaimData | None = None, only=None, progre
     Claims 1–5 need no run; the others gather their runs first (:func:`gather`, cached in
     ``opts.cache_dir``). The default lattices are :data:`LATTICES` (the CLI passes them when
     ``--lattice`` is not given).
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+    data : ClaimData, optional
+        Inputs already at hand (:func:`gather` fills the rest).
+    only : sequence of int, optional
+        Claim numbers 1–13 (default ``opts.claims``, or all).
+    progress : bool
+
+    Returns
+    -------
+    list of Record
+
+    Raises
+    ------
+    ValueError
+        A claim number outside 1–13.
     """
     if only is None:
         only = opts.claims or None
@@ -808,7 +1001,17 @@ def claims(opts: VerifyOptions, data: ClaimData | None = None, only=None, progre
 
 
 def claim_table(records) -> pd.DataFrame:
-    """The claims as a table: claim, where, the paper says, measured, verdict, why, reproduce."""
+    """The claims as a table: claim, where, the paper says, measured, verdict, why, reproduce.
+
+    Parameters
+    ----------
+    records : list of Record or dict
+        Records of other checks are skipped.
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
     rows = []
     for r in records:
         r = r.as_dict() if hasattr(r, "as_dict") else r
@@ -822,7 +1025,16 @@ def claim_table(records) -> pd.DataFrame:
 
 
 def format_claims(records) -> str:
-    """Plain-text table for the terminal: one block per claim."""
+    """Plain-text table for the terminal: one block per claim.
+
+    Parameters
+    ----------
+    records : list of Record or dict
+
+    Returns
+    -------
+    str
+    """
     out = []
     for row in claim_table(records).to_dict(orient="records"):
         out.append(f"[{row['#']:>2}] {row['verdict'].upper():<17} {row['where']}: “{row['the paper says']}”\n"

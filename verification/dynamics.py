@@ -122,12 +122,38 @@ class RunCache:
         self.wall_s = RUN_WALL_S
 
     def model(self, scene, lattice, overrides):
+        """The model of a case, built once.
+
+        Parameters
+        ----------
+        scene : str
+        lattice : str
+        overrides : sequence of str
+
+        Returns
+        -------
+        Model
+        """
         key = (scene, lattice, tuple(overrides))
         if key not in self._models:
             self._models[key] = case_model(scene, lattice, overrides)
         return self._models[key]
 
     def run(self, scene, lattice, overrides, backend, **options):
+        """The run of a case with a back end and options, made once (again if an earlier one was cut by a smaller wall-time cap).
+
+        Parameters
+        ----------
+        scene, lattice, overrides
+            The case (:meth:`model`).
+        backend : str
+        **options
+            Back-end options; ``dt_factor`` scales the back end's own default step.
+
+        Returns
+        -------
+        RunResult
+        """
         key = (scene, lattice, tuple(overrides), backend, tuple(sorted(options.items())))
         cached = self._runs.get(key)
         # a run cut by a smaller wall-time cap than the current one is run again
@@ -201,6 +227,15 @@ def energy(opts: VerifyOptions) -> list[Record]:
     and below the loosest one's — or every residual is below the floor :data:`LEDGER_FLOOR`
     (quadrature and round-off), where a fall is no longer measurable. For HHT the residual is reported as its numerical
     dissipation (α < 0 damps by design); its observed order in dt is given too.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     for label, scene, lattice, overrides, allowed in _cases(opts):
@@ -246,6 +281,15 @@ def convergence(opts: VerifyOptions) -> list[Record]:
     free vibration: the error falls from loosest to tightest, and for dt-knob back ends the
     median observed order is within 0.6 of the nominal one. (b) the peak torques change
     monotonically with l.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     for label, scene, lattice, overrides, allowed in _cases(opts):
@@ -396,6 +440,15 @@ def agreement(opts: VerifyOptions) -> list[Record]:
     distance between its two runs is reported as ``event location vs control instants``: a
     property of the controller model (its angle resolution against the schedule's angles),
     not of an integrator — on the short case it is ~1.4 % of the peak torque.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     _cases(opts)  # sets the run cache's wall-time cap
@@ -468,6 +521,15 @@ def extremes(opts: VerifyOptions) -> list[Record]:
     - model extremes (damping f → 0, A ×100, s near 0.5 and 1, p = 3, backlash 0 and 10°):
       each case either runs or stops with time, quantity and hint — never a hang, never a
       silent NaN (criterion). Figures: status, steps, ledger residual, max KE ratio.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     lattice = opts.lattices[0] if opts.lattices else "16"

@@ -74,7 +74,13 @@ VISCOUS_ANGLE_DEG = 10.0
 
 
 def almg6_yield_strain() -> tuple[float, float]:
-    """(low, high) engineering shear yield strain γ_y = σ0.2 / (√3 G) of AlMg6."""
+    """(low, high) engineering shear yield strain γ_y = σ0.2 / (√3 G) of AlMg6.
+
+    Returns
+    -------
+    (float, float)
+        From the handbook range of σ0.2 (:data:`ALMG6`).
+    """
     G = ALMG6["shear_modulus_GPa"] * 1e3
     lo, hi = ALMG6["sigma02_MPa"]
     return lo / math.sqrt(3) / G, hi / math.sqrt(3) / G
@@ -240,6 +246,17 @@ def mechanism(model, positions) -> dict:
     (``grips.depth_layers`` at each end), else "inside". Pairs farther apart at rest that
     came inside the cutoff are counted as new bonds. Slips: the jumps of the layers'
     rotation about x between neighbouring layers.
+
+    Parameters
+    ----------
+    model : Model
+    positions : numpy.ndarray
+        Particle positions (n, 3) of the state to read.
+
+    Returns
+    -------
+    dict
+        Bonds out of their basin by class and location, new bonds, and the layer slips [deg].
     """
     from scipy.spatial.distance import pdist
 
@@ -296,6 +313,18 @@ def law_figures(p: int, s: float, R: int) -> dict:
     The basin edges are the neighbouring unstable roots (eq. 1 midpoints) — geometry only,
     the same for every s, p and A0; the extremum moves a little with s and p. The cutoff root
     (2l for R = 2) has no tension extremum or edge: the force is zero beyond it.
+
+    Parameters
+    ----------
+    p : int
+    s : float
+    R : int
+        The law's constants (interaction range R).
+
+    Returns
+    -------
+    dict
+        Per root name, the stretches and the extremum force.
     """
     law = ForceLaw(spacing=1.0, A0=1.0, p=p, s=s, interaction_range=R)
     d, lo, hi = _basins(law)
@@ -356,6 +385,16 @@ def rigid_twist_figures(model, max_deg: float = 360.0) -> dict:
     θ·i/(nx−1)), the most strained bond of each distance class reaches its force extremum
     and its basin edge (the smaller of tension and compression); also the surface shear
     strain γ = hθ/L there. NaN: not reached below ``max_deg``.
+
+    Parameters
+    ----------
+    model : Model
+    max_deg : float
+
+    Returns
+    -------
+    dict
+        Per distance class, the twists [deg] and the surface shear strains.
     """
     lat, law = model.lattice, model.law
     l, nx = lat.spacing, lat.shape[0]
@@ -409,6 +448,17 @@ def viscous(store: RunStore, lattice: str, material) -> list[Record]:
     A Kelvin–Voigt solid's loop depends on eta0 × rate only: the records give
     ``kv_product`` = eta0·rate factor so that equal products can be compared, and the
     loop energy relative to the elastic energy at the peak, ½ T θ.
+
+    Parameters
+    ----------
+    store : RunStore
+    lattice : str
+    material : list of str
+        The user's material overrides.
+
+    Returns
+    -------
+    list of Record
     """
     out = []
     for eta0 in VISCOUS_ETA0:
@@ -461,6 +511,21 @@ def plasticity(opts: VerifyOptions, grid: dict | None = None, max_deg: float = O
     Lattices: ``opts.lattices`` (default 16, 63), 160 added by ``--full``. Runs: numba-hht on
     the one-way scene with unloading (:data:`ONSET_OVERRIDES`), cached in
     ``opts.cache_dir``/plasticity.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+    grid : dict, optional
+        ``p``, ``s`` and ``range`` values of the onset map (default: the module's grid).
+    max_deg, tol_deg : float
+        Largest twist and bracket width of the onset bisection [deg].
+    viscous_route : bool
+        Add the viscous-loop records.
+    progress : bool
+
+    Returns
+    -------
+    list of Record
     """
     from tqdm.auto import tqdm
 

@@ -10,6 +10,22 @@ __all__ = ["Record", "VerifyOptions", "material_overrides", "case_model"]
 
 @dataclass
 class Record:
+    """One measured case of a check: what was measured, the figures and the verdict.
+
+    Attributes
+    ----------
+    check : str
+        The check's name (a check may return records of several names, e.g. root-stiffness).
+    case : dict
+        The case's parameters.
+    figures : dict
+        Named numbers (and a few flags or strings) measured.
+    verdict : str
+        "pass"/"fail" against a stated criterion, "stable"/"marginal"/"unstable" (spectrum),
+        "claim-true"/"claim-false", "unfinished" (wall-time cap) or "info" (no criterion).
+    note : str
+        What the verdict compares, or why a case did not run.
+    """
     check: str
     case: dict
     figures: dict
@@ -17,6 +33,7 @@ class Record:
     note: str = ""
 
     def as_dict(self) -> dict:
+        """The record as a plain dict (JSON, the report's cache)."""
         return asdict(self)
 
 
@@ -37,6 +54,16 @@ class VerifyOptions:
     claims: tuple = ()
 
     def lattice_list(self, extra_full=("160",)):
+        """The lattices of a check: ``lattices``, and with ``full`` also ``extra_full``.
+
+        Parameters
+        ----------
+        extra_full : sequence of str
+
+        Returns
+        -------
+        list of str
+        """
         lats = list(self.lattices)
         if self.full:
             lats += [l for l in extra_full if l not in lats]

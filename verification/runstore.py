@@ -51,7 +51,17 @@ class RunStore:
         return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls._validate(self.options)}
 
     def run(self, lattice: str, overrides) -> tuple[RunResult, object]:
-        """(result, model) of the store's scene with these overrides on this lattice."""
+        """(result, model) of the store's scene with these overrides on this lattice.
+
+        Parameters
+        ----------
+        lattice : str
+        overrides : sequence of str
+
+        Returns
+        -------
+        (RunResult, Model)
+        """
         scene = load_scene(self.scene, overrides=list(overrides), lattice=lattice)
         model = build_model(scene)
         ident = self.identity(scene)

@@ -78,6 +78,15 @@ def loop_figures(samples) -> dict:
     serration (std / mean there); per unloading the residual twist and the spring-back (the
     twist recovered by unloading), and ``residual_twist_zero_deg``: the residual at zero torque,
     the unloading's last two samples extrapolated (free of the control step's quantisation).
+
+    Parameters
+    ----------
+    samples : pandas.DataFrame
+        A run's samples.
+
+    Returns
+    -------
+    dict
     """
     nb = remove_backlash(samples)
     figs = curve_figures(samples)
@@ -291,12 +300,32 @@ def _yielding(opts: VerifyOptions, law: str) -> list[Record]:
 
 
 def slider(opts: VerifyOptions) -> list[Record]:
-    """The slider law (the plastic scene's): loops, 10× rate, convergence over lattices, agreement of back ends."""
+    """The slider law (the plastic scene's): loops, 10× rate, convergence over lattices, agreement of back ends.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
+    """
     return _yielding(opts, "slider")
 
 
 def staircase(opts: VerifyOptions) -> list[Record]:
-    """The staircase law: loops, 10× rate, convergence over lattices, agreement of back ends."""
+    """The staircase law: loops, 10× rate, convergence over lattices, agreement of back ends.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
+    """
     return _yielding(opts, "staircase")
 
 
