@@ -124,6 +124,18 @@ def power_band(f, psd, lo: float = 0.05, hi: float = 0.95) -> tuple[float, float
 
     The band between them holds ``hi − lo`` of the power (the zero-frequency bin left out:
     it is the mean the Welch detrend removed); its width says how wide a spectrum is.
+
+    Parameters
+    ----------
+    f, psd : array_like
+        A spectrum (:func:`corner_psd`'s ``f`` and ``psd``).
+    lo, hi : float
+        Fractions of the power.
+
+    Returns
+    -------
+    (float, float)
+        NaN, NaN for a spectrum without power.
     """
     f = np.asarray(f, dtype=float)[1:]
     P = np.asarray(psd, dtype=float)[1:]

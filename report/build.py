@@ -52,7 +52,12 @@ class PartsBar:
             self.bar = tqdm(total=self.total, desc="report", unit="part", position=0, leave=True)
 
     def set_description(self, text):
-        """Show ``report: TEXT`` beside the bar."""
+        """Show ``report: TEXT`` beside the bar.
+
+        Parameters
+        ----------
+        text : str
+        """
         if self.bar is not None:
             self.bar.set_description(f"report: {text}")
 

@@ -114,7 +114,13 @@ def _unfinished(r) -> bool:
 
 
 class RunCache:
-    """Runs keyed by (scene, lattice, overrides, back end, options), made once per verify call."""
+    """Runs keyed by (scene, lattice, overrides, back end, options), made once per verify call.
+
+    Attributes
+    ----------
+    wall_s : float
+        Wall-time cap of one run [s] (:data:`RUN_WALL_S` unless the options say otherwise).
+    """
 
     def __init__(self):
         self._runs = {}

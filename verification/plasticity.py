@@ -88,9 +88,19 @@ def almg6_yield_strain() -> tuple[float, float]:
 
 # ---- runs on disk --------------------------------------------------------------------------------
 class RunStore(_RunStore):
-    """Cached runs of the onset scene (:data:`SCENE`) with numba-hht at its defaults
-    (:class:`macromol.verification.runstore.RunStore`); a cached run counts only when it kept
-    its particle states (the mechanism reads them)."""
+    """Cached runs of the onset scene (:data:`SCENE`) with numba-hht at its defaults.
+
+    A :class:`macromol.verification.runstore.RunStore` whose cached run counts only when it
+    kept its particle states (the mechanism reads them).
+
+    Parameters
+    ----------
+    folder : path or None
+        Where the runs are kept (None: nothing kept).
+    max_wall_s : float
+        Wall-time cap of one run [s].
+    backend : str
+    """
 
     def __init__(self, folder, max_wall_s: float = 600.0, backend: str = "numba-hht"):
         super().__init__(folder, max_wall_s=max_wall_s, scene=SCENE, backend=backend)

@@ -39,7 +39,20 @@ class Record:
 
 @dataclass
 class VerifyOptions:
-    """What to verify: scene, lattices, back ends, and ``full`` for the larger cases."""
+    """What to verify: scene, lattices, back ends, and ``full`` for the larger cases.
+
+    Attributes
+    ----------
+    scene : str
+    lattices : tuple of str
+    backends : tuple of str
+        Back ends of the run checks (empty: the default pair; "all": every registered one).
+    full : bool
+    overrides : tuple of str
+    run_wall_s : float
+    cache_dir : str or None
+    claims : tuple of int
+    """
 
     scene: str = "reversed-torsion"
     lattices: tuple = ("16", "63")

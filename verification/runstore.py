@@ -47,6 +47,16 @@ class RunStore:
         self.reused = 0
 
     def identity(self, scene) -> dict:
+        """What a stored run must match to be reused: the scene's hash, the back end and its validated options.
+
+        Parameters
+        ----------
+        scene : Scene
+
+        Returns
+        -------
+        dict
+        """
         cls = get_backend(self.backend)
         return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls._validate(self.options)}
 
