@@ -88,7 +88,7 @@ def report_html(plan: ReportPlan, figures, captions, tables, meta) -> str:
     # /favicon.ico and log the 404 as a console error (found by the headless-Chromium test)
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><link rel='icon' href='data:,'><title>macromol report — {html.escape(sc.name)}</title>",
              f"<style>{_CSS}</style></head><body>",
-             f"<h1>Reversed torsion of an AlMg6 bar — macro-molecule model report</h1>",
+             "<h1>Reversed torsion of an AlMg6 bar — macro-molecule model report</h1>",
              f"<p class='meta'>scene <b>{html.escape(sc.name)}</b> ({html.escape(sc.description)}), lattices "
              f"{html.escape(', '.join(plan.lattices))}{' — quick report' if plan.quick else ''}; created {html.escape(meta['created'])}."
              f" Every figure is embedded below as PNG; the SVG link beside each holds the vector version.</p>",
