@@ -83,7 +83,19 @@ def _load(args):
 
 
 def describe_law(model) -> dict:
-    """The pair law in words and figures: the paper's, or a law that yields (slider, staircase) and where."""
+    """The pair law in words and figures: the paper's, or a law that yields (slider, staircase) and where.
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    dict
+        ``kind`` ("paper", "slider" or "staircase"); for a law that yields its yield stress
+        and strain, hardening, the bond classes with their yield stretch (and teeth), and the
+        continuum's first-yield twist of the specimen (the ``law`` entry of ``macromol show --json``).
+    """
     law = model.law
     classes = getattr(law, "plastic_classes", ())
     spec = model.scene.specimen if model.scene is not None else None
@@ -112,7 +124,20 @@ def describe_law(model) -> dict:
 
 
 def describe_model(model) -> dict:
-    """The figures ``macromol show --json`` prints: the model a user is about to run."""
+    """The figures ``macromol show --json`` prints: the model a user is about to run.
+
+    Parameters
+    ----------
+    model : Model
+
+    Returns
+    -------
+    dict
+        Scene and its hash, lattice, masses, roots and cutoff, material (lattice-independent
+        and raw), the law (:func:`describe_law`), pair and contact candidates, elastic
+        constants, Saint-Venant stiffness, critical steps, contact, grips, load schedule and
+        its segments, and the model's warnings.
+    """
     from .core.model import model_warnings
 
     law, lat = model.law, model.lattice
@@ -422,6 +447,17 @@ def rate_warnings(result, model) -> list[str]:
     with the rate long before (×10: loop energy 77× that of ×1). The share measures the rate
     only for the paper's elastic law; a yielding law's teeth or sliders and its Coulomb sliding
     dissipate at any rate (there `macromol verify staircase` runs it 10× faster instead).
+
+    Parameters
+    ----------
+    result : RunResult
+    model : Model
+        The model the run was made with (its law and rate decide the advice).
+
+    Returns
+    -------
+    list of str
+        One line per warning, each with what to change; empty for a quasi-static run.
     """
     from .backends.results import RATE_DISSIPATION_WARNING
 
@@ -455,7 +491,8 @@ def _print_summary(s) -> None:
 
 def _cmd_verify(args) -> int:
     from .core.scene import bundled_scenes
-    from .verification.checks import CHECKS, OPT_IN, VerifyOptions
+    from .verification.records import VerifyOptions
+    from .verification.registry import CHECKS, OPT_IN
 
     # positional words are check names, "all", or one scene (a bundled name or a .toml path)
     names, scene = [], args.scene
@@ -564,10 +601,74 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
     return records
 
 
+def _calibrate_arguments(p) -> None:
+    """Add the options of ``macromol calibrate`` to its sub-parser ``p`` (the scene arguments come from :func:`_scene_args`)."""
+    from .calibrate import ALL_PARAMETERS
+
+    p.add_argument("--experiment", required=True, metavar="FILE.csv",
+                   help="measured curves: columns twist_deg, torque_Nm [, specimen, mode, time_s] (README 'Calibration data')")
+    p.add_argument("--backlash", action="store_true",
+                   help="the data (without a mode column) still contains the backlash stretches: find and remove them")
+    p.add_argument("--twist-factor", type=float, default=1.0,
+                   help="multiply the measured twist, e.g. 0.3333 for full-specimen angles on the modelled third (default 1)")
+    p.add_argument("--backend", default="numba-hht", help="back end name (default: %(default)s)")
+    p.add_argument("--tol", type=float, help="the back end's tolerance knob")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="other back-end option (repeatable)")
+    p.add_argument("--time-scale", type=float, help="run the schedule K times faster (sets load.time_scale)")
+    p.add_argument("--start-A0", type=float, metavar="GPA", help="start A0 [GPa] (default: elastic pre-calibration)")
+    p.add_argument("--start-eta0", type=float, metavar="PA_S", help="start eta0 [Pa·s] (default: from --damping-ratio)")
+    p.add_argument("--damping-ratio", type=float, default=0.1,
+                   help="damping ratio of the highest lattice mode for the eta0 start (default %(default)s)")
+    p.add_argument("--start-yield-shear", type=float, metavar="MPA",
+                   help="start yield stress τ_y [MPa] (laws that yield, material.law = slider or staircase; default: "
+                        "pre-calibrated from the measured peak torque with one probe run at the scene's value)")
+    p.add_argument("--fix", action="append", default=[], choices=list(ALL_PARAMETERS),
+                   help="hold a parameter at its start (repeatable); the fitted set is A0, eta0 for the paper's law "
+                        "and A0, eta0, yield_shear for a law that yields")
+    p.add_argument("--A0-bounds", metavar="LO,HI", help="bounds of A0 [GPa] (default: start ×/÷ 100)")
+    p.add_argument("--eta0-bounds", metavar="LO,HI", help="bounds of eta0 [Pa·s] (default: start ×/÷ 1e4)")
+    p.add_argument("--yield-shear-bounds", metavar="LO,HI",
+                   help="bounds of yield_shear [MPa] (laws that yield; default: start ×/÷ 10, the upper end cut to the "
+                        "largest τ_y the law accepts, which is proportional to A0)")
+    p.add_argument("--points", type=int, default=400, help="twist-grid points per specimen (default %(default)s)")
+    p.add_argument("--max-evals", type=int, default=30, help="objective evaluations of the optimiser (default %(default)s)")
+    p.add_argument("--fd-step", type=float, default=0.03, help="finite-difference step in ln p of every fitted parameter (default %(default)s)")
+    p.add_argument("--scheduler", help="Dask scheduler address, 'local' (a LocalCluster), or 'serial' "
+                                       "(default: a LocalCluster when one run takes 2 s or more, else serial)")
+    p.add_argument("--max-wall", type=float, help="wall-time cap of one model run [s]")
+    p.add_argument("--skip-unit-check", action="store_true", help="accept data whose initial slope looks like the wrong units")
+    p.add_argument("--out", help="output folder (default: runs/calibrate-SCENE-LATTICE-KEY, KEY a hash of the scene, "
+                                 "the data and the options)")
+    p.add_argument("--overwrite", action="store_true", help="replace the calibration in an occupied output folder")
+    p.add_argument("--no-plot", action="store_true", help="no overlay plot")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the fit (parameters, uncertainty, residual) as JSON on stdout")
+
+
 def _cmd_calibrate(args) -> int:
     from .calibrate import run_command
 
     return run_command(args, _print_json)
+
+
+def _report_arguments(p) -> None:
+    """Add the arguments of ``macromol report`` to its sub-parser ``p``."""
+    from .report import DEFAULT_BENCH, DEFAULT_OUT
+
+    p.add_argument("scene", nargs="?", default="reversed-torsion", help="bundled scene name or .toml path (default: %(default)s)")
+    p.add_argument("--lattices", help="comma-separated lattices of the nine-mode runs (default 16,63,160; --quick: 16,63)")
+    p.add_argument("--out", default=DEFAULT_OUT, help="output folder: report.html, figures/, cache/ (default: %(default)s)")
+    p.add_argument("--quick", action="store_true", help="a complete report from the 16 and 63 lattices in a few minutes")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene override for every run and check (repeatable)")
+    p.add_argument("--runs", default="runs", help="folder of `macromol run` outputs to reuse (default: %(default)s)")
+    p.add_argument("--bench", help=f"work–precision CSV, or a folder holding one (default: {DEFAULT_BENCH} when it holds one); "
+                   "without one the report runs a small `bench work-precision` sweep of its own")
+    p.add_argument("--refresh", action="store_true", help="recompute runs and checks even when they are cached")
+    p.add_argument("--overwrite", action="store_true", help="replace the report in an occupied output folder (its cache is "
+                   "reused; --refresh recomputes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
 
 
 def _cmd_report(args) -> int:
@@ -583,6 +684,12 @@ def _cmd_bench(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``macromol`` argument parser: one sub-parser per verb, each with its ``func``.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+    """
     p = argparse.ArgumentParser(prog="macromol", description="Macro-molecule model of the reversed torsion of an AlMg6 bar: "
                                 "run it, check it, measure what each integrator's answer costs.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -634,14 +741,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("calibrate", help="fit the material pair (A0, eta0) of eq. (3) to measured torque–twist curves (CSV), "
                        "and the yield stress τ_y (yield_shear) when the scene's law yields (material.law = slider or staircase)")
     _scene_args(s)
-    from .calibrate import add_arguments as _calibrate_arguments
-
     _calibrate_arguments(s)
     s.set_defaults(func=_cmd_calibrate)
     s = sub.add_parser("report", help="one self-contained HTML report: hysteresis, acceleration and its spectrum, energy, "
                        "convergence, work–precision, tables")
-    from .report import add_arguments as _report_arguments
-
     _report_arguments(s)
     s.set_defaults(func=_cmd_report)
     s = sub.add_parser("bench", help="benchmarks: work-precision sweeps, scaling with the lattice, kernel speed")
@@ -653,6 +756,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Run the ``macromol`` command line.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status: 0 done, 1 a run or fit that did not complete, 2 bad input (one line
+        ``macromol: error: …`` naming the key, the value and what is allowed), 130 interrupted.
+    """
     from .backends.base import BackendError
     from .core.scene import SceneError
 

@@ -156,13 +156,13 @@ def test_almg6_yield_strain_is_about_a_degree_on_the_part():
 
 def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
     from macromol import cli
-    from macromol.verification import checks
+    from macromol.verification import registry
 
     called = []
-    for name in list(checks.CHECKS):
-        monkeypatch.setitem(checks.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
+    for name in list(registry.CHECKS):
+        monkeypatch.setitem(registry.CHECKS, name, lambda opts, name=name: called.append((name, opts)) or [])
     assert cli.main(["verify", "--json"]) == 0
-    assert [n for n, _ in called] == [n for n in checks.CHECKS if n not in checks.OPT_IN]
+    assert [n for n, _ in called] == [n for n in registry.CHECKS if n not in registry.OPT_IN]
     called.clear()
     assert cli.main(["verify", "plasticity", "--lattice", "16", "--cache", "none", "--json"]) == 0
     (name, opts), = called
@@ -174,6 +174,7 @@ def test_verify_alone_leaves_the_plasticity_map_out(monkeypatch):
 
 def test_check_records_and_figure_for_a_tiny_grid(tmp_path):
     from macromol import report
+    from macromol.report.captions import draw_plasticity
     from macromol.verification.records import VerifyOptions
 
     opts = VerifyOptions(lattices=("16",), cache_dir=str(tmp_path))
@@ -197,7 +198,7 @@ def test_check_records_and_figure_for_a_tiny_grid(tmp_path):
         return json.dumps([r.as_dict() for r in rs], default=str)
 
     assert text(again) == text(recs)
-    files, caption = report._plasticity_figure([r.as_dict() for r in recs], tmp_path / "fig")
+    files, caption = draw_plasticity([r.as_dict() for r in recs], tmp_path / "fig")
     assert files["png"].stat().st_size > 10_000 and "Kelvin–Voigt" in caption
     assert "plasticity" in report.make_plan("reversed-torsion", "16,63").checks
     assert "plasticity" not in report.make_plan("reversed-torsion", "16", quick=True).checks

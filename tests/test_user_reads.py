@@ -68,7 +68,9 @@ _OLD_LITERAL = re.compile(r"""(?<!AUX)\[["'](%s)["']\]""" % "|".join(
     n for n in (*LEGACY_NAMES, "twist_nb") if n not in ("residual", "torque", "t")))
 
 
-@pytest.mark.parametrize("module", ["report.py", "calibrate.py", "plots.py", "core/curves.py", "backends/results.py",
+@pytest.mark.parametrize("module", [*[f"report/{p.name}" for p in (ROOT / "report").glob("*.py")],
+                                    *[f"calibrate/{p.name}" for p in (ROOT / "calibrate").glob("*.py")],
+                                    "plots.py", "core/curves.py", "backends/results.py",
                                     "backends/base.py", *[f"verification/{p.name}" for p in (ROOT / "verification").glob("*.py")],
                                     *[f"benchmarks/{p.name}" for p in (ROOT / "benchmarks").glob("*.py")]])
 def test_readers_use_the_column_constants(module):
@@ -242,7 +244,7 @@ def test_work_precision_reports_each_finished_run(tmp_path):
 
 
 def test_report_bar_advances_in_fractions_of_a_part():
-    from macromol.report import _Bar
+    from macromol.report.build import PartsBar as _Bar
 
     bar = _Bar(3, True)
     bar.step()
@@ -264,14 +266,14 @@ def test_verify_says_each_finished_check(capsys):
 def test_verify_bar_counts_the_runs_of_a_check(capsys, monkeypatch):
     from macromol.backends import get_backend
     from macromol.core import build_model, load_scene
-    from macromol.verification import checks
+    from macromol.verification import registry
     from macromol.verification.records import Record
 
     def one_run(opts):
         m = build_model(load_scene("clamped-torsion", overrides=["load.angles_deg=[1.0]", "load.time_scale=20"]))
         r = get_backend("numba-hht")(m).run()
         return [Record("equilibrium", {"lattice": "16"}, {"status": r.status}, "pass")]
-    monkeypatch.setitem(checks.CHECKS, "equilibrium", one_run)
+    monkeypatch.setitem(registry.CHECKS, "equilibrium", one_run)
     code, _, err = run_cli(capsys, "verify", "equilibrium")
     assert code == 0
     assert "verify [1/1] equilibrium: 1 runs" in err and "last: numba-hht 4x2x2 completed" in err

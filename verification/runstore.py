@@ -47,11 +47,31 @@ class RunStore:
         self.reused = 0
 
     def identity(self, scene) -> dict:
+        """What a stored run must match to be reused: the scene's hash, the back end and its validated options.
+
+        Parameters
+        ----------
+        scene : Scene
+
+        Returns
+        -------
+        dict
+        """
         cls = get_backend(self.backend)
         return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls._validate(self.options)}
 
     def run(self, lattice: str, overrides) -> tuple[RunResult, object]:
-        """(result, model) of the store's scene with these overrides on this lattice."""
+        """(result, model) of the store's scene with these overrides on this lattice.
+
+        Parameters
+        ----------
+        lattice : str
+        overrides : sequence of str
+
+        Returns
+        -------
+        (RunResult, Model)
+        """
         scene = load_scene(self.scene, overrides=list(overrides), lattice=lattice)
         model = build_model(scene)
         ident = self.identity(scene)

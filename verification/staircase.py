@@ -26,11 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.convergence import richardson
 from ..core.curves import curve_distance, curve_figures, remove_backlash
 from ..core.columns import COL
 from .records import Record, VerifyOptions
 
-__all__ = ["slider", "staircase", "loop_figures", "richardson", "STAIRCASE_CHECKS", "LAW_OVERRIDES"]
+__all__ = ["slider", "staircase", "loop_figures", "STAIRCASE_CHECKS", "LAW_OVERRIDES"]
 
 SCENE = "reversed-torsion-plastic"
 #: what each check sets on its scene: the slider is the plastic scene's own law; the staircase
@@ -77,6 +78,15 @@ def loop_figures(samples) -> dict:
     serration (std / mean there); per unloading the residual twist and the spring-back (the
     twist recovered by unloading), and ``residual_twist_zero_deg``: the residual at zero torque,
     the unloading's last two samples extrapolated (free of the control step's quantisation).
+
+    Parameters
+    ----------
+    samples : pandas.DataFrame
+        A run's samples.
+
+    Returns
+    -------
+    dict
     """
     nb = remove_backlash(samples)
     figs = curve_figures(samples)
@@ -205,30 +215,6 @@ def _rate_record(store, opts, lattice, law):
                   "pass" if ok else "fail", note)
 
 
-def richardson(h, v) -> tuple[float, float]:
-    """Observed order p and limit v∞ of ``v = v∞ + C h^p`` through three (h, v) points.
-
-    Any refinement ratios: p solves ``(v0 - v1)/(v1 - v2) = (h0^p - h1^p)/(h1^p - h2^p)``;
-    NaN where the differences change sign (no asymptotic range) or p falls outside (0.05, 12).
-    """
-    from scipy.optimize import brentq
-
-    d0, d1 = v[0] - v[1], v[1] - v[2]
-    if d0 == 0 or d1 == 0 or (d0 > 0) != (d1 > 0):
-        return float("nan"), float("nan")
-    ratio = d0 / d1
-
-    def gap(p):
-        return (h[0] ** p - h[1] ** p) / (h[1] ** p - h[2] ** p) - ratio
-
-    try:
-        p = brentq(gap, 0.05, 12.0)
-    except ValueError:
-        return float("nan"), float("nan")
-    C = d1 / (h[1] ** p - h[2] ** p)
-    return float(p), float(v[2] - C * h[2] ** p)
-
-
 def _convergence_record(lattices, loops, spacings, law):
     figs = {}
     monotone = True
@@ -314,12 +300,32 @@ def _yielding(opts: VerifyOptions, law: str) -> list[Record]:
 
 
 def slider(opts: VerifyOptions) -> list[Record]:
-    """The slider law (the plastic scene's): loops, 10× rate, convergence over lattices, agreement of back ends."""
+    """The slider law (the plastic scene's): loops, 10× rate, convergence over lattices, agreement of back ends.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
+    """
     return _yielding(opts, "slider")
 
 
 def staircase(opts: VerifyOptions) -> list[Record]:
-    """The staircase law: loops, 10× rate, convergence over lattices, agreement of back ends."""
+    """The staircase law: loops, 10× rate, convergence over lattices, agreement of back ends.
+
+    Parameters
+    ----------
+    opts : VerifyOptions
+        Scene, lattices, overrides, back ends, ``full`` and the wall-time cap.
+
+    Returns
+    -------
+    list of Record
+    """
     return _yielding(opts, "staircase")
 
 
