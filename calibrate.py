@@ -853,14 +853,14 @@ class _Log:
     def add(self, row: dict):
         self.rows.append(row)
         if self.folder is not None:
-            from .backends.results import _atomic_write_bytes
+            from .fileio import atomic_write as _atomic_write_bytes
 
             text = "".join(json.dumps(r, default=_jsonable) + "\n" for r in self.rows)
             _atomic_write_bytes(self.folder / "evaluations.jsonl", lambda p: Path(p).write_text(text))
 
     def write_json(self, name: str, payload: dict):
         if self.folder is not None:
-            from .backends.results import _atomic_write_bytes
+            from .fileio import atomic_write as _atomic_write_bytes
 
             text = json.dumps(payload, indent=2, default=_jsonable)
             _atomic_write_bytes(self.folder / name, lambda p: Path(p).write_text(text))
@@ -1187,7 +1187,7 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     # validate the back end and its options here, not in a worker
     from .backends import get_backend
 
-    get_backend(backend)._validate(base["options"])
+    get_backend(backend).validate_options(base["options"])
     runner = _Runner(base, objective, log, scheduler, progress, names)
     pre_yield = None
     try:
@@ -1453,7 +1453,7 @@ def _finite(o):
 
 
 def _write_curve(path: Path, branches: dict):
-    from .backends.results import _atomic_write_bytes
+    from .fileio import atomic_write as _atomic_write_bytes
 
     lines = ["branch,twist_deg,torque_Nm"]
     for b, (tw, T) in sorted(branches.items()):
@@ -1468,7 +1468,7 @@ def plot_overlay(exp: Experiment, branches: dict, path, start_branches: dict | N
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .backends.results import _atomic_write_bytes
+    from .fileio import atomic_write as _atomic_write_bytes
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]

@@ -27,8 +27,9 @@ __all__ = ["main", "describe_model"]
 #: `macromol run` warns when the run's own energy ledger misses by more than this fraction of
 #: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene); one threshold
 #: for the warning, the diagrams' rings and the cost table's "trusted" settings
-from .backends.results import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
+from .runfiles import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
 from .core.columns import COL  # noqa: E402
+from .progress import progress_bar  # noqa: E402
 
 
 class _LazyHelp(str):
@@ -259,7 +260,7 @@ def _cmd_show(args) -> int:
 def _cmd_run(args) -> int:
     from .backends import get_backend
     from .backends.base import parse_key_values
-    from .backends.results import RUN_FILES
+    from .runfiles import RUN_FILES
     from .core import load_scene
     from .core.memory import check_memory
     from .outputs import claim_folder, run_folder_name
@@ -280,7 +281,7 @@ def _cmd_run(args) -> int:
         options["rtol" if cls.capabilities.knob == "rtol" else "tol"] = args.tol
     if args.unsafe_dt:
         options["unsafe_dt"] = True
-    cls._validate(options)  # a bad option is an error before the folder is touched
+    cls.validate_options(options)  # a bad option is an error before the folder is touched
     check_memory(scene, cls.name)
     # the default folder is distinct per resolved scene, lattice, back end and options; an
     # occupied folder needs --overwrite; the lock keeps a second run out while this one runs
@@ -301,7 +302,7 @@ _RESUME_FIXED = {"scene": "reversed-torsion", "lattice": None, "overrides": [], 
 def _resume(args) -> int:
     """``macromol run --resume DIR``: continue the run in DIR from its last state snapshot, in DIR."""
     from .backends import get_backend
-    from .backends.results import RunResult
+    from .runfiles import RunResult
     from .core.scene import Scene
     from .outputs import FolderLock, run_is_alive
 
@@ -355,7 +356,7 @@ def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
     """The run of ``macromol run`` into the folder ``out`` it has claimed (``prior``, ``start``:
     the run it continues there and the snapshot it starts from, ``--resume``)."""
     from .backends.base import RunInterrupted
-    from .backends.results import RunWriter
+    from .runfiles import RunWriter
     from .core import build_model
     from .core.model import model_warnings
 
@@ -423,7 +424,7 @@ def rate_warnings(result, model) -> list[str]:
     only for the paper's elastic law; a yielding law's teeth or sliders and its Coulomb sliding
     dissipate at any rate (there `macromol verify staircase` runs it 10× faster instead).
     """
-    from .backends.results import RATE_DISSIPATION_WARNING
+    from .runfiles import RATE_DISSIPATION_WARNING
 
     out = []
     if result.max_kinetic_ratio > 0.05:
@@ -530,12 +531,8 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
 
     from .backends import base
 
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
-                   bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
+    bar = progress_bar(progress, desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
+                       bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
 
     n_runs = [0]
 

@@ -22,6 +22,8 @@ import socket
 import time
 from pathlib import Path
 
+from .fileio import json_default
+
 __all__ = ["OutputError", "FolderBusy", "LOCK_FILE", "check_writable", "FolderLock", "claim_folder", "run_identity",
            "run_folder_name", "run_is_alive", "HEARTBEAT_STALE_S"]
 
@@ -240,13 +242,11 @@ def run_identity(scene, backend_cls, options: dict) -> dict:
     """What makes two runs the same run: the resolved scene (its hash covers every ``--set``,
     the lattice and the time scale), the back end and its validated options (``--tol``,
     ``--dt``, ``--option``)."""
-    return {"scene_hash": scene.hash(), "backend": backend_cls.name, "options": backend_cls._validate(dict(options))}
+    return {"scene_hash": scene.hash(), "backend": backend_cls.name, "options": backend_cls.validate_options(dict(options))}
 
 
 def _canon(obj) -> str:
-    from .backends.results import _jsonable
-
-    return json.dumps(obj, sort_keys=True, default=_jsonable)
+    return json.dumps(obj, sort_keys=True, default=json_default)
 
 
 def identity_key(identity: dict) -> str:

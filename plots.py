@@ -86,13 +86,13 @@ def save_figure(fig, folder, stem: str) -> dict:
     dict
         ``{"png": Path, "svg": Path}``.
     """
-    from .backends.results import _atomic_write_bytes
+    from .fileio import atomic_write
 
     folder = Path(folder)
     out = {}
     for ext in ("png", "svg"):
         path = folder / f"{stem}.{ext}"
-        _atomic_write_bytes(path, lambda p, ext=ext: fig.savefig(p, format=ext, bbox_inches="tight"))
+        atomic_write(path, lambda p, ext=ext: fig.savefig(p, format=ext, bbox_inches="tight"))
         publish(path)
         out[ext] = path
     plt.close(fig)
@@ -531,7 +531,7 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
     Left panel: the torque–twist error against the reference, one line per back end (and
     lattice, when the table holds several), traced loose → tight and each point labelled with
     its knob value; points whose own energy ledger misses by more than
-    :data:`~macromol.backends.results.LEDGER_TRUST` are ringed (their curve may be close by
+    :data:`~macromol.runfiles.LEDGER_TRUST` are ringed (their curve may be close by
     luck: scipy-dop853 at rtol 1e-3, docs/benchmarks.md). Right panel: each run's own ledger
     residual, which needs no reference. One legend below both panels.
 
@@ -554,7 +554,7 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
     """
     if time_key not in _TIME_LABELS:
         raise ValueError(f"time_key={time_key!r}: allowed are {', '.join(map(repr, _TIME_LABELS))}")
-    from .backends.results import LEDGER_TRUST
+    from .runfiles import LEDGER_TRUST
 
     table = table.copy()
     table["error"] = pd.to_numeric(table["error"], errors="coerce")

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable, versions
+from .fileio import atomic_write as _atomic_write_bytes, json_default as _jsonable, versions
+from .runfiles import RunResult, RunWriter
 from .core.columns import COL, read_samples
 from .core.curves import curve_figures, observed_order_nonuniform
 from .core.spectra import corner_psd, free_bar_frequencies
@@ -250,7 +251,7 @@ class RunStore:
         sc = load_scene(scene, overrides=list(overrides), lattice=lattice)
         cls = get_backend(backend)
         wanted = {"scene_hash": sc.hash(), "backend": cls.name,
-                  "options": json.loads(_canon(cls._validate(dict(options))))}
+                  "options": json.loads(_canon(cls.validate_options(dict(options))))}
         shape = "x".join(map(str, sc.lattice))
         cached = self.cache_dir / "runs" / f"{sc.name}-{shape}-{cls.name}-{_key(wanted)}"
         candidates = [cached]
@@ -289,7 +290,7 @@ class _ProgressSink:
     def __init__(self, writer, desc: str, model):
         from tqdm.auto import tqdm
 
-        from .backends.base import _estimated_duration
+        from .backends.base import estimated_duration as _estimated_duration
 
         self.writer = writer
         self.bar = tqdm(total=_estimated_duration(model), desc=desc, unit="s sim", leave=False,

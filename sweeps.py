@@ -12,6 +12,8 @@ from __future__ import annotations
 import os
 from typing import Any, Callable, Iterable, Sequence
 
+from .progress import progress_bar
+
 __all__ = ["run_tasks", "SERIAL", "DEFAULT_WORKERS", "worker_environment"]
 
 #: ``scheduler`` value that runs the tasks in the calling process, without Dask
@@ -97,16 +99,8 @@ def run_tasks(fn: Callable[[Any], Any], tasks: Iterable[Any], scheduler: str | N
     return _run_dask(fn, tasks, scheduler, progress, on_result, n_workers, description)
 
 
-def _bar(total: int, enabled: bool, description: str):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc=description, unit="task")
-
-
 def _run_serial(fn, tasks: Sequence, progress: bool, on_result, description: str) -> list:
-    bar = _bar(len(tasks), progress, description)
+    bar = progress_bar(progress, total=len(tasks), desc=description, unit="task")
     out = []
     try:
         for i, task in enumerate(tasks):
@@ -139,7 +133,7 @@ def _run_dask(fn, tasks: Sequence, scheduler: str | None, progress: bool, on_res
         client = Client(scheduler_file=scheduler)
     else:
         client = Client(scheduler)
-    bar = _bar(len(tasks), progress, description)
+    bar = progress_bar(progress, total=len(tasks), desc=description, unit="task")
     try:
         # pure=False: a task is a measurement (timings differ between calls), never deduplicated
         futures = [client.submit(fn, task, pure=False) for task in tasks]

@@ -22,9 +22,10 @@ and register it with :func:`register`.
 from __future__ import annotations
 
 import abc
-import dataclasses
 import difflib
 import enum
+import importlib
+import importlib.util
 import json
 import math
 import threading
@@ -36,10 +37,15 @@ import numpy as np
 
 from ..core.schedule import MODE_NAMES, ScheduleError
 from ..core.units import format_duration as _duration
+from ..progress import progress_bar
+from ..runfiles import RunResult, Statistics
+from ..snapshots import snapshot_from_backend
+from .layout import AUX
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
-    "BACKENDS", "OPTIONAL_BACKENDS", "register", "get_backend", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
+    "BACKENDS", "OPTIONAL_BACKENDS", "positive", "register", "get_backend", "load_backends", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
+    "estimated_duration", "divergence_cause", "parse_key_values", "load_backends", "BACKEND_MODULES",
 ]
 
 # the samples' column names live in one place (core/columns.py, unit-suffixed); these
@@ -210,6 +216,17 @@ class Capabilities:
     knob: str  # the one accuracy knob: "dt" | "tol" | "rtol"
 
 
+def positive(x) -> bool:
+    """The check of an option whose value must be > 0 (a step, a time, a factor).
+
+    Parameters
+    ----------
+    x : float
+        The converted value.
+    """
+    return x > 0
+
+
 @dataclass(frozen=True)
 class Option:
     """A back-end option: default, a check returning True when the value is allowed, help text."""
@@ -219,28 +236,6 @@ class Option:
     allowed: str
     help: str = ""
     convert: Callable[[Any], Any] = float
-
-
-@dataclass
-class Statistics:
-    """Counters every back end fills (zero where a counter does not apply)."""
-
-    steps: int = 0
-    rejected_steps: int = 0
-    force_evaluations: int = 0
-    jacobian_evaluations: int = 0
-    factorizations: int = 0
-    newton_iterations: int = 0
-    neighbour_rebuilds: int = 0
-    #: force evaluations that came out NaN or infinite at a trial state the integrator then
-    #: rejected (scipy's explicit RK methods past their stability limit); accepted states are
-    #: always finite, or the run stops as diverged
-    nonfinite_trial_evaluations: int = 0
-    compile_s: float = 0.0
-    wall_s: float = 0.0
-
-    def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 BACKENDS: dict[str, type] = {}
@@ -268,6 +263,32 @@ def parse_key_values(items, what: str = "--option") -> dict:
     return out
 
 
+#: the modules of the package that define back ends, imported by :func:`load_backends`
+BACKEND_MODULES = ("numba_hht", "numba_explicit", "scipy_ivp", "heyoka_taylor", "lammps")
+
+
+def load_backends(package: str = __name__.rsplit(".", 1)[0], modules=BACKEND_MODULES) -> None:
+    """Import every back-end module so it registers (optional ones skip when their package is missing).
+
+    Parameters
+    ----------
+    package : str
+        The package holding the modules (``macromol.backends``).
+    modules : sequence of str
+        Their names in it.
+    """
+    # by name at run time, not by an import statement: the back-end modules import this one
+    for mod in modules:
+        if importlib.util.find_spec(f"{package}.{mod}") is None:
+            continue
+        try:
+            importlib.import_module(f"{package}.{mod}")
+        except ModuleNotFoundError as exc:  # a back end whose optional dependency is absent
+            if exc.name and exc.name.split(".")[0] in OPTIONAL_BACKENDS:
+                continue
+            raise
+
+
 def register(cls):
     """Class decorator: add a back end to :data:`BACKENDS` under ``cls.name``."""
     BACKENDS[cls.name] = cls
@@ -278,9 +299,7 @@ def get_backend(name_or_cls) -> type:
     """A registered back-end class by name (or the class itself, scipy ``METHODS`` style)."""
     if isinstance(name_or_cls, type):
         return name_or_cls
-    from . import _load_all
-
-    _load_all()
+    load_backends()
     try:
         return BACKENDS[name_or_cls]
     except KeyError:
@@ -309,7 +328,7 @@ class Backend(abc.ABC):
 
     def __init__(self, model, **options):
         self.model = model
-        self.opts = self._validate(options)
+        self.opts = self.validate_options(options)
         self.stats = Statistics()
         self.work = np.zeros(len(WORK_TERMS))
         self.t = 0.0
@@ -320,7 +339,25 @@ class Backend(abc.ABC):
 
     # ---- options -------------------------------------------------------------------------
     @classmethod
-    def _validate(cls, given: dict) -> dict:
+    def validate_options(cls, given: dict) -> dict:
+        """The back end's options with ``given`` applied, converted and checked.
+
+        Parameters
+        ----------
+        given : dict
+            Option name → value; names not in ``options`` are errors (the nearest name is
+            suggested), missing ones take their default.
+
+        Returns
+        -------
+        dict
+            Every option of the back end with its converted value.
+
+        Raises
+        ------
+        BackendError
+            An unknown name or a value its option does not allow.
+        """
         out = {}
         for key in given:
             if key not in cls.options:
@@ -397,12 +434,12 @@ class Backend(abc.ABC):
         sink : callable, optional
             ``sink(rows, final=False)`` receives new sample rows as they are produced (the
             writer that keeps finished work on disk); a sink with a ``state`` method also
-            receives each particle-state snapshot (:mod:`macromol.backends.state`).
+            receives each particle-state snapshot (:mod:`macromol.snapshots`).
         progress : bool
             Show a progress bar (simulated time, mode, steps/s).
         max_wall_s : float, optional
             Stop cleanly (status wall-limit) after this much wall time.
-        start : macromol.backends.state.Snapshot, optional
+        start : macromol.snapshots.Snapshot, optional
             Restart from a saved snapshot (its time, grip angles, particle state and schedule
             position) instead of the undeformed lattice at rest. The work and dissipation
             integrals, and the stored energies of the ledger, count from the restart.
@@ -425,10 +462,6 @@ class Backend(abc.ABC):
         return result
 
     def _run(self, stop, sink, progress, max_wall_s, start, notify):
-        from .results import RunResult
-        from .layout import AUX
-        from .state import snapshot_from_backend
-
         model = self.model
         ctrl = model.controller
         self.prepare(notify)
@@ -525,7 +558,7 @@ class Backend(abc.ABC):
                 t_next = ctrl.next_control_time(cs, self.t)
                 theta_a, omega = ctrl.drive(cs, self.t)
                 self.segment = ctrl.segment(cs)
-                self.segment_end = ctrl._angle_end_time(cs) if self.segment.end == "angle" else math.inf
+                self.segment_end = ctrl.angle_end_time(cs) if self.segment.end == "angle" else math.inf
                 self._advance(t_next, theta_a, omega)
                 theta, _ = ctrl.drive(cs, self.t)
                 Q, aux = self._measure(theta, omega)
@@ -600,7 +633,7 @@ class Backend(abc.ABC):
         """Tell the user a run will be long, from the step rate measured so far; returns the
         projection said (or ``last`` when nothing was said: short, or not twice ``last``)."""
         ctrl = self.model.controller
-        total = _estimated_duration(self.model)
+        total = estimated_duration(self.model)
         t = self.t  # a back end stepping in Python moves it step by step; a compiled loop per chunk
         if t > t_start:
             wall_left, bound = elapsed * max(total - t, 0.0) / (t - t_start), "~"
@@ -617,8 +650,6 @@ class Backend(abc.ABC):
 
     def _check(self, Q, aux, e_guard):
         """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
-        from .layout import AUX
-
         if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.v)) and np.all(np.isfinite(Q))):
             bad = "position" if not np.all(np.isfinite(self.q)) else "velocity" if not np.all(np.isfinite(self.v)) else "force"
             raise Divergence(Status.DIVERGED, self.t, f"{bad} became NaN or infinite")
@@ -698,11 +729,9 @@ class _Progress:
         self._last_ui = 0.0
         if not enabled:
             return
-        from tqdm.auto import tqdm
-
-        self.total = _estimated_duration(model)
-        self.bar = tqdm(total=self.total, unit="s", unit_scale=False, desc=f"{backend.name}",
-                        bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g}/{total:.4g} s sim [{elapsed}<{remaining}{postfix}]")
+        self.total = estimated_duration(model)
+        self.bar = progress_bar(True, total=self.total, unit="s", unit_scale=False, desc=f"{backend.name}",
+                                bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g}/{total:.4g} s sim [{elapsed}<{remaining}{postfix}]")
         self._last = 0.0
 
     def update(self, t, mode, steps):
@@ -735,9 +764,20 @@ class _Progress:
             self.bar.close()
 
 
-def _estimated_duration(model) -> float:
+def estimated_duration(model) -> float:
     """Rough simulated duration of the schedule: torsion angles + backlash travel + spring-back
-    (an unloading returns at most the angle of the torsion before it: the elastic bound)."""
+    (an unloading returns at most the angle of the torsion before it: the elastic bound).
+
+    Parameters
+    ----------
+    model : macromol.core.Model
+        Its controller (segments, rate) and grip backlash.
+
+    Returns
+    -------
+    float
+        Simulated seconds (1.0 for a schedule at rate 0); the progress bars' total.
+    """
     ctrl = model.controller
     total = 0.0
     last_angle = 0.0

@@ -64,7 +64,7 @@ import numpy as np
 
 import heyoka as hy
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, estimated_duration, register
 from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, STICK_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
@@ -198,10 +198,6 @@ def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
                 old = np.where(onset, 1.0, old)  # raw grows from 0 with the penetration
             put(cf + m, 4, nc, sv[kind], kind, old)
     return f
-
-
-def _positive(x):
-    return x > 0
 
 
 @register
@@ -513,12 +509,10 @@ class HeyokaTaylor(Backend):
         self._warned = True
         import warnings
 
-        from .base import _estimated_duration
-
         rate = S.friction_stiffness(self.ta.state, self.ta.pars, self.ta.time) / S.T0
         h = dt / nsteps
         wall_per_step = (time.perf_counter() - self._wall0) / max(self.stats.steps, 1)
-        todo = max(_estimated_duration(self.model) - self.t, 0.0)
+        todo = max(estimated_duration(self.model) - self.t, 0.0)
         eta_h = todo / h * wall_per_step / 3600.0
         if S.has_stick:
             why = "(the elastic-stick law: contact onsets and losses, where its r = δ̇/δ is singular, or a fast transient)"

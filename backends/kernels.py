@@ -1147,7 +1147,7 @@ def _stick_at(m, c, qx, qy, qz, delta):
 
 
 @njit(**_KERNEL)
-def _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
+def contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux, with_energy):
     """Contact forces into ``m.state``; grip torques, energy and dissipation rates into aux.
 
     Face ``e·p = w`` with ``e = R(θ) e'``; ``δ = e·p + r - w``; ``Fn = max(0, k δ^e +
@@ -1311,7 +1311,7 @@ def generalized_force(q, v, theta_R, omega_R, m, pairs, Q_out, aux_out, with_ene
         theta_L = q[rd]
         omega_L = v[rd]
     if m.c_particle.shape[0]:
-        _contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux_out, with_energy)
+        contact_forces(theta_L, omega_L, theta_R, omega_R, m, aux_out, with_energy)
     mass = m.mass
     g = m.gravity
     if g != 0.0:
@@ -2070,7 +2070,7 @@ class CompiledModel:
         self._pos_build = self.args.state[:, 0:3].copy()
         self.n_builds += 1
 
-    def _update_neighbours(self, q, theta_R) -> bool:
+    def update_neighbours(self, q, theta_R) -> bool:
         """Rebuild when a particle moved more than skin/2; False if a position is not finite."""
         half = 0.5 * self.args.skin
         status = neighbour_status(q, theta_R, self.args, self._pos_build, half * half)
@@ -2125,7 +2125,7 @@ class CompiledModel:
         return Q, aux
 
     # ---- Jacobian --------------------------------------------------------------------------
-    def _jacobian_pattern(self, q, v, theta_R, omega_R):
+    def jacobian_pattern(self, q, v, theta_R, omega_R):
         """The COO → CSR map of the Jacobian, cached per neighbour-list build.
 
         The triplet rows/cols depend only on the pair list, so the sort/unique that maps
@@ -2151,10 +2151,10 @@ class CompiledModel:
         """(K, C) = (∂Q/∂q, ∂Q/∂v) as CSR matrices (duplicates summed), as Model._jacobian."""
         q, v, theta_R, omega_R = self._state(q, v, theta_R, omega_R)
         t0 = time.perf_counter()
-        if not (self._update_neighbours(q, theta_R) and math.isfinite(theta_R)):
+        if not (self.update_neighbours(q, theta_R) and math.isfinite(theta_R)):
             nan = sp.diags(np.full(self.ndof, np.nan)).tocsr()  # O(ndof), never a dense matrix
             return nan, nan.copy()
-        _, index, indices, indptr = self._jacobian_pattern(q, v, theta_R, omega_R)
+        _, index, indices, indptr = self.jacobian_pattern(q, v, theta_R, omega_R)
         dK = np.empty(len(indices))
         dC = np.empty(len(indices))
         jacobian_csr_data(q, v, theta_R, omega_R, self.args, self._pairs, index, dK, dC)

@@ -50,7 +50,7 @@ is used as it is when ``MACROMOL_LAMMPS_MPI=system`` (docs/lammps.md).
 Socket scene (``grips.kind = 'socket'``, issue 19): every particle is integrated by ``fix nve``;
 the two sockets' faces, their contact law and the left grip's rotor are a ``fix external
 pf/callback`` of this process (:func:`_socket_contact`), called at every step's force stage. It
-computes the normal force with the core's own compiled kernel (``kernels._contact_forces``, the
+computes the normal force with the core's own compiled kernel (``kernels.contact_forces``, the
 one numba-hht steps with: Adams IMPACT, exact), the regularised Coulomb friction implicitly on the
 slip (as ``numba-explicit``: in stick the law is a damper no explicit step carries), and advances
 the rotor ``J θ̈ = T_contact,left − k θ − c θ̇`` by the same velocity Verlet in the same step (no
@@ -73,9 +73,9 @@ from numba import njit
 
 from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_CONTACT, AUX_D_FRICTION, AUX_U_CONTACT,
-                      N_AUX, _contact_forces)
+                      N_AUX, contact_forces)
 from .layout import AUX
-from .numba_explicit import _slip_after_step
+from .numba_explicit import slip_after_step
 
 import importlib.util
 
@@ -230,14 +230,14 @@ def _socket_contact(m, mu, x, v, f, tag, nlocal, loc, fext, cx, cy, cz, rot, the
     Called from LAMMPS' ``fix external`` (``post_force``) at x_{n+1} with the velocities LAMMPS
     holds there: the half-step ones u_{n+1/2} in a step, the state's own v_n at a run's set-up.
 
-    * Normal force: :func:`macromol.backends.kernels._contact_forces` (the compiled mirror of
+    * Normal force: :func:`macromol.backends.kernels.contact_forces` (the compiled mirror of
       :func:`macromol.core.contact.contact_forces`, Adams IMPACT ``Fn = max(0, k δ^e + STEP(δ,0,0,d,c) δ̇)``)
       with its friction off (``m.c_mu = 0``).
     * Friction: the regularised Coulomb law ``Fn μ STEP(s, 0, 0, v_s, 1)`` (core.contact.friction_coefficient)
       taken implicitly on the slip, as ``numba-explicit`` does (its module docstring: in stick the
       law is a damper of ~1e7 N·s/m no explicit step carries): the slip speed s₊ of the next
       midpoint velocity u_{n+3/2} = u_{n+1/2} + h F/m solves ``s₊ + (h/m) Fn μ(s₊) = s*``, s* the
-      slip without friction (numba_explicit._slip_after_step), against the predicted slip's direction.
+      slip without friction (numba_explicit.slip_after_step), against the predicted slip's direction.
     * Left rotor ``J θ̈ = T_contact,left − k θ − c θ̇`` (Model.evaluate) by the same velocity
       Verlet as the particles, its damper at the lagged ω_{n+1/2}: ``rot = [θ, ω, α]`` is the
       committed state, advanced here when ``advance`` (a step), re-evaluated otherwise (set-up).
@@ -261,7 +261,7 @@ def _socket_contact(m, mu, x, v, f, tag, nlocal, loc, fext, cx, cy, cz, rot, the
     if advance:
         omega = rot[1] + 0.5 * h * rot[2]   # ω_{n+1/2}
         theta = rot[0] + h * omega          # θ_{n+1}
-    _contact_forces(theta, omega, theta_R, omega_R, m, aux, True)
+    contact_forces(theta, omega, theta_R, omega_R, m, aux, True)
     TL = aux[AUX_CONTACT_TORQUE_LEFT]
     TR = aux[AUX_CONTACT_TORQUE_RIGHT]
     Df = 0.0
@@ -301,7 +301,7 @@ def _socket_contact(m, mu, x, v, f, tag, nlocal, loc, fext, cx, cy, cz, rot, the
             s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
             if s_star <= 0.0:
                 continue
-            s_new = _slip_after_step(s_star, h / mi * Fn, mu, vs)
+            s_new = slip_after_step(s_star, h / mi * Fn, mu, vs)
             if s_new < vs:
                 d = s_new / vs
                 F = Fn * mu * d * d * (3.0 - 2.0 * d)
@@ -590,7 +590,7 @@ class LammpsBackend(Backend):
 
     # ---- set-up ----------------------------------------------------------------------------
     def _prepare(self):
-        from .numba_explicit import _damped_limit_table, explicit_step, stability_limit
+        from .numba_explicit import damped_limit_table, explicit_step, stability_limit
 
         m = self.model
         reason = unsupported(m)
@@ -611,7 +611,7 @@ class LammpsBackend(Backend):
             # central difference (ρ_b = 1) with the lagged damping velocity: what LAMMPS' velocity
             # Verlet is with a velocity-dependent pair force (module docstring)
             self.dt_critical = stability_limit(1.0) / crit["omega_max"]
-            self.dt_critical_damped = float(np.min(_damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
+            self.dt_critical_damped = float(np.min(damped_limit_table(1.0, False)(crit["modes_zeta"]) / crit["modes_omega"]))
         dt = explicit_step(self.name, {**self.opts, "dt": dt}, self.dt_critical, self.dt_critical_damped,
                            override="pass --option unsafe_dt=true")
         self.dt = float(dt)

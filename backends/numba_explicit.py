@@ -103,7 +103,7 @@ def stability_limit(rho_b: float) -> float:
 
 
 @njit(cache=True, fastmath=False)
-def _slip_after_step(s_star, kFn, mu, vs):
+def slip_after_step(s_star, kFn, mu, vs):
     """Solve ``s + κ Fn μ STEP(s, 0, 0, v_s, 1) = s*`` for s ∈ [0, s*] (monotone: Newton + bisection)."""
     if s_star <= 0.0:
         return 0.0
@@ -192,7 +192,7 @@ def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_ener
         if s_star <= 0.0:
             continue
         kFn = kappa_c / mi * Fn
-        s_new = _slip_after_step(s_star, kFn, mu, vs)
+        s_new = slip_after_step(s_star, kFn, mu, vs)
         if s_new < vs:
             d = s_new / vs
             F = Fn * mu * d * d * (3.0 - 2.0 * d)
@@ -293,7 +293,7 @@ def explicit_step(name, opts, dt_critical, dt_critical_damped, detail="", overri
 
 
 @functools.lru_cache(maxsize=8)
-def _damped_limit_table(rho_b: float, extrapolate: bool):
+def damped_limit_table(rho_b: float, extrapolate: bool):
     """Ω_s(ζ) for arrays of ζ, interpolated from a table (ζ from 0 to 10, log-spaced above
     1e-4); above 10 the limit falls as 1/ζ (a decay rate 2ζω that the step must resolve)."""
     zetas = np.concatenate([[0.0], np.geomspace(1e-4, 10.0, 49)])
@@ -333,7 +333,7 @@ class NumbaExplicit(Backend):
         # damping velocity is less stable in damping than central difference's lagged one)
         self.dt_critical = omega_s / crit["omega_max"]
         w, z = crit["modes_omega"], crit["modes_zeta"]
-        self.dt_critical_damped = float(np.min(_damped_limit_table(rho, self.extrapolate)(z) / w))
+        self.dt_critical_damped = float(np.min(damped_limit_table(rho, self.extrapolate)(z) / w))
         dt = explicit_step(self.name, self.opts, self.dt_critical, self.dt_critical_damped, f", ρ_b = {rho:g}", "pass --unsafe-dt")
         self.dt = dt
         self.opts["dt"] = dt

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, positive, register
 from .kernels import jacobian_csr_data
 from .layout import RATE_INDEX
 
@@ -166,10 +166,6 @@ def make_evaluator(model, kind: str):
     return CompiledModel(model)
 
 
-def _positive(x):
-    return x > 0
-
-
 @register
 class NumbaHHT(Backend):
     """HHT-α with Newton on the analytic sparse tangent and LTE-based adaptive steps."""
@@ -178,10 +174,10 @@ class NumbaHHT(Backend):
     capabilities = Capabilities(kind="implicit", order=2, adaptive=True, native_events=False, uses_jacobian=True, knob="tol")
     options = {
         "tol": Option(1e-4, lambda x: 0 < x < 1, "a number in (0, 1)", "local truncation error per step, relative to the lattice spacing"),
-        "dt": Option(None, _positive, "a step > 0 s", "fixed step: turns the error control off"),
+        "dt": Option(None, positive, "a step > 0 s", "fixed step: turns the error control off"),
         "alpha": Option(-0.3, lambda a: -1 / 3 - 1e-12 <= a <= 0, "a number in [-1/3, 0]", "HHT α (numerical damping; Adams default −0.3)"),
-        "min_dt": Option(1e-12, _positive, "a step > 0 s", "smallest step before the run stops"),
-        "max_dt": Option(None, _positive, "a step > 0 s", "largest step (default: the control interval)"),
+        "min_dt": Option(1e-12, positive, "a step > 0 s", "smallest step before the run stops"),
+        "max_dt": Option(None, positive, "a step > 0 s", "largest step (default: the control interval)"),
         "newton_tol": Option(1e-3, lambda x: 0 < x < 1, "a number in (0, 1)", "Newton stops when the position correction is below newton_tol × the step's error allowance"),
         "max_newton": Option(15, lambda n: n >= 1, "an integer ≥ 1", "Newton iterations before the step is retried smaller", convert=int),
         "friction_tangent": Option("secant", lambda s: s in ("secant", "exact"), "'secant' or 'exact'",
@@ -275,10 +271,10 @@ class NumbaHHT(Backend):
         q1 = np.ascontiguousarray(q1, dtype=np.float64)
         v1 = np.ascontiguousarray(v1, dtype=np.float64)
         th1, omega = float(th1), float(omega)
-        if not (ev._update_neighbours(q1, th1) and math.isfinite(th1)):
+        if not (ev.update_neighbours(q1, th1) and math.isfinite(th1)):
             self.lu = lambda r: np.full(np.shape(r), np.nan)  # a non-finite state: Newton fails
             return
-        key, index, indices, indptr = ev._jacobian_pattern(q1, v1, th1, omega)
+        key, index, indices, indptr = ev.jacobian_pattern(q1, v1, th1, omega)
         if key != self._pattern_key:
             self._pattern_key = key
             self._dK = np.empty(len(indices))

@@ -162,7 +162,7 @@ from numba.experimental import structref
 from scipy.integrate._ivp import bdf as _bdf_module
 from scipy.integrate._ivp import radau as _radau_module
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, positive, register
 from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
 from .layout import RATE_INDEX
 
@@ -454,10 +454,6 @@ def stick_blocks(model, q, v, theta_R: float, omega_R: float, xi, window=(0.0, 0
     return dQ, Rq, Rv, Rx
 
 
-def _positive(x):
-    return x > 0
-
-
 def _as_bool(value):
     """Booleans as given on the command line (``-o events=false``) or in Python."""
     if isinstance(value, bool):
@@ -477,15 +473,15 @@ class _ScipyBackend(Backend):
     carry_first_step: ClassVar[bool] = True  # a restarted solver starts with the last step size
     common_options: ClassVar[dict] = {
         "rtol": Option(1e-6, lambda x: 1e-13 <= x < 1, "a number in [1e-13, 1)", "relative tolerance (the accuracy knob)"),
-        "atol_factor": Option(1.0, _positive, "a number > 0", "multiplies every physical atol scale (module docstring)"),
-        "max_step": Option(None, _positive, "a step > 0 s", "largest step (default: unbounded)"),
-        "first_step": Option(None, _positive, "a step > 0 s", "first step (default: scipy's estimate)"),
-        "min_step": Option(None, _positive, "a step > 0 s", "stop (step-too-small) when an accepted step is shorter"),
+        "atol_factor": Option(1.0, positive, "a number > 0", "multiplies every physical atol scale (module docstring)"),
+        "max_step": Option(None, positive, "a step > 0 s", "largest step (default: unbounded)"),
+        "first_step": Option(None, positive, "a step > 0 s", "first step (default: scipy's estimate)"),
+        "min_step": Option(None, positive, "a step > 0 s", "stop (step-too-small) when an accepted step is shorter"),
         "events": Option(True, lambda b: isinstance(b, bool), "true or false",
                          "locate contact / zero torque on the dense output (else: at control instants)", convert=_as_bool),
         "restart": Option("segment", lambda s: s in ("segment", "control"), "'segment' or 'control'",
                           "keep the solver for a whole drive line, or restart it at every control instant (baseline)", convert=str),
-        "event_xtol": Option(None, _positive, "a time > 0 s", "event location tolerance (default 1e-9 × control interval)"),
+        "event_xtol": Option(None, positive, "a time > 0 s", "event location tolerance (default 1e-9 × control interval)"),
     }
     options: ClassVar[dict] = common_options
 
@@ -1067,7 +1063,7 @@ class ScipyBDF(_ImplicitWithSparseJacobian):
     solver_class = _CappedBDF
     capabilities = Capabilities(kind="implicit", order=2, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
     options = {**_radau_bdf_options(),
-               "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "relax_step": Option(1e-6, positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
                "max_order": Option(2, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
                                    "highest BDF order (orders ≥ 3 are not A-stable: see the module docstring)", convert=int)}
 
@@ -1089,7 +1085,7 @@ class ScipyLSODA(_ScipyBackend):
     carry_first_step = False
     capabilities = Capabilities(kind="implicit", order=12, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
     options = {**_ScipyBackend.common_options,
-               "relax_step": Option(1e-6, _positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "relax_step": Option(1e-6, positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
                "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
                                   "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str),
                "max_order": Option(None, lambda k: 1 <= k <= 5, "an integer in [1, 5]",

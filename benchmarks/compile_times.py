@@ -18,6 +18,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from macromol.fileio import atomic_write
+from macromol.progress import progress_bar
 
 __all__ = ["CACHE_STATES", "child_setup", "compile_times", "measure_compile"]
 
@@ -80,8 +82,6 @@ def compile_times(backends=None, lattices=("16", "63"), caches=CACHE_STATES, fol
         ``rows`` (backend, lattice, cache, status, wall_s, cpu_s, message) and ``outputs``.
     """
     from macromol.backends import BACKENDS, get_backend
-    from macromol.backends.results import _atomic_write_bytes
-
     names = list(backends) if backends else sorted(BACKENDS)
     for n in names:
         get_backend(n)  # an unknown name: one line with the close matches, before any process starts
@@ -95,16 +95,12 @@ def compile_times(backends=None, lattices=("16", "63"), caches=CACHE_STATES, fol
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     jobs = [(n, str(lat), c) for lat in lattices for n in names for c in caches]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(jobs), desc="compile", unit="process")
+    bar = progress_bar(progress, total=len(jobs), desc="compile", unit="process")
     rows = []
     path = folder / "compile_times.json"
     for n, lat, c in jobs:
         rows.append(measure_compile(n, lat, c))
-        _atomic_write_bytes(path, lambda p: Path(p).write_text(json.dumps(rows, indent=2)))
+        atomic_write(path, lambda p: Path(p).write_text(json.dumps(rows, indent=2)))
         if bar is not None:
             bar.update(1)
     if bar is not None:

@@ -17,6 +17,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from macromol.fileio import atomic_write
+from macromol.progress import progress_bar
 
 __all__ = ["SCALED_DT_ABOVE", "scaled_dt", "DEFAULT_SIZES", "cubic_lattice", "measure_size", "scaling", "fit_scaling", "available_memory_bytes"]
 
@@ -183,18 +185,12 @@ def scaling(sizes=DEFAULT_SIZES, steps: int = 300, repeats: int = 3, folder="run
     ``backend@ranks``) and ``outputs``; the JSON table is rewritten atomically after each row.
     Rank counts other than 1 apply to ``lammps`` only.
     """
-    from macromol.backends.results import _atomic_write_bytes
-
     names = [cubic_lattice(s)[0] for s in sizes]
     combos = [(b, k) for b in backends for k in ranks if k == 1 or b == "lammps"]
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(names) * len(combos), desc="scaling", unit="run")
+    bar = progress_bar(progress, total=len(names) * len(combos), desc="scaling", unit="run")
 
     def fits():
         return {f"{b}@{k}": fit_scaling([r for r in rows if r.get("backend") == b and r.get("ranks") == k]) for b, k in combos}
@@ -206,7 +202,7 @@ def scaling(sizes=DEFAULT_SIZES, steps: int = 300, repeats: int = 3, folder="run
                 rows.append(_child(lat, steps, repeats, timeout_s, backend, k))
                 f = fits()
                 payload = {"rows": rows, "fit": f[f"{combos[0][0]}@{combos[0][1]}"], "fits": f}
-                _atomic_write_bytes(path, lambda p: Path(p).write_text(json.dumps(payload, indent=2)))
+                atomic_write(path, lambda p: Path(p).write_text(json.dumps(payload, indent=2)))
                 if bar is not None:
                     bar.update(1)
                     bar.set_postfix_str(f"{lat} {backend}@{k}: {rows[-1].get('step_us', math.nan):.4g} µs/step")

@@ -44,8 +44,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 from pathlib import Path
 
-from macromol.backends.results import LEDGER_TRUST
+from macromol.runfiles import LEDGER_TRUST
 from macromol.core.columns import COL, read_samples, write_samples
+from macromol.fileio import atomic_write
 
 __all__ = [
     "SWEEP_OVERRIDES", "KNOB_RANGES", "REFERENCE", "CHECK_REFERENCE", "CSV_COLUMNS", "PointSpec",
@@ -151,9 +152,7 @@ class PointSpec:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    from macromol.backends.results import _atomic_write_bytes
-
-    _atomic_write_bytes(Path(path), lambda p: Path(p).write_text(text))
+    atomic_write(Path(path), lambda p: Path(p).write_text(text))
 
 
 def _build(spec: PointSpec):
@@ -240,9 +239,7 @@ def measure_point(spec: PointSpec) -> dict:
         "max_wall_s": spec.max_wall_s,
     }
     samples_path = spec.path(".parquet")
-    from macromol.backends.results import _atomic_write_bytes
-
-    _atomic_write_bytes(samples_path, lambda p: write_samples(result.samples, p))
+    atomic_write(samples_path, lambda p: write_samples(result.samples, p))
     record["samples"] = str(samples_path)
     if spec.reference is not None and result.ok:
         record.update(errors_against(result.samples, spec.reference))
@@ -355,7 +352,7 @@ def parse_backend_spec(text: str) -> tuple[str, dict]:
     cls = get_backend(name.strip())
     opts = parse_key_values(filter(None, (i.strip() for i in rest.split(","))), what=f"--reference {text!r}:")
     checked = {k: v for k, v in opts.items() if k != "dt_factor"}
-    cls._validate(checked)  # unknown option or bad value: the back end's own one-line error
+    cls.validate_options(checked)  # unknown option or bad value: the back end's own one-line error
     _knob_of(cls.name, opts)
     return cls.name, opts
 
@@ -369,7 +366,7 @@ def switches_at_events(name: str, options: dict) -> bool:
     cls = get_backend(name)
     if "events" not in cls.options:
         return False
-    resolved = cls._validate({k: v for k, v in options.items() if k in cls.options})
+    resolved = cls.validate_options({k: v for k, v in options.items() if k in cls.options})
     return bool(resolved["events"])
 
 
@@ -652,13 +649,12 @@ def plot_work_precision(records: list[dict], path, reference: dict | None = None
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    from macromol.backends.results import _atomic_write_bytes
     from macromol.plots import work_precision_figure
 
     lattice = records[0]["lattice"] if records else ""
     refs = {lattice: reference} if reference is not None else None
     fig = work_precision_figure(pd.DataFrame(records), references=refs, time_key=time_key, title=title)
     path = Path(path)
-    _atomic_write_bytes(path, lambda p: fig.savefig(p, dpi=120, format="png"))
+    atomic_write(path, lambda p: fig.savefig(p, dpi=120, format="png"))
     plt.close(fig)
     return str(path)

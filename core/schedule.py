@@ -149,7 +149,19 @@ class LoadController:
         omega = self.segment(state).direction * self.rate
         return state.theta0 + omega * (t - state.t0), omega
 
-    def _angle_end_time(self, state: ControllerState) -> float:
+    def angle_end_time(self, state: ControllerState) -> float:
+        """The time the current segment reaches its angle (its end, for an "angle" segment).
+
+        Parameters
+        ----------
+        state : ControllerState
+            The controller's position in the schedule.
+
+        Returns
+        -------
+        float
+            Segment start time + its angle / the drive rate [s].
+        """
         seg = self.segment(state)
         return state.t0 + seg.angle / self.rate
 
@@ -157,7 +169,7 @@ class LoadController:
         """The next control instant after t (an "angle" end is hit exactly)."""
         t_next = t + self.control_interval
         if not state.finished and self.segment(state).end == "angle":
-            t_next = min(t_next, self._angle_end_time(state))
+            t_next = min(t_next, self.angle_end_time(state))
         return t_next
 
     def update(self, state: ControllerState, t: float, torque: float, drive_torque: float) -> ControllerState:
@@ -172,7 +184,7 @@ class LoadController:
         theta, _ = self.drive(state, t)
         turned = abs(theta - state.theta0)
         if seg.end == "angle":
-            done = t >= self._angle_end_time(state) - 1e-12 * max(1.0, abs(t))
+            done = t >= self.angle_end_time(state) - 1e-12 * max(1.0, abs(t))
             if done:  # land exactly on the target angle
                 theta = state.theta0 + seg.direction * seg.angle
         elif seg.end == "contact":

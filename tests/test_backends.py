@@ -16,7 +16,7 @@ from macromol.core.columns import COL
 
 from macromol.backends import BACKENDS, BackendError, get_backend
 from macromol.backends.base import SAMPLE_COLUMNS, Capabilities
-from macromol.backends.results import RunResult, RunWriter
+from macromol.runfiles import RunResult, RunWriter
 from macromol.core import build_model, load_scene
 
 NUMBA_BACKENDS = [name for name in BACKENDS if name.startswith("numba-")]
@@ -207,7 +207,7 @@ def test_progress_bar_survives_a_run_longer_than_its_estimate(monkeypatch, capsy
     from macromol.backends import base
 
     # tqdm drops the total once n ≥ total + 0.5 (in the bar's unit, s): 0.6 s simulated
-    monkeypatch.setattr(base, "_estimated_duration", lambda model: 0.06)
+    monkeypatch.setattr(base, "estimated_duration", lambda model: 0.06)
     monkeypatch.setattr(base._Progress, "update", _update_every_call(base._Progress.update))
     r = get_backend("numba-hht")(small_model(angle=3.0, time_scale=1.0)).run(progress=True)
     assert r.ok, r.message

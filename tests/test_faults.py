@@ -21,7 +21,7 @@ import pytest
 
 import macromol
 from macromol.core.columns import COL
-from macromol.backends.results import RunResult
+from macromol.runfiles import RunResult
 from macromol.outputs import run_is_alive
 
 BACKENDS = ("numba-explicit", "numba-hht")
@@ -108,7 +108,7 @@ def test_sigint_in_process_stops_at_the_next_control_instant_and_raises_after_wr
     """A caller that loops over runs (verify, report) stops too: RunInterrupted, after the files are final."""
     from macromol.backends import get_backend
     from macromol.backends.base import RunInterrupted
-    from macromol.backends.results import RunWriter
+    from macromol.runfiles import RunWriter
     from macromol.core import build_model, load_scene
 
     model = build_model(load_scene("clamped-torsion", overrides=["load.angles_deg=[1.0]", "load.time_scale=20"]))

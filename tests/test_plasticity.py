@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from macromol.backends import get_backend
-from macromol.backends.results import RunResult, RunWriter
-from macromol.backends.state import STATE_COLUMNS, read_states, states_frame
+from macromol.runfiles import RunResult, RunWriter
+from macromol.snapshots import STATE_COLUMNS, read_states, states_frame
 from macromol.core import build_model, load_scene
 from macromol.verification import plasticity as P
 

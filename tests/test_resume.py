@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-from macromol.backends.results import RunResult
+from macromol.runfiles import RunResult
 from macromol.cli import main
 from macromol.core.columns import COL
 
@@ -100,7 +100,7 @@ def test_a_killed_run_continues_from_its_last_mode_end(capsys, tmp_path, whole):
     continues from its last mode end, where both a snapshot and a sample were written."""
     import os
 
-    from macromol.backends.state import STATE_FILE, write_states
+    from macromol.snapshots import STATE_FILE, write_states
     from macromol.core.columns import write_samples
 
     src = whole

@@ -333,7 +333,7 @@ def test_a_restart_carries_the_slip_and_continues_the_plastic_history(tmp_path):
     import dataclasses
 
     from macromol.backends import get_backend
-    from macromol.backends.state import SLIP_COLUMNS, SLIP_FILE, read_states, write_states
+    from macromol.snapshots import SLIP_COLUMNS, SLIP_FILE, read_states, write_states
     from macromol.core.curves import curve_figures
 
     ov = ["material.law=slider", "load.angles_deg=[3]", "load.time_scale=10"]

@@ -359,7 +359,7 @@ def test_time_steppers_agree_and_close_the_ledger(short_runs):
 
 
 def test_a_restart_continues_the_stick_history(short_runs, tmp_path):
-    from macromol.backends.state import read_states, write_states
+    from macromol.snapshots import read_states, write_states
 
     hht, _ = short_runs["numba-hht"]
     m = hht.model

@@ -50,7 +50,7 @@ def test_a_samples_file_from_before_the_units_still_reads(tmp_path, capsys):
     """Runs cached on disk by verify/report/bench before the rename load through read_samples."""
     code, _, err = run_cli(capsys, "run", *SHORT, "--out", str(tmp_path / "r"), "--json")
     assert code == 0, err
-    from macromol.backends.results import RunResult
+    from macromol.runfiles import RunResult
 
     new = RunResult.load(tmp_path / "r")
     old = new.samples.rename(columns={v: k for k, v in LEGACY_NAMES.items()})
@@ -68,7 +68,7 @@ _OLD_LITERAL = re.compile(r"""(?<!AUX)\[["'](%s)["']\]""" % "|".join(
     n for n in (*LEGACY_NAMES, "twist_nb") if n not in ("residual", "torque", "t")))
 
 
-@pytest.mark.parametrize("module", ["report.py", "calibrate.py", "plots.py", "core/curves.py", "backends/results.py",
+@pytest.mark.parametrize("module", ["report.py", "calibrate.py", "plots.py", "core/curves.py", "runfiles.py",
                                     "backends/base.py", *[f"verification/{p.name}" for p in (ROOT / "verification").glob("*.py")],
                                     *[f"benchmarks/{p.name}" for p in (ROOT / "benchmarks").glob("*.py")]])
 def test_readers_use_the_column_constants(module):

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from ..backends.results import RunResult, _atomic_write_bytes, _jsonable
+from ..fileio import atomic_write as _atomic_write_bytes, json_default as _jsonable
+from ..runfiles import RunResult
 from ..core.columns import COL
 from ..core.forcelaw import ForceLaw, lattice_distances
 from .records import Record, VerifyOptions, material_overrides

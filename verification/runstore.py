@@ -13,7 +13,8 @@ import json
 from pathlib import Path
 
 from ..backends import get_backend
-from ..backends.results import RunResult, RunWriter, _jsonable
+from ..fileio import json_default as _jsonable
+from ..runfiles import RunResult, RunWriter
 from ..core import build_model, load_scene
 
 __all__ = ["RunStore"]
@@ -48,7 +49,7 @@ class RunStore:
 
     def identity(self, scene) -> dict:
         cls = get_backend(self.backend)
-        return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls._validate(self.options)}
+        return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls.validate_options(self.options)}
 
     def run(self, lattice: str, overrides) -> tuple[RunResult, object]:
         """(result, model) of the store's scene with these overrides on this lattice."""

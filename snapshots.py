@@ -20,6 +20,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .core.schedule import ControllerState
+from .fileio import atomic_write
+
 __all__ = ["Snapshot", "STATE_COLUMNS", "STATE_FILE", "SLIP_COLUMNS", "SLIP_FILE", "STICK_COLUMNS", "STICK_FILE", "snapshot_from_backend", "states_frame",
            "write_states", "read_states"]
 
@@ -98,8 +101,6 @@ class Snapshot:
             When the snapshot does not fit the model (other particle count or free set) or
             holds a non-finite state (a diverged run's last snapshot).
         """
-        from ..core.schedule import ControllerState
-
         n = model.lattice.n
         if self.positions.shape != (n, 3):
             raise ValueError(f"state snapshot particles = {self.positions.shape[0]} is not allowed for this model: "
@@ -179,8 +180,6 @@ def write_states(path, snapshots, lattice_shape, bonds=None, contacts=None) -> N
     :class:`~macromol.core.grips.GripContacts`) the snapshots' stick displacements go to
     :data:`STICK_FILE` the same way.
     """
-    from .results import _atomic_write_bytes
-
     if bonds is not None and any(s.slip is not None for s in snapshots):
         B = len(bonds)
         parts = [pd.DataFrame({"snapshot": np.full(B, i, dtype=np.int32), "bond": np.arange(B, dtype=np.int32),
@@ -188,7 +187,7 @@ def write_states(path, snapshots, lattice_shape, bonds=None, contacts=None) -> N
                                "distance_l": bonds.distance, "slip_l": np.asarray(s.slip, dtype=float)})
                  for i, s in enumerate(snapshots) if s.slip is not None]
         slip = pd.concat(parts, ignore_index=True)[list(SLIP_COLUMNS)]
-        _atomic_write_bytes(Path(path).with_name(SLIP_FILE), lambda p: slip.to_parquet(p, index=False))
+        atomic_write(Path(path).with_name(SLIP_FILE), lambda p: slip.to_parquet(p, index=False))
     if contacts is not None and any(s.stick is not None for s in snapshots):
         M = len(contacts.particle)
         parts = [pd.DataFrame({"snapshot": np.full(M, i, dtype=np.int32), "contact": np.arange(M, dtype=np.int32),
@@ -197,9 +196,9 @@ def write_states(path, snapshots, lattice_shape, bonds=None, contacts=None) -> N
                                "xi2_m": np.asarray(s.stick, dtype=float)[:, 1]})
                  for i, s in enumerate(snapshots) if s.stick is not None]
         stick = pd.concat(parts, ignore_index=True)[list(STICK_COLUMNS)]
-        _atomic_write_bytes(Path(path).with_name(STICK_FILE), lambda p: stick.to_parquet(p, index=False))
+        atomic_write(Path(path).with_name(STICK_FILE), lambda p: stick.to_parquet(p, index=False))
     df = states_frame(snapshots, lattice_shape)
-    _atomic_write_bytes(Path(path), lambda p: df.to_parquet(p, index=False))
+    atomic_write(Path(path), lambda p: df.to_parquet(p, index=False))
 
 
 def read_states(path) -> list[Snapshot]:

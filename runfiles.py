@@ -4,13 +4,18 @@ Contract: samples are a pandas DataFrame with :data:`~macromol.core.columns.SAMP
 (unit-suffixed names, :data:`~macromol.core.columns.COL`; units in the Parquet schema);
 :class:`RunWriter` keeps ``samples.parquet`` and ``run.json`` in an output folder up to date
 during the run, each replaced atomically, so an interrupted run keeps what it finished.
+
+It sits below the back ends (``backends/base.py`` imports it, never the reverse) and beside
+the readers of run folders (the CLI, plots, the report, calibration, verification), which
+import it without loading any back end; the particle-state file is :mod:`macromol.snapshots`,
+atomic writes and JSON are :mod:`macromol.fileio`.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,11 +23,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..core.curves import curve_figures
-from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS, read_samples, write_samples
+from .core.curves import curve_figures
+from .core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS, read_samples, write_samples
+from .fileio import atomic_write, iso_time, json_default, versions
+from .outputs import FolderLock
+from .snapshots import STATE_FILE, read_states, write_states
 
-__all__ = ["RunResult", "RunWriter", "make_metadata", "versions", "LEDGER_TRUST", "RUN_FILES", "RATE_DISSIPATION_WARNING", "COL",
-           "SAMPLE_COLUMNS", "read_samples"]
+__all__ = ["RunResult", "RunWriter", "Statistics", "make_metadata", "LEDGER_TRUST", "RUN_FILES", "RATE_DISSIPATION_WARNING"]
 
 #: the files of one run's result (what ``macromol run --overwrite`` replaces)
 RUN_FILES = ("samples.parquet", "run.json", "state.parquet")
@@ -43,20 +50,43 @@ LEDGER_TRUST = 1e-2
 RATE_DISSIPATION_WARNING = 1e-2
 
 
-def versions() -> dict:
-    """Versions of Python and the packages a result depends on."""
-    import importlib.metadata as md
+@dataclass
+class Statistics:
+    """Counters every back end fills (zero where a counter does not apply).
 
-    out = {"python": platform.python_version()}
-    for pkg in ("macromol", "numpy", "scipy", "numba", "pandas", "heyoka"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = None
-    return out
+    What ``run.json`` stores as ``statistics``; a back end may subclass it with figures of
+    its own (heyoka's smallest step), which a resumed run does not add up
+    (:meth:`RunWriter.combined`).
+    """
+
+    steps: int = 0
+    rejected_steps: int = 0
+    force_evaluations: int = 0
+    jacobian_evaluations: int = 0
+    factorizations: int = 0
+    newton_iterations: int = 0
+    neighbour_rebuilds: int = 0
+    #: force evaluations that came out NaN or infinite at a trial state the integrator then
+    #: rejected (scipy's explicit RK methods past their stability limit); accepted states are
+    #: always finite, or the run stops as diverged
+    nonfinite_trial_evaluations: int = 0
+    compile_s: float = 0.0
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        """The counters as a plain dict (what ``run.json`` stores)."""
+        return dataclasses.asdict(self)
 
 
 def make_metadata(backend) -> dict:
+    """What ``run.json`` says of a run besides its figures: the scene (name, hash, values), the
+    lattice, the back end with its capabilities and options, versions, platform and time.
+
+    Parameters
+    ----------
+    backend : macromol.backends.base.Backend
+        The back end of the run (its model, name, capabilities and validated options).
+    """
     model = backend.model
     scene = model.scene
     return {
@@ -91,7 +121,7 @@ class RunResult:
         Scene (name, hash, values), back end, options, versions.
     max_kinetic_ratio : float
         Largest kinetic/internal energy ratio seen in the torsion modes (quasi-static check).
-    states : list of macromol.backends.state.Snapshot or None
+    states : list of macromol.snapshots.Snapshot or None
         The particles' state at the end of every mode and at the end of the run
         (``state.parquet`` beside ``samples.parquet``); None for a result loaded from a
         folder without that file.
@@ -171,41 +201,9 @@ class RunResult:
         folder = Path(folder)
         meta = json.loads((folder / "run.json").read_text())
         df = read_samples(folder / "samples.parquet")  # files from before the unit suffixes too
-        from .state import STATE_FILE, read_states
-
         states = read_states(folder / STATE_FILE) if (folder / STATE_FILE).exists() else None
         return cls(df, meta["statistics"], meta["status"], meta["message"], meta["metadata"], meta.get("max_kinetic_ratio", 0.0),
                    states, meta.get("signal"))
-
-
-def _umask() -> int:
-    """The process umask, read without changing it where the kernel says it (Linux ≥ 4.7):
-    ``os.umask`` can only be read by setting it, which races with other threads' files."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def _atomic_write_bytes(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        # mkstemp makes the file 0600 whatever the umask; the result gets the permissions
-        # a plain open() would have given it (issue 21: results were -rw------- for everyone)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 class RunWriter:
@@ -225,9 +223,6 @@ class RunWriter:
     """
 
     def __init__(self, folder, backend, prior: "RunResult | None" = None, start=None):
-        from ..outputs import FolderLock
-        from .state import STATE_FILE
-
         self.folder = Path(folder)
         self.backend = backend
         self.rows: list[dict] = []
@@ -254,8 +249,6 @@ class RunWriter:
 
     @property
     def outputs(self) -> dict:
-        from .state import STATE_FILE
-
         return {"samples": str(self.folder / "samples.parquet"), "run": str(self.folder / "run.json"),
                 "state": str(self.folder / STATE_FILE)}
 
@@ -277,8 +270,6 @@ class RunWriter:
 
     def state(self, snapshots) -> None:
         """Rewrite ``state.parquet`` with every snapshot so far (called at each mode end and at the end)."""
-        from .state import STATE_FILE, write_states
-
         model = self.backend.model
         write_states(self.folder / STATE_FILE, [*self.prior_states, *snapshots], model.lattice.shape,
                      getattr(model, "bonds", None), model.contacts if model.contact.has_stick else None)
@@ -287,14 +278,12 @@ class RunWriter:
         """The whole run so far: ``result`` (this writer's run) after the runs it continues."""
         if self.prior is None:
             return result
-        from .base import Statistics
-
         df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
         df[COL.mode] = df[COL.mode].astype("int8")
         prior_segments = self.prior.metadata.get("segments") or [_segment(self.prior, None)]
         segments = [*prior_segments, _segment(result, self.resume_t)]
         # Statistics' own counters add up over the runs; a back end's other figures (heyoka's
-        # smallest step, its mean contact set, …) are the last run's, each run's in segments
+        # smallest step, its mean contact set, …) are the last run's, each run's in segments.
         stats = dict(result.statistics)
         for name in Statistics.__dataclass_fields__:
             stats[name] = sum(seg["statistics"].get(name, 0) for seg in segments)
@@ -308,8 +297,8 @@ class RunWriter:
         # whose status stays "running", from a live one (macromol.outputs.run_is_alive)
         now = time.time()
         payload = {**payload, "pid": os.getpid(), "host": platform.node(),
-                   "started": _iso(self.started), "heartbeat": _iso(now), "heartbeat_unix": now}
-        _atomic_write_bytes(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=_jsonable)))
+                   "started": iso_time(self.started), "heartbeat": iso_time(now), "heartbeat_unix": now}
+        atomic_write(self.folder / "run.json", lambda p: Path(p).write_text(json.dumps(payload, indent=2, default=json_default)))
 
     def close(self) -> None:
         """Release the folder's lock (done by the final call; idempotent)."""
@@ -323,7 +312,7 @@ class RunWriter:
                     if r[COL.t] > self.resume_t + 1e-12 * max(1.0, abs(self.resume_t))]
         self.rows.extend(rows)
         df = pd.DataFrame(self.rows, columns=list(SAMPLE_COLUMNS))
-        _atomic_write_bytes(self.folder / "samples.parquet", lambda p: write_samples(df, p))
+        atomic_write(self.folder / "samples.parquet", lambda p: write_samples(df, p))
         if result is not None:
             result = self.combined(result)
             payload = {"status": result.status, "message": result.message, "metadata": result.metadata,
@@ -346,19 +335,3 @@ def _segment(result: "RunResult", t_start) -> dict:
     return {"t_start_s": t0, "t_end_s": float(s[COL.t].iloc[-1]) if len(s) else t0, "status": result.status,
             "message": result.message, "statistics": dict(result.statistics),
             "created": result.metadata.get("created")}
-
-
-def _iso(t: float) -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%S", time.localtime(t)) + f".{int(1000 * (t % 1)):03d}" + time.strftime("%z", time.localtime(t))
-
-
-def _jsonable(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (tuple, set)):
-        return list(o)
-    return str(o)
