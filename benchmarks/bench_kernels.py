@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .common import Benchmark, build_model
+from .kernel_speed import ns_per_pair_entry
 
 
 class PairForce(Benchmark):
@@ -30,8 +31,6 @@ class PairForce(Benchmark):
         self.cm.forces(self.q, self.v, self.theta, 0.0, with_energy=False)
 
     def track_ns_per_pair(self, lattice):
-        from macromol.backends.kernels import time_pair_force
-
-        return time_pair_force(self.cm, repeats=5)
+        return ns_per_pair_entry(self.cm, repeats=5)
 
     track_ns_per_pair.unit = "ns"

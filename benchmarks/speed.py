@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from macromol.benchmarks.kernel_speed import ns_per_pair_entry
 from macromol.core.columns import COL
 
 __all__ = ["pair_force_ns", "explicit_step_us", "hht_step_us", "hht_factor_ms", "run_wall_s", "main"]
@@ -28,9 +29,7 @@ def _model(lattice: str, scene: str = "reversed-torsion", overrides=()):
 
 def pair_force_ns(lattice: str, repeats: int = 7) -> float:
     """Nanoseconds per pair-list entry of the compiled force kernel (median of repeats)."""
-    from macromol.backends.kernels import time_pair_force
-
-    return time_pair_force(_model(lattice), repeats=repeats)
+    return ns_per_pair_entry(_model(lattice), repeats=repeats)
 
 
 def explicit_step_us(lattice: str, steps: int = 20000, repeats: int = 5) -> float:

@@ -19,6 +19,7 @@ from macromol.core import build_model, load_scene
 from macromol.core.contact import contact_forces, face_normals
 from macromol.core.lattice import build_lattice
 from macromol.backends import kernels as K
+from macromol.benchmarks.kernel_speed import ns_per_pair_entry
 
 RTOL = 1e-12
 DEG = math.pi / 180.0
@@ -467,7 +468,7 @@ def test_kernels_callable_from_njit(models, compiled):
 
 
 def test_time_pair_force_and_counters(models, compiled):
-    ns = K.time_pair_force(compiled["sock63"], repeats=3, min_seconds=0.005)
+    ns = ns_per_pair_entry(compiled["sock63"], repeats=3, min_seconds=0.005)
     assert math.isfinite(ns) and ns > 0
     cm = compiled["sock63"]
     before = cm.pair_evaluations
