@@ -1596,7 +1596,7 @@ def run_command(args, print_json) -> int:
     if args.tol is not None:
         from .backends import get_backend
 
-        options["rtol" if get_backend(args.backend).capabilities.knob == "rtol" else "tol"] = args.tol
+        options[get_backend(args.backend).tolerance_option()] = args.tol
     start = {}
     if args.start_A0 is not None:
         start["A0"] = args.start_A0 * 1e9

@@ -278,7 +278,7 @@ def _cmd_run(args) -> int:
     if args.dt is not None:
         options["dt"] = args.dt
     if args.tol is not None:  # the tolerance knob: "tol" (HHT) or "rtol" (scipy solvers)
-        options["rtol" if cls.capabilities.knob == "rtol" else "tol"] = args.tol
+        options[cls.tolerance_option()] = args.tol
     if args.unsafe_dt:
         options["unsafe_dt"] = True
     cls.validate_options(options)  # a bad option is an error before the folder is touched

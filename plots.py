@@ -19,12 +19,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from .backends import BACKENDS  # noqa: E402
 from .core.curves import BACKLASH_MODES, TORSION_MODES, remove_backlash  # noqa: E402
 from .core.columns import COL  # noqa: E402
 from .core.schedule import MODE_NAMES  # noqa: E402
 
 __all__ = [
-    "STYLE", "lattice_colour", "backend_colour", "save_figure", "publish", "knob_series", "hysteresis_figure", "raw_torque_figure",
+    "STYLE", "lattice_colour", "backend_colour", "backend_marker", "save_figure", "publish", "knob_series", "hysteresis_figure", "raw_torque_figure",
     "corner_acceleration_figure", "acceleration_psd_figure", "energy_ledger_figure", "convergence_figure",
     "work_precision_figure", "envelope", "plasticity_figure",
 ]
@@ -51,9 +52,6 @@ STYLE = {
 #: the paper's Fig. 11 colours: red 16, blue 63, green 160; finer lattices continue the cycle
 _LATTICE_COLOURS = {16: "#d62728", 63: "#1f77b4", 160: "#2ca02c"}
 _EXTRA_COLOURS = ("#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
-_BACKEND_COLOURS = {"numba-hht": "#1f77b4", "numba-explicit": "#ff7f0e", "scipy-radau": "#2ca02c",
-                    "scipy-bdf": "#d62728", "scipy-lsoda": "#9467bd", "scipy-dop853": "#8c564b",
-                    "heyoka": "#e377c2"}
 #: mode shading by kind: backlash grey, torsion warm, unloading cool
 _MODE_FILL = {"backlash": "#bdbdbd", "torsion": "#fdd0a2", "unloading": "#c6dbef"}
 _MODE_LINE = {1: "#636363", 2: "#e6550d", 3: "#3182bd", 4: "#969696", 5: "#a63603",
@@ -72,10 +70,30 @@ def lattice_colour(particles: int) -> str:
 
 
 def backend_colour(name: str) -> str:
-    """Colour of a back end, the same in every figure."""
-    if name in _BACKEND_COLOURS:
-        return _BACKEND_COLOURS[name]
+    """Colour of a back end, the same in every figure: its own (``Backend.colour``), else one
+    of the extra palette chosen by its name.
+
+    Parameters
+    ----------
+    name : str
+        The back end's registered name (an unregistered one, from an old table, gets a palette colour).
+    """
+    cls = BACKENDS.get(name)
+    if cls is not None and cls.colour is not None:
+        return cls.colour
     return _EXTRA_COLOURS[sum(map(ord, name)) % len(_EXTRA_COLOURS)]
+
+
+def backend_marker(name: str) -> str:
+    """Marker of a back end in the work–precision diagrams: its own (``Backend.marker``), else "o".
+
+    Parameters
+    ----------
+    name : str
+        The back end's registered name.
+    """
+    cls = BACKENDS.get(name)
+    return cls.marker if cls is not None else "o"
 
 
 def save_figure(fig, folder, stem: str) -> dict:
@@ -516,9 +534,7 @@ def _slope_guide(ax, p: int) -> None:
 
 
 # ---- work–precision --------------------------------------------------------------------------------
-#: markers per back end, so the diagrams of different lattices read alike (colours: backend_colour)
-_BACKEND_MARKERS = {"numba-hht": "o", "numba-explicit": "s", "scipy-radau": "^", "scipy-bdf": "v",
-                    "scipy-lsoda": "D", "scipy-dop853": "P", "heyoka": "X"}
+#: markers per lattice where one diagram draws several (per back end: backend_marker, colours: backend_colour)
 _LATTICE_MARKERS = ("o", "s", "^", "D", "v")
 _TIME_LABELS = {"wall_s": "wall time of the run  [s]  (median; compile excluded)",
                 "cpu_s": "CPU time of the run  [s]  (median; compile excluded)"}
@@ -584,7 +600,7 @@ def work_precision_figure(table: pd.DataFrame, source: str = "", references: dic
             key = key if isinstance(key, tuple) else (key,)
             name, lat = str(key[0]), (key[1] if by_lattice else None)
             marker = (lattice_marker.setdefault(lat, _LATTICE_MARKERS[len(lattice_marker) % len(_LATTICE_MARKERS)])
-                      if by_lattice else _BACKEND_MARKERS.get(name, "o"))
+                      if by_lattice else backend_marker(name))
             colour = backend_colour(name)
             st = status.loc[g.index]
             capped, failed = int((st == "wall-limit").sum()), int((~st.isin(["completed", "wall-limit"])).sum())

@@ -22,15 +22,19 @@ and register it with :func:`register`.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import difflib
 import enum
 import importlib
 import importlib.util
+import pkgutil
+import re
 import json
 import math
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, ClassVar
 
 import numpy as np
@@ -45,7 +49,8 @@ from .layout import AUX
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
     "BACKENDS", "OPTIONAL_BACKENDS", "positive", "register", "get_backend", "load_backends", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
-    "estimated_duration", "divergence_cause", "parse_key_values", "load_backends", "BACKEND_MODULES",
+    "estimated_duration", "divergence_cause", "parse_key_values", "load_backends", "BACKEND_MODULES", "backend_modules",
+    "Ladder", "verification_ladders", "verification_full_extra",
 ]
 
 # the samples' column names live in one place (core/columns.py, unit-suffixed); these
@@ -228,6 +233,30 @@ def positive(x) -> bool:
 
 
 @dataclass(frozen=True)
+class Ladder:
+    """An accuracy ladder of a back end: its one knob's values, loose → tight.
+
+    Attributes
+    ----------
+    option : str
+        The option the ladder sets ("dt", "tol", "rtol", or "dt_factor": a multiple of the
+        back end's own default step, so that the ladder follows the lattice).
+    values : tuple of float
+        The rungs, loose → tight.
+    fixed : dict
+        Other options every rung sets (work–precision: ``events=False`` where a back end could
+        locate the schedule's switches).
+    full_extra : tuple of float
+        Rungs added by ``macromol verify --full``.
+    """
+
+    option: str
+    values: tuple
+    fixed: dict = dataclasses.field(default_factory=dict)
+    full_extra: tuple = ()
+
+
+@dataclass(frozen=True)
 class Option:
     """A back-end option: default, a check returning True when the value is allowed, help text."""
 
@@ -263,22 +292,45 @@ def parse_key_values(items, what: str = "--option") -> dict:
     return out
 
 
-#: the modules of the package that define back ends, imported by :func:`load_backends`
+#: the shipped back-end modules in the order they register (the order of :data:`BACKENDS`);
+#: :func:`backend_modules` finds any other module of the package that registers one after them
 BACKEND_MODULES = ("numba_hht", "numba_explicit", "scipy_ivp", "heyoka_taylor", "lammps")
+_REGISTERS = re.compile(r"^@register\b", re.M)
 
 
-def load_backends(package: str = __name__.rsplit(".", 1)[0], modules=BACKEND_MODULES) -> None:
+def backend_modules(package: str = __name__.rsplit(".", 1)[0]) -> list[str]:
+    """The modules of ``package`` that define a back end: :data:`BACKEND_MODULES`, then every
+    other module whose source has a class decorated ``@register`` (so a new back end is one new
+    file), by name.
+
+    Parameters
+    ----------
+    package : str
+        The package holding the modules (``macromol.backends``).
+    """
+    spec = importlib.util.find_spec(package)
+    found = []
+    for info in pkgutil.iter_modules(list(spec.submodule_search_locations or ())):
+        if info.ispkg or info.name in BACKEND_MODULES or info.name.startswith("_"):
+            continue
+        path = Path(info.module_finder.path) / f"{info.name}.py"
+        if path.exists() and _REGISTERS.search(path.read_text(encoding="utf-8")):
+            found.append(info.name)
+    return [*BACKEND_MODULES, *sorted(found)]
+
+
+def load_backends(package: str = __name__.rsplit(".", 1)[0], modules=None) -> None:
     """Import every back-end module so it registers (optional ones skip when their package is missing).
 
     Parameters
     ----------
     package : str
         The package holding the modules (``macromol.backends``).
-    modules : sequence of str
-        Their names in it.
+    modules : sequence of str, optional
+        Their names in it (default: :func:`backend_modules`).
     """
     # by name at run time, not by an import statement: the back-end modules import this one
-    for mod in modules:
+    for mod in (backend_modules(package) if modules is None else modules):
         if importlib.util.find_spec(f"{package}.{mod}") is None:
             continue
         try:
@@ -287,6 +339,30 @@ def load_backends(package: str = __name__.rsplit(".", 1)[0], modules=BACKEND_MOD
             if exc.name and exc.name.split(".")[0] in OPTIONAL_BACKENDS:
                 continue
             raise
+
+
+def _table_order(cls) -> int:
+    # fixed-step first, then implicit, explicit adaptive and Taylor: how the checks list them
+    c = cls.capabilities
+    return {"explicit": 0 if not c.adaptive else 2, "implicit": 1}.get(c.kind, 3)
+
+
+def verification_ladders() -> dict:
+    """Every registered back end's ladder of ``macromol verify``: name → (option, values).
+
+    In :func:`_table_order` (then registration order), as ``verification.dynamics.LADDERS``
+    has always listed them: the report's cache key includes its repr.
+    """
+    load_backends()
+    return {name: (lad.option, lad.values) for name, cls in sorted(BACKENDS.items(), key=lambda kv: _table_order(kv[1]))
+            for lad in [cls.verify_ladder_or_default()]}
+
+
+def verification_full_extra() -> dict:
+    """name → the rungs ``macromol verify --full`` adds, for the back ends that have any."""
+    load_backends()
+    return {name: cls.verify_ladder.full_extra for name, cls in BACKENDS.items()
+            if cls.verify_ladder is not None and cls.verify_ladder.full_extra}
 
 
 def register(cls):
@@ -325,6 +401,40 @@ class Backend(abc.ABC):
     name: ClassVar[str] = "base"
     capabilities: ClassVar[Capabilities]
     options: ClassVar[dict[str, Option]] = {}
+    #: what a caller needs besides the options, on the back end (issue 18): its colour and
+    #: marker in figures (None: one of the extra palette, chosen by name; plots.backend_colour)
+    colour: ClassVar[str | None] = None
+    marker: ClassVar[str] = "o"
+    #: its accuracy ladder in ``macromol verify`` (convergence, agreement) and in the
+    #: work–precision sweep (``macromol bench work-precision``); None: one from its knob
+    #: (:meth:`verify_ladder_or_default`, :meth:`work_precision_ladder_or_default`)
+    verify_ladder: ClassVar[Ladder | None] = None
+    work_precision_ladder: ClassVar[Ladder | None] = None
+
+    @classmethod
+    def tolerance_option(cls) -> str:
+        """The option the command line's ``--tol`` sets: "rtol" for a back end whose knob is
+        scipy's relative tolerance, else "tol" (a fixed-step back end has none: its error names
+        the option)."""
+        return "rtol" if cls.capabilities.knob == "rtol" else "tol"
+
+    @classmethod
+    def verify_ladder_or_default(cls) -> Ladder:
+        """:attr:`verify_ladder`, or for a back end without one a ladder from its knob
+        (tolerances 1e-4 → 1e-8, or the default step and its half)."""
+        if cls.verify_ladder is not None:
+            return cls.verify_ladder
+        knob = cls.capabilities.knob
+        return Ladder(knob, (1e-4, 1e-6, 1e-8)) if knob != "dt" else Ladder("dt_factor", (1.0, 0.5))
+
+    @classmethod
+    def work_precision_ladder_or_default(cls) -> Ladder:
+        """:attr:`work_precision_ladder`, or for a back end without one a ladder from its knob
+        (tolerances 1e-3 → 1e-7, or the default step down to a quarter)."""
+        if cls.work_precision_ladder is not None:
+            return cls.work_precision_ladder
+        knob = cls.capabilities.knob
+        return Ladder("dt_factor", (1.0, 0.5, 0.25)) if knob == "dt" else Ladder(knob, (1e-3, 1e-5, 1e-7))
 
     def __init__(self, model, **options):
         self.model = model

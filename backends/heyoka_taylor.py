@@ -64,7 +64,7 @@ import numpy as np
 
 import heyoka as hy
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, estimated_duration, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Statistics, Status, estimated_duration, register
 from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, STICK_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
@@ -207,6 +207,9 @@ class HeyokaTaylor(Backend):
     name = "heyoka"
     # order at the default tol; the actual order follows tol (taylor_order, stats.taylor_order)
     capabilities = Capabilities(kind="taylor", order=15, adaptive=True, native_events=True, uses_jacobian=False, knob="tol")
+    colour, marker = "#e377c2", "X"
+    verify_ladder = Ladder("tol", (1e-6, 1e-9, 1e-12))
+    work_precision_ladder = Ladder("tol", (1e-6, 1e-9, 1e-13))
     options = {
         "tol": Option(1e-12, lambda x: 1e-16 <= x < 1, "a number in [1e-16, 1)",
                       "heyoka tolerance (absolute on the scaled state: displacements in l, velocities in l/T0); sets order and step"),

@@ -71,7 +71,7 @@ import sys
 import numpy as np
 from numba import njit
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Status, register
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_CONTACT, AUX_D_FRICTION, AUX_U_CONTACT,
                       N_AUX, contact_forces)
 from .layout import AUX
@@ -579,6 +579,11 @@ class LammpsBackend(Backend):
 
     name = "lammps"
     capabilities = Capabilities(kind="explicit", order=2, adaptive=False, native_events=False, uses_jacobian=False, knob="dt")
+    # velocity Verlet at the explicit rule's step: stability-limited like numba-explicit, so its
+    # default step only in the checks (a halving doubles the dearest run of the check;
+    # docs/lammps.md); the sweep runs it on the clamped and the socket scenes
+    verify_ladder = Ladder("dt_factor", (1.0,))
+    work_precision_ladder = Ladder("dt_factor", (1.0, 0.5))
     options = {
         "dt": Option(None, lambda x: x > 0, "a step > 0 s", "time step (default: safety × critical step)"),
         "safety": Option(0.8, lambda s: 0 < s <= 1, "a number in (0, 1]", "fraction of the critical step used by default"),

@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Status, register
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_FRICTION, AUX_DRIVE_TORQUE,
                       AUX_DRIVEN_POWER, AUX_KE, N_AUX, CompiledModel, generalized_force, refresh_neighbours, slider_commit,
                       stick_commit)
@@ -312,6 +312,12 @@ class NumbaExplicit(Backend):
 
     name = "numba-explicit"
     capabilities = Capabilities(kind="explicit", order=2, adaptive=False, native_events=False, uses_jacobian=False, knob="dt")
+    colour, marker = "#ff7f0e", "s"
+    # its default step only, halved and quartered by --full: stability sets the step far below
+    # what accuracy needs
+    verify_ladder = Ladder("dt_factor", (1.0,), full_extra=(0.5, 0.25))
+    # a larger step is unstable, so the sweep can only go tighter
+    work_precision_ladder = Ladder("dt_factor", (1.0, 0.5))
     options = {
         "dt": Option(None, lambda x: x > 0, "a step > 0 s", "time step (default: safety × critical step)"),
         "rho_b": Option(0.8, lambda r: 0.3 <= r <= 1.0, "a number in [0.3, 1]", "spectral radius at the bifurcation (1 = central difference)"),

@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, positive, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Status, positive, register
 from .kernels import jacobian_csr_data
 from .layout import RATE_INDEX
 
@@ -172,6 +172,9 @@ class NumbaHHT(Backend):
 
     name = "numba-hht"
     capabilities = Capabilities(kind="implicit", order=2, adaptive=True, native_events=False, uses_jacobian=True, knob="tol")
+    colour, marker = "#1f77b4", "o"
+    verify_ladder = Ladder("dt", (4e-5, 2e-5, 1e-5))
+    work_precision_ladder = Ladder("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7))
     options = {
         "tol": Option(1e-4, lambda x: 0 < x < 1, "a number in (0, 1)", "local truncation error per step, relative to the lattice spacing"),
         "dt": Option(None, positive, "a step > 0 s", "fixed step: turns the error control off"),

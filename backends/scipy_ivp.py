@@ -129,7 +129,7 @@ discontinuously at the cutoff ``2l``, where pairs of the rest lattice sit exactl
 (successive increments must shrink) fails at any size of increment, so Radau/BDF can cut the
 step to ~1e-12 s and never recover (seen on the 63 lattice at t ≈ 2 µs with a tighter
 velocity scale than the one above): an increment below ``NEWTON_NOISE`` (1 %) of the Newton
-tolerance counts as converged (:func:`_noise_tolerant_collocation`) — with the literal
+tolerance counts as converged (:mod:`macromol.backends.scipy_newton`) — with the literal
 damping weight only: ``material.damping_envelope = "step"`` weights f by the STEP envelope,
 nothing switches at 2l, and scipy's own Newton test runs unchanged (issue 17). The wall limit
 (``max_wall_s``) is also checked between solver steps, not only at control instants, so a
@@ -159,12 +159,11 @@ import scipy.integrate as si
 import scipy.sparse as sp
 from numba import njit, types
 from numba.experimental import structref
-from scipy.integrate._ivp import bdf as _bdf_module
-from scipy.integrate._ivp import radau as _radau_module
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Status, positive, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Status, positive, register
 from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
 from .layout import RATE_INDEX
+from .scipy_newton import CappedBDF, NoiseTolerantRadau
 
 __all__ = ["ScipyRadau", "ScipyBDF", "ScipyLSODA", "ScipyDOP853", "DENSE_LIMIT", "REDUCED_DENSE_LIMIT", "absolute_tolerance",
            "first_order_jacobian", "stick_blocks", "stick_scale", "stick_window"]
@@ -740,7 +739,7 @@ class _ScipyBackend(Backend):
         scene on 16); Radau, L-stable and stiffly accurate, steps over it. Its counters are
         added to the statistics.
         """
-        r = _Radau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
+        r = NoiseTolerantRadau(self._rhs, t, y, t + h, rtol=self.opts["rtol"], atol=self.atol, jac=self._jac)
         if not (self.nb or self.nx):  # the reduction assumes the (q, v) blocks only: not with λ or ξ
             r.lu, r.solve_lu = reduced_linear_algebra(r, self.n, np.asarray(self.model.mass_vector, float), lambda: self._KC)
         try:
@@ -860,84 +859,12 @@ class _ScipyBackend(Backend):
         self._sync_stats()
 
 
-#: a Newton increment below this fraction of the solver's Newton tolerance counts as converged
-NEWTON_NOISE = 1e-2
-_COLLOCATION = _radau_module.solve_collocation_system
-_BDF_SYSTEM = _bdf_module.solve_bdf_system
-
-
-def _rms(x):
-    return float(np.linalg.norm(x) / math.sqrt(x.size))
-
-
-def _noise_tolerant_collocation(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve_lu):
-    """scipy's Radau Newton iteration, plus: stagnation at the noise floor is convergence.
-
-    scipy declares divergence whenever two successive increments do not shrink (rate ≥ 1),
-    however small they are. Here the RHS is not smooth at the rest lattice — the pair damping
-    switches off at the cutoff 2l, where pairs sit (module docstring) — so near rest the
-    iteration stalls at increments of ~1e-7 of the error scale and scipy cuts the step to
-    1e-12 s forever (the 63 lattice at t ≈ 2 µs). An iterate whose last increment is below
-    ``NEWTON_NOISE × tol`` is accepted: it is that close to the Newton tolerance already.
-    """
-    last = {}
-
-    def solve(LU, b):
-        x = solve_lu(LU, b)
-        last["complex" if np.iscomplexobj(x) else "real"] = x
-        return x
-
-    converged, k, Z, rate = _COLLOCATION(fun, t, y, h, Z0, scale, tol, LU_real, LU_complex, solve)
-    if not converged and rate is not None and rate >= 1 and len(last) == 2:
-        dW = np.stack([last["real"], last["complex"].real, last["complex"].imag])
-        if np.all(np.isfinite(dW)) and _rms(dW / scale) < NEWTON_NOISE * tol:
-            return True, k, Z, rate
-    return converged, k, Z, rate
-
-
-def _noise_tolerant_bdf(fun, t_new, y_predict, c, psi, LU, solve_lu, scale, tol):
-    """scipy's BDF Newton iteration with the noise-floor acceptance of :func:`_noise_tolerant_collocation`."""
-    last = []
-
-    def solve(LU_, b):
-        x = solve_lu(LU_, b)
-        last.append(x)
-        return x
-
-    converged, k, y, d = _BDF_SYSTEM(fun, t_new, y_predict, c, psi, LU, solve, scale, tol)
-    if not converged and len(last) >= 2 and np.all(np.isfinite(last[-1])) and _rms(last[-1] / scale) < NEWTON_NOISE * tol:
-        return True, k, y, d
-    return converged, k, y, d
-
-
-class _Swap:
-    """Replace a module attribute for the duration of a ``with`` block (restored on exit)."""
-
-    def __init__(self, module, name, value):
-        self.module, self.name, self.value = module, name, value
-
-    def __enter__(self):
-        self.saved = getattr(self.module, self.name)
-        setattr(self.module, self.name, self.value)
-
-    def __exit__(self, *exc):
-        setattr(self.module, self.name, self.saved)
-
-
-class _Radau(si.Radau):
-    """scipy's Radau with the noise-tolerant Newton test (:func:`_noise_tolerant_collocation`).
-
-    scipy reads its Newton routine from the module ``scipy.integrate._ivp.radau`` on every
-    step; it is swapped for this solver's own steps only (single-threaded use).
-    """
-
-    noise_tolerant = True
-
-    def _step_impl(self):
-        if not self.noise_tolerant:
-            return super()._step_impl()
-        with _Swap(_radau_module, "solve_collocation_system", _noise_tolerant_collocation):
-            return super()._step_impl()
+#: the accuracy ladders of the scipy solvers: ``macromol verify``'s, and the work–precision
+#: sweep's, which switches the schedule at control instants (``events=False``) as every back end can
+_VERIFY_LADDER = Ladder("rtol", (1e-4, 1e-6, 1e-8))
+_WORK_PRECISION_LADDER = Ladder("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False})
+#: the option of the solvers that carry the first stretch after a reversal with Radau (BDF, LSODA)
+RELAX_STEP = Option(1e-6, positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)")
 
 
 def _radau_bdf_options():
@@ -1030,28 +957,11 @@ class ScipyRadau(_ImplicitWithSparseJacobian):
 
     name = "scipy-radau"
     method = "Radau"
-    solver_class = _Radau
+    solver_class = NoiseTolerantRadau
     capabilities = Capabilities(kind="implicit", order=5, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
-
-
-class _CappedBDF(si.BDF):
-    """scipy's BDF with its order capped at ``max_order``.
-
-    scipy's BDF has no order option: its order selection reads the module constant
-    ``scipy.integrate._ivp.bdf.MAX_ORDER`` (5) on every step. The cap lowers that constant
-    for the duration of this solver's own steps only (restored on exit; single-threaded
-    use), together with the noise-tolerant Newton test (:func:`_noise_tolerant_bdf`). ``tests/test_scipy.py`` checks that the cap holds, so a scipy release
-    that changes this internal fails a test instead of silently ignoring the option.
-    """
-
-    max_order = 5
-    noise_tolerant = True
-
-    def _step_impl(self):
-        newton = _noise_tolerant_bdf if self.noise_tolerant else _bdf_module.solve_bdf_system
-        with _Swap(_bdf_module, "MAX_ORDER", min(self.max_order, _bdf_module.MAX_ORDER)), \
-                _Swap(_bdf_module, "solve_bdf_system", newton):
-            return super()._step_impl()
+    colour, marker = "#2ca02c", "^"
+    verify_ladder = _VERIFY_LADDER
+    work_precision_ladder = _WORK_PRECISION_LADDER
 
 
 @register
@@ -1060,10 +970,13 @@ class ScipyBDF(_ImplicitWithSparseJacobian):
 
     name = "scipy-bdf"
     method = "BDF"
-    solver_class = _CappedBDF
+    solver_class = CappedBDF
     capabilities = Capabilities(kind="implicit", order=2, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
+    colour, marker = "#d62728", "v"
+    verify_ladder = _VERIFY_LADDER
+    work_precision_ladder = _WORK_PRECISION_LADDER
     options = {**_radau_bdf_options(),
-               "relax_step": Option(1e-6, positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "relax_step": RELAX_STEP,
                "max_order": Option(2, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
                                    "highest BDF order (orders ≥ 3 are not A-stable: see the module docstring)", convert=int)}
 
@@ -1084,8 +997,11 @@ class ScipyLSODA(_ScipyBackend):
     finite_horizon = True
     carry_first_step = False
     capabilities = Capabilities(kind="implicit", order=12, adaptive=True, native_events=True, uses_jacobian=True, knob="rtol")
+    colour, marker = "#9467bd", "D"
+    verify_ladder = _VERIFY_LADDER
+    work_precision_ladder = _WORK_PRECISION_LADDER
     options = {**_ScipyBackend.common_options,
-               "relax_step": Option(1e-6, positive, "a time > 0 s", "Radau start-up stretch where the drive reverses (module docstring)"),
+               "relax_step": RELAX_STEP,
                "jacobian": Option("analytic", lambda s: s in ("analytic", "fd"), "'analytic' or 'fd'",
                                   "the analytic Jacobian (dense: LSODA has no sparse path), or LSODA's own differences", convert=str),
                "max_order": Option(None, lambda k: 1 <= k <= 5, "an integer in [1, 5]",
@@ -1123,6 +1039,11 @@ class ScipyDOP853(_ScipyBackend):
     method = "DOP853"
     solver_class = si.DOP853
     capabilities = Capabilities(kind="explicit", order=8, adaptive=True, native_events=True, uses_jacobian=False, knob="rtol")
+    colour, marker = "#8c564b", "P"
+    verify_ladder = _VERIFY_LADDER
+    # stability-limited: the cost hardly depends on the knob (at rtol 1e-2 and 1e-3 it lands
+    # close while its ledger is broken: docs/benchmarks.md)
+    work_precision_ladder = Ladder("rtol", (1e-2, 1e-3, 1e-7), {"events": False})
 
     def _solver_kwargs(self):
         return {}

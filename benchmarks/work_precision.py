@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 from pathlib import Path
 
+from macromol.backends import BACKENDS, get_backend
 from macromol.runfiles import LEDGER_TRUST
 from macromol.core.columns import COL, read_samples, write_samples
 from macromol.fileio import atomic_write
@@ -57,21 +58,12 @@ __all__ = [
 SWEEP_OVERRIDES = ("load.angles_deg=[0.3,-0.2,0.1]", "grips.backlash_deg=0.2017", "contact.stiction_velocity_mm_s=100",
                    "output.sample_angle_deg=0.01", "load.contact_torque_Nm=1")
 
-#: per back end: (option swept, values loose → tight, fixed options). "dt_factor" multiplies the
-#: back end's own default step (explicit: safety × damped critical step), so it follows the lattice;
-#: a larger step is unstable, so the explicit sweep can only go tighter.
+#: per back end: (option swept, values loose → tight, fixed options), each back end's own
+#: (``Backend.work_precision_ladder``). "dt_factor" multiplies the back end's own default step
+#: (explicit: safety × damped critical step), so it follows the lattice.
 KNOB_RANGES: dict[str, tuple[str, tuple, dict]] = {
-    "numba-hht": ("tol", (3e-2, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {}),
-    "numba-explicit": ("dt_factor", (1.0, 0.5), {}),
-    "lammps": ("dt_factor", (1.0, 0.5), {}),  # velocity Verlet at the explicit rule's step (clamped and socket scenes)
-    "scipy-radau": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
-    "scipy-bdf": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
-    "scipy-lsoda": ("rtol", (1e-3, 1e-4, 1e-5, 1e-6, 1e-7), {"events": False}),
-    # explicit methods whose step is stability-limited: the cost hardly depends on the knob
-    # (DOP853 at rtol 1e-2 and 1e-3 lands close while its ledger is broken: docs/benchmarks.md)
-    "scipy-dop853": ("rtol", (1e-2, 1e-3, 1e-7), {"events": False}),
-    "heyoka": ("tol", (1e-6, 1e-9, 1e-13), {}),
-}
+    name: (lad.option, lad.values, dict(lad.fixed)) for name, cls in BACKENDS.items() if cls.work_precision_ladder is not None
+    for lad in [cls.work_precision_ladder]}
 #: the reference: the tightest setting of the most accurate back end — Taylor at tol 1e-13
 #: (order ~15, its ledger closes to 1e-10); checked by CHECK_REFERENCE, another method family
 #: (explicit generalized-α at half its default step, itself a sweep point)
@@ -189,8 +181,6 @@ def measure_point(spec: PointSpec) -> dict:
     dict
         The point's record (keys :data:`CSV_COLUMNS`, plus ``options``, ``key``, ``samples``).
     """
-    from macromol.backends import get_backend
-
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     cached = _load_cached(spec)
     if cached is not None:
@@ -285,8 +275,6 @@ def errors_against(samples, reference_path: str) -> dict:
 
 def parse_range(text: str) -> tuple[str, tuple]:
     """``BACKEND=V1,V2,…`` → (backend, values); the one-line error names what is wrong."""
-    from macromol.backends import get_backend
-
     if "=" not in text:
         raise ValueError(f"--range {text!r} is not BACKEND=V1,V2,... (e.g. numba-hht=1e-2,1e-4)")
     name, values = text.split("=", 1)
@@ -302,13 +290,8 @@ def parse_range(text: str) -> tuple[str, tuple]:
 
 def knob_range(name: str, override: tuple | None = None) -> tuple[str, tuple, dict]:
     """(option, values loose → tight, fixed options) of a back end; a back end without an entry gets one from its knob."""
-    from macromol.backends import get_backend
-
-    if name in KNOB_RANGES:
-        knob, values, fixed = KNOB_RANGES[name]
-    else:
-        knob = get_backend(name).capabilities.knob
-        knob, values, fixed = ("dt_factor", (1.0, 0.5, 0.25), {}) if knob == "dt" else (knob, (1e-3, 1e-5, 1e-7), {})
+    lad = get_backend(name).work_precision_ladder_or_default()
+    knob, values, fixed = lad.option, lad.values, lad.fixed
     if override is not None:
         values = tuple(sorted(override, reverse=True))
     return knob, values, dict(fixed)
@@ -319,7 +302,6 @@ def _refusal(name: str, scene, lattices, case) -> str | None:
     ``unsupported(model)``, lammps), or None; checked on each lattice's model."""
     import sys
 
-    from macromol.backends import get_backend
     from macromol.core import build_model, load_scene
 
     check = getattr(sys.modules[get_backend(name).__module__], "unsupported", None)
@@ -334,8 +316,6 @@ def _refusal(name: str, scene, lattices, case) -> str | None:
 
 def _knob_of(name: str, opts: dict) -> str:
     """The accuracy option among a reference's options (its back end's knob, or dt / dt_factor)."""
-    from macromol.backends import get_backend
-
     candidates = [k for k in ("dt_factor", "dt", get_backend(name).capabilities.knob) if k in opts]
     if not candidates:
         raise ValueError(f"reference {name}:{','.join(f'{k}={v}' for k, v in opts.items())} sets no accuracy knob; "
@@ -345,7 +325,6 @@ def _knob_of(name: str, opts: dict) -> str:
 
 def parse_backend_spec(text: str) -> tuple[str, dict]:
     """``BACKEND:KEY=VALUE[,KEY=VALUE…]`` → (back end, options), validated against the back end."""
-    from macromol.backends import get_backend
     from macromol.backends.base import parse_key_values
 
     name, _, rest = text.partition(":")
@@ -361,8 +340,6 @@ def switches_at_events(name: str, options: dict) -> bool:
     """Does this run decide the schedule's contact / zero-torque switches at located events
     (scipy with ``events = true``, their default) rather than at control instants (every other
     back end, and scipy with ``events = false``, as the sweep's scipy points run)?"""
-    from macromol.backends import get_backend
-
     cls = get_backend(name)
     if "events" not in cls.options:
         return False
@@ -495,7 +472,6 @@ def work_precision(scene: str = "reversed-torsion", lattices=("16", "63"), backe
         their distance), ``cost_to_reach_error``, ``outputs``, ``warnings`` (a refused-but-insisted
         reference; per lattice, a reference–check distance above measured errors).
     """
-    from macromol.backends import BACKENDS, get_backend
     from macromol.sweeps import run_tasks
 
     names = list(backends) if backends else sorted(BACKENDS)

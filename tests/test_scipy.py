@@ -16,7 +16,7 @@ from macromol.core.columns import COL
 import scipy.linalg as sla
 
 from macromol.backends import BACKENDS, BackendError, get_backend
-from macromol.backends import scipy_ivp
+from macromol.backends import scipy_ivp, scipy_newton
 from macromol.backends.base import SAMPLE_COLUMNS
 from macromol.backends.layout import AUX
 from macromol.core import build_model, load_scene
@@ -246,7 +246,7 @@ def test_bdf_order_cap_holds():
     lam = np.array([-1.0, -30.0])
     seen = {}
     for cap in (2, 5):
-        s = scipy_ivp._CappedBDF(lambda t, y: lam * y + np.sin(t), 0.0, np.ones(2), 5.0, rtol=1e-8, atol=1e-11)
+        s = scipy_newton.CappedBDF(lambda t, y: lam * y + np.sin(t), 0.0, np.ones(2), 5.0, rtol=1e-8, atol=1e-11)
         s.max_order = cap
         orders = []
         while s.status == "running":

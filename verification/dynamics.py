@@ -42,7 +42,7 @@ import math
 import numpy as np
 
 from ..backends import BACKENDS, BackendError, get_backend
-from ..backends.base import Status
+from ..backends.base import Status, verification_full_extra, verification_ladders
 from ..core.columns import COL
 from ..core.curves import curve_distance
 from .records import Record, VerifyOptions, _model, material_overrides
@@ -58,24 +58,13 @@ SHORT_OVERRIDES = ("load.angles_deg=[0.5,-0.3,0.15]", "grips.backlash_deg=0.25",
 
 EXTREME_OVERRIDES = ("load.angles_deg=[0.3]", "grips.backlash_deg=0.2")
 
-#: accuracy ladders, loose → tight: (option name, values). "dt_factor" scales the back end's
-#: default step (explicit: safety × critical), so the ladder follows the lattice.
-LADDERS = {
-    "numba-explicit": ("dt_factor", (1.0,)),
-    # velocity Verlet at the explicit rule's step: stability-limited like numba-explicit, so its
-    # default step only (a halving doubles the dearest run of the check; docs/lammps.md)
-    "lammps": ("dt_factor", (1.0,)),
-    "numba-hht": ("dt", (4e-5, 2e-5, 1e-5)),
-    "scipy-radau": ("rtol", (1e-4, 1e-6, 1e-8)),
-    "scipy-bdf": ("rtol", (1e-4, 1e-6, 1e-8)),
-    "scipy-lsoda": ("rtol", (1e-4, 1e-6, 1e-8)),
-    "scipy-dop853": ("rtol", (1e-4, 1e-6, 1e-8)),
-    "heyoka": ("tol", (1e-6, 1e-9, 1e-12)),
-}
+#: accuracy ladders, loose → tight: (option name, values), each back end's own
+#: (``Backend.verify_ladder``; "dt_factor" scales the back end's default step)
+LADDERS = verification_ladders()
 #: ledger residual (relative to the driven work) below which its fall is not measurable
 LEDGER_FLOOR = 1e-8
-#: rungs added by ``--full``
-FULL_LADDER_EXTRA = {"numba-explicit": (0.5, 0.25)}
+#: rungs added by ``--full`` (``Ladder.full_extra``)
+FULL_LADDER_EXTRA = verification_full_extra()
 REFERENCE_DT = 5e-6
 #: wall-time cap of one verification run [s] unless ``--max-wall``: reported, not waited for
 RUN_WALL_S = 600.0
@@ -84,9 +73,9 @@ RUN_WALL_S = 600.0
 def _ladder(name, full=False):
     if name in LADDERS:
         key, values = LADDERS[name]
-    else:
-        knob = get_backend(name).capabilities.knob
-        key, values = (knob, (1e-4, 1e-6, 1e-8)) if knob != "dt" else ("dt_factor", (1.0, 0.5))
+    else:  # registered after this module was imported: its own ladder, or one from its knob
+        lad = get_backend(name).verify_ladder_or_default()
+        key, values = lad.option, lad.values
     if full:
         values = (*values, *FULL_LADDER_EXTRA.get(name, ()))
     return key, values
