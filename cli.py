@@ -529,7 +529,7 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
     ``macromol verify`` takes ~6 minutes, which used to pass in silence."""
     import time
 
-    from .backends import base
+    from .backends import driver
 
     bar = progress_bar(progress, desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
                        bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
@@ -543,12 +543,12 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
             bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
             bar.update(1)
             bar.refresh()  # a run's end is rare: always drawn (tqdm skips updates within its mininterval)
-    base.RUN_OBSERVERS.append(ran)
+    driver.RUN_OBSERVERS.append(ran)
     t0 = time.perf_counter()
     try:
         records = check(opts)
     finally:
-        base.RUN_OBSERVERS.remove(ran)
+        driver.RUN_OBSERVERS.remove(ran)
         if bar is not None:
             bar.close()
     verdicts = {}

@@ -290,7 +290,7 @@ class _ProgressSink:
     def __init__(self, writer, desc: str, model):
         from tqdm.auto import tqdm
 
-        from .backends.base import estimated_duration as _estimated_duration
+        from .backends.sinks import estimated_duration as _estimated_duration
 
         self.writer = writer
         self.bar = tqdm(total=_estimated_duration(model), desc=desc, unit="s sim", leave=False,

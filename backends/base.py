@@ -1,7 +1,9 @@
-"""One interface for every integrator back end, and the run loop they share.
+"""One interface for every integrator back end: the contract, the registry, the options.
 
 Contract (scipy ``OdeSolver`` style): the base owns option validation, the load-schedule
-controller, timing, counting, divergence checks, status, sampling and writing; a back end
+controller, timing, counting, divergence checks, status, sampling and writing (the run loop
+is :mod:`macromol.backends.driver`, its bar and notices :mod:`macromol.backends.sinks`, how a
+run ends :mod:`macromol.backends.status`, the files :mod:`macromol.runfiles`); a back end
 owns only its stepping. It implements ``_prepare`` (compile), ``_start(q, v, t)`` and
 ``_advance(t_end, theta_a, omega)`` — carry the state from the current time to ``t_end``
 with the driven grip at ``θ_R(t) = theta_a + omega (t − t_now)`` — and keeps ``self.q``,
@@ -15,16 +17,17 @@ back end with native events may use them: land on ``segment_end`` exactly, and r
 "zero_torque") becomes true; the controller then switches at ``self.t``. Back ends that
 ignore them advance to ``t_end`` and the controller samples the condition there.
 
-To add a back end: subclass :class:`Backend`, set ``name``, ``capabilities`` (data, not
-branches), ``options`` (each with default, check and help), implement the three methods,
-and register it with :func:`register`.
+To add a back end: one new module in this package. Subclass :class:`Backend`, set ``name``,
+``capabilities`` (data, not branches), ``options`` (each with default, check and help), its
+``colour``/``marker`` and ladders (``verify_ladder``, ``work_precision_ladder``) if the
+defaults do not fit, implement the three methods, and decorate it with :func:`register`:
+:func:`load_backends` finds the module by that decorator (``tests/test_new_backend.py``).
 """
 from __future__ import annotations
 
 import abc
 import dataclasses
 import difflib
-import enum
 import importlib
 import importlib.util
 import pkgutil
@@ -39,23 +42,20 @@ from typing import Any, Callable, ClassVar
 
 import numpy as np
 
-from ..core.schedule import MODE_NAMES, ScheduleError
-from ..core.units import format_duration as _duration
-from ..progress import progress_bar
-from ..runfiles import RunResult, Statistics
-from ..snapshots import snapshot_from_backend
-from .layout import AUX
+from ..runfiles import Statistics
+from .driver import StopSignals, drive
+from .status import BackendError, Divergence, RunInterrupted, Status
 
 __all__ = [
     "Capabilities", "Option", "Status", "Statistics", "Divergence", "BackendError", "Backend",
     "BACKENDS", "OPTIONAL_BACKENDS", "positive", "register", "get_backend", "load_backends", "WORK_TERMS", "SAMPLE_COLUMNS", "RunInterrupted",
-    "estimated_duration", "divergence_cause", "parse_key_values", "load_backends", "BACKEND_MODULES", "backend_modules",
+    "parse_key_values", "load_backends", "BACKEND_MODULES", "backend_modules",
     "Ladder", "verification_ladders", "verification_full_extra",
 ]
 
 # the samples' column names live in one place (core/columns.py, unit-suffixed); these
 # two names stay for the readers that import them from here
-from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as WORK_TERMS  # noqa: E402
+from ..core.columns import SAMPLE_COLUMNS, WORK_COLUMNS as WORK_TERMS  # noqa: E402
 
 
 #: a ``prepare()`` still busy after this many seconds is compiling, not loading the on-disk
@@ -63,150 +63,6 @@ from ..core.columns import COL, SAMPLE_COLUMNS, STORED_COLUMNS, WORK_COLUMNS as 
 COMPILE_NOTICE_AFTER_S = 1.0
 #: cold compile times measured by ``macromol bench compile`` (docs/benchmarks.md), by name prefix
 _COLD_COMPILE_S = {"numba-": 21.0, "scipy-": 25.0, "heyoka": 13.0}
-#: the projected wall time of a run is measured at these wall times, and said when it exceeds
-#: LONG_RUN_NOTICE_S (issue 21: load.rate_deg_s = 1e-6 ran for a projected 25 h silently); said
-#: again when it has more than doubled since (the first steps are cheap: at 1e-6 °/s the
-#: projection at 3 s was 32 min, the run's true pace 23 h)
-PROJECT_AT_S = (3.0, 30.0, 300.0)
-LONG_RUN_NOTICE_S = 600.0
-
-
-class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT or SIGTERM, raised after its files are final.
-
-    :meth:`Backend.run` turns the signal into a flag polled at each control instant (never
-    an exception inside compiled code), ends the run with status ``interrupted``, writes
-    the result, restores the handlers it found, and raises this when those were the
-    defaults, so that a caller looping over runs (``verify``, ``report``, ``calibrate``)
-    stops too. ``result`` is the interrupted run's result; ``signum`` the signal.
-    """
-
-    def __init__(self, signum: int, result=None):
-        self.signum, self.result = signum, result
-        super().__init__(f"interrupted by {_signal_name(signum)}")
-
-    @property
-    def exit_code(self) -> int:
-        """The shell's convention: 128 + the signal number (130 SIGINT, 143 SIGTERM)."""
-        return 128 + int(self.signum)
-
-
-def _signal_name(signum: int) -> str:
-    import signal
-
-    try:
-        return signal.Signals(signum).name
-    except ValueError:
-        return f"signal {signum}"
-
-
-class _StopSignals:
-    """SIGINT and SIGTERM set a flag for the lifetime of a run (issue 21).
-
-    Python runs a signal handler between bytecodes of the main thread, so while a compiled
-    loop runs the flag is set as soon as it returns, and the run loop stops at the next
-    control instant. The default SIGINT handler raised ``KeyboardInterrupt`` there instead,
-    inside numba's dispatcher: ``SystemError: CPUDispatcher(...) returned a result with an
-    exception set`` and a ``run.json`` left ``running``. Nothing is installed outside the
-    main thread (signal.signal refuses there) nor for a signal the process ignores.
-    """
-
-    SIGNALS = ("SIGINT", "SIGTERM")
-
-    def __init__(self):
-        self.signum = None
-        self.previous = {}
-
-    def _handler(self, signum, frame):
-        self.signum = signum
-
-    def __enter__(self):
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for name in self.SIGNALS:
-                sig = getattr(signal, name)
-                prev = signal.getsignal(sig)
-                if prev is signal.SIG_IGN or prev is None:
-                    continue
-                self.previous[sig] = prev
-                signal.signal(sig, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        import signal
-
-        for sig, prev in self.previous.items():
-            signal.signal(sig, prev)
-        return False
-
-    def redeliver(self, result) -> None:
-        """After the run: pass the signal on to the handler that was there before it."""
-        import signal
-
-        if self.signum is None:
-            return
-        prev = self.previous.get(self.signum)
-        if prev in (signal.default_int_handler, signal.SIG_DFL):
-            raise RunInterrupted(self.signum, result)
-        if callable(prev):
-            prev(self.signum, None)
-
-
-class BackendError(ValueError):
-    """Bad back-end name or option; the message names the option, the value and what is allowed."""
-
-
-class Divergence(RuntimeError):
-    """Raised by a back end's stepping when the solution cannot be continued.
-
-    Parameters
-    ----------
-    status : Status
-    t : float
-        Simulated time reached.
-    quantity : str
-        What diverged or failed (e.g. "Newton residual", "kinetic energy").
-    detail : str
-    """
-
-    def __init__(self, status: "Status", t: float, quantity: str, detail: str = ""):
-        self.status, self.t, self.quantity, self.detail = status, t, quantity, detail
-        super().__init__(status.message(t, quantity, detail))
-
-
-class Status(enum.Enum):
-    """How a run ended; :meth:`message` tells the user what to do."""
-
-    COMPLETED = "completed"
-    DIVERGED = "diverged"
-    NEWTON_FAILED = "newton-failed"
-    STEP_TOO_SMALL = "step-too-small"
-    SCHEDULE_FAILED = "schedule-failed"
-    INTERRUPTED = "interrupted"
-    WALL_LIMIT = "wall-limit"
-    GRIP_BREACH = "grip-breach"
-
-    def message(self, t: float = 0.0, quantity: str = "", detail: str = "", hint: str | None = None) -> str:
-        hints = {
-            Status.COMPLETED: "all modes of the schedule completed",
-            Status.DIVERGED: "try a smaller dt (explicit: stay below the critical step), a tighter tol, "
-                             "or more damping (material.eta0_Pa_s, contact.damping_ratio)",
-            Status.NEWTON_FAILED: "try a smaller dt or a tighter tol, or more damping (material.eta0_Pa_s)",
-            Status.STEP_TOO_SMALL: "try a looser tol, a larger min_dt, or more damping (material.eta0_Pa_s)",
-            Status.SCHEDULE_FAILED: "check load.contact_torque_Nm, load.zero_torque_Nm and grips.backlash_deg",
-            Status.INTERRUPTED: "the run was interrupted; the samples up to that time are kept",
-            Status.WALL_LIMIT: "the wall-time limit was reached; raise max_wall_s or use --time-scale; samples so far are kept",
-            Status.GRIP_BREACH: "the bar rearranged beyond what the sockets hold (docs/model.md, Grips); the samples "
-                                "up to that time are kept",
-        }
-        if self is Status.COMPLETED:
-            return hints[self]
-        what = f"{quantity} " if quantity else ""
-        extra = f" ({detail})" if detail else ""
-        advice = hints[self] if hint is None else hint
-        return f"{self.value} at t = {t:.6g} s: {what}{extra}; {advice}".replace("  ", " ").replace(" ;", ";")
 
 
 @dataclass(frozen=True)
@@ -268,10 +124,6 @@ class Option:
 
 
 BACKENDS: dict[str, type] = {}
-#: ``observer(backend, result)`` for every finished :meth:`Backend.run` of this process: what
-#: lets a command that runs many (``macromol verify``) move a bar per run without threading
-#: a callback through every check
-RUN_OBSERVERS: list = []
 #: back ends that need an optional extra (name → the extra of ``pip install "macromol[extra]"``);
 #: without it the name is not registered and :func:`get_backend` says what to install
 OPTIONAL_BACKENDS = {"heyoka": "heyoka", "lammps": "lammps"}
@@ -556,7 +408,8 @@ class Backend(abc.ABC):
         notify : callable, optional
             ``notify(line)`` hears what a user waiting at a terminal should know, with or
             without the progress bar: a compile that takes long, and a projected wall time
-            above :data:`LONG_RUN_NOTICE_S` (measured at :data:`PROJECT_AT_S`).
+            above :data:`~macromol.backends.sinks.LONG_RUN_NOTICE_S` (measured at
+            :data:`~macromol.backends.sinks.PROJECT_AT_S`).
 
         Raises
         ------
@@ -565,338 +418,8 @@ class Backend(abc.ABC):
             stopped at the next control instant, its result (status ``interrupted``) went to
             ``sink``, and the exception carries it.
         """
-        stop = _StopSignals()
+        stop = StopSignals()
         with stop:
-            result = self._run(stop, sink, progress, max_wall_s, start, notify)
+            result = drive(self, stop, sink, progress, max_wall_s, start, notify)
         stop.redeliver(result)
         return result
-
-    def _run(self, stop, sink, progress, max_wall_s, start, notify):
-        model = self.model
-        ctrl = model.controller
-        self.prepare(notify)
-        wall0 = time.perf_counter()
-        if start is None:
-            cs = ctrl.initial_state()
-            q0, v0 = model.initial_state()
-            t_start = 0.0
-        else:
-            cs, q0, v0, t_start = start.restart_state(model)
-        # the slider law's plastic slip to start from (None: zero, a fresh run)
-        self.start_slip = None if start is None else start.slip
-        # and the elastic-stick friction's stick displacement (None: zero)
-        self.start_stick = None if start is None else start.stick
-        self._start(q0, v0, t_start, cs.theta0)
-        self.snapshots = []
-
-        def snapshot(kind, mode, state, theta, omega):
-            # the particles' state at a mode end and at the end of the run: what the
-            # plasticity check reads (which bonds changed basin) and what a restart needs
-            snap = snapshot_from_backend(self, kind, mode, state, theta, omega)
-            self.snapshots.append(snap)
-            if sink is not None and hasattr(sink, "state"):
-                sink.state(self.snapshots)
-        rows: list[dict] = []
-        pending: list[dict] = []
-        status, message = Status.COMPLETED, Status.COMPLETED.message()
-        corner_slot = model.slot[model.corner_particle]
-        e_guard = 0.5 * model.saint_venant * math.radians(0.1) ** 2
-        bar = _Progress(progress, model, self)
-        # the projection is measured at each of PROJECT_AT_S, by a timer (a control interval
-        # can last minutes: at load.rate_deg_s = 1e-6 the first took 131 s) or at the first
-        # control instant after it, whichever comes first
-        lock = threading.Lock()
-        said = {"next": 0, "last": None}
-
-        def project(i):
-            with lock:
-                if notify is None or said["next"] > i:
-                    return
-                said["next"] = i + 1
-                said["last"] = self._say_projection(notify, time.perf_counter() - wall0, t_start, max_wall_s, said["last"])
-        timers = [threading.Timer(at, project, args=(i,)) for i, at in enumerate(PROJECT_AT_S)]
-        for timer in timers if notify is not None else ():
-            timer.daemon = True
-            timer.start()
-        last_sample_theta = None
-        max_ke_ratio = 0.0
-
-        # stored energies are written as changes since the first sample (the rest lattice, or
-        # the restart state): the pair energy is a binding energy (~ -2.4e4 J on the default
-        # scene) whose absolute value says nothing to a reader
-        e0: dict = {}
-
-        def sample(theta, omega, mode, Q, aux):
-            nonlocal last_sample_theta
-            th_L = model.left_angle(self.q)
-            stored = {COL.KE: aux[AUX["KE"]], COL.U_pair: aux[AUX["U_pair"]], COL.U_contact: aux[AUX["U_contact"]],
-                      COL.U_spring: aux[AUX["U_spring"]], COL.U_gravity: aux[AUX["U_gravity"]]}
-            if not e0:
-                e0.update(stored)
-            row = {COL.t: self.t, COL.theta_R: theta, COL.theta_L: th_L, COL.twist: theta - th_L,
-                   COL.torque: aux[AUX["torque"]], COL.drive_torque: aux[AUX["drive_torque"]],
-                   COL.contact_torque_left: aux[AUX["contact_torque_left"]],
-                   COL.contact_torque_right: aux[AUX["contact_torque_right"]], COL.mode: mode,
-                   **{k: float(v - e0[k]) for k, v in stored.items()}}
-            for name, value in zip(WORK_TERMS, self.work):
-                row[name] = float(value)
-            row[COL.residual] = row[COL.W_driven] - sum(row[k] for k in STORED_COLUMNS) - sum(row[k] for k in WORK_TERMS[1:])
-            if corner_slot >= 0:
-                acc = Q[3 * corner_slot: 3 * corner_slot + 3] / model.lattice.masses[model.corner_particle]
-            else:
-                acc = np.zeros(3)
-            row[COL.corner_ax], row[COL.corner_ay], row[COL.corner_az] = (float(a) for a in acc)
-            rows.append(row)
-            pending.append(row)
-            last_sample_theta = theta
-
-        # the first sample at the run's own start (a restart's t_start, not 0: the drive angle
-        # there sets the reference energies of the ledger; at 0 a restart's ledger was ~44× off)
-        theta, omega = ctrl.drive(cs, t_start)
-        Q, aux = self._measure(theta, omega)
-        sample(theta, omega, ctrl.mode(cs), Q, aux)
-        sample_angle = model.scene.output.sample_angle if model.scene is not None else math.radians(0.05)
-        last_good = (self.t, self.q.copy(), theta)  # (t, q, θ_R) of the last state that passed the checks
-        clean_stop = False  # stopped at a control instant on request (signal, wall time): Q, aux are of self.t
-        try:
-            while not cs.finished:
-                if stop.signum is not None:  # polled between compiled chunks, at a control instant
-                    status = Status.INTERRUPTED
-                    message = status.message(self.t, _signal_name(stop.signum))
-                    clean_stop = True
-                    break
-                t_next = ctrl.next_control_time(cs, self.t)
-                theta_a, omega = ctrl.drive(cs, self.t)
-                self.segment = ctrl.segment(cs)
-                self.segment_end = ctrl.angle_end_time(cs) if self.segment.end == "angle" else math.inf
-                self._advance(t_next, theta_a, omega)
-                theta, _ = ctrl.drive(cs, self.t)
-                Q, aux = self._measure(theta, omega)
-                self._check(Q, aux, e_guard)
-                last_good = (self.t, self.q.copy(), theta)
-                if model.guard is not None:
-                    # nothing passes through a socket face unseen (issue 16): every control instant
-                    breach = model.guard.breach(self.q, model.left_angle(self.q), theta)
-                    if breach is not None:
-                        raise Divergence(Status.GRIP_BREACH, self.t, "socket contact", breach)
-                mode = ctrl.mode(cs)
-                new = ctrl.update(cs, self.t, aux[AUX["torque"]], aux[AUX["drive_torque"]])
-                seg = ctrl.segment(cs)
-                if seg.end == "angle" and abs(theta - cs.theta0) >= 0.1 * seg.angle:
-                    # past the start-up transient of the torsion mode (first 10 % of its angle)
-                    # stored elastic energy relative to the rest lattice (U_pair is a binding energy < 0)
-                    internal = (aux[AUX["U_pair"]] - e0[COL.U_pair]) + aux[AUX["U_contact"]] + aux[AUX["U_spring"]]
-                    if internal > e_guard:
-                        max_ke_ratio = max(max_ke_ratio, aux[AUX["KE"]] / internal)
-                if new is not cs or abs(theta - last_sample_theta) >= sample_angle - 1e-15:
-                    sample(theta, omega, mode, Q, aux)
-                if new is not cs:
-                    # the mode that just ended, with the controller already at the next one
-                    # (a restart from here continues the schedule)
-                    snapshot("mode_end", mode, new, theta, 0.0 if new.finished else ctrl.drive(new, self.t)[1])
-                cs = new
-                bar.update(self.t, mode, self.stats.steps)
-                if sink is not None and pending and bar.due_checkpoint():
-                    sink(pending, final=False)
-                    pending = []
-                if said["next"] < len(PROJECT_AT_S) and time.perf_counter() - wall0 >= PROJECT_AT_S[said["next"]]:
-                    project(said["next"])
-                if max_wall_s is not None and time.perf_counter() - wall0 > max_wall_s:
-                    status = Status.WALL_LIMIT
-                    message = status.message(self.t, "wall time", f"{max_wall_s:g} s")
-                    clean_stop = True
-                    break
-        except Divergence as exc:
-            status, message = exc.status, str(exc)
-            if exc.status is Status.DIVERGED and last_good is not None:
-                # name the cause the state shows before blaming the step (issue 21: a bar
-                # out of its socket "diverged — try a smaller dt")
-                cause = divergence_cause(model, *last_good)
-                if cause is not None:
-                    message = exc.status.message(exc.t, exc.quantity, exc.detail, hint=cause)
-        except ScheduleError as exc:
-            status, message = Status.SCHEDULE_FAILED, f"schedule-failed: {exc}"
-        except KeyboardInterrupt:
-            status, message = Status.INTERRUPTED, Status.INTERRUPTED.message(self.t, "keyboard interrupt")
-        finally:
-            for timer in timers:
-                timer.cancel()
-            bar.close(done=status is Status.COMPLETED, t=self.t)
-        theta_end, omega_end = ctrl.drive(cs, self.t)
-        if clean_stop and rows[-1][COL.t] < self.t:
-            # the state of the final snapshot is a sample too: a resumed run (macromol run
-            # --resume) continues the work integrals and stored energies from exactly there
-            sample(theta_end, omega_end, ctrl.mode(cs), Q, aux)
-        snapshot("final", ctrl.mode(cs), cs, theta_end, omega_end)
-        self.stats.wall_s = time.perf_counter() - wall0
-        result = RunResult.from_rows(rows, self, status, message, max_ke_ratio)
-        result.states = self.snapshots
-        if status is Status.INTERRUPTED and stop.signum is not None:
-            result.stop_signal = _signal_name(stop.signum)
-        if sink is not None:
-            sink(pending, final=True, result=result)
-        for observer in list(RUN_OBSERVERS):
-            observer(self, result)
-        return result
-
-    def _say_projection(self, notify, elapsed, t_start, max_wall_s, last=None):
-        """Tell the user a run will be long, from the step rate measured so far; returns the
-        projection said (or ``last`` when nothing was said: short, or not twice ``last``)."""
-        ctrl = self.model.controller
-        total = estimated_duration(self.model)
-        t = self.t  # a back end stepping in Python moves it step by step; a compiled loop per chunk
-        if t > t_start:
-            wall_left, bound = elapsed * max(total - t, 0.0) / (t - t_start), "~"
-        else:  # not one step reported yet: at least this long per control interval still to come
-            wall_left, bound = elapsed * max(total - t_start, 0.0) / ctrl.control_interval, "more than "
-        if wall_left <= LONG_RUN_NOTICE_S or (last is not None and wall_left <= 2 * last):
-            return last
-        cap = (f"--max-wall stops it after {_duration(max_wall_s)}" if max_wall_s is not None
-               else "cap it with --max-wall, or raise load.rate_deg_s / --time-scale")
-        notify(f"projected wall time {'now ' if last is not None else ''}{bound}{_duration(wall_left)} (about {total:.4g} s "
-               f"simulated at {math.degrees(ctrl.rate):.3g} °/s, {(t - t_start) / elapsed:.3g} s simulated per wall second "
-               f"so far); {cap}")
-        return wall_left
-
-    def _check(self, Q, aux, e_guard):
-        """Stop with a diagnosis on NaN/inf or on energy created by the integrator."""
-        if not (np.all(np.isfinite(self.q)) and np.all(np.isfinite(self.v)) and np.all(np.isfinite(Q))):
-            bad = "position" if not np.all(np.isfinite(self.q)) else "velocity" if not np.all(np.isfinite(self.v)) else "force"
-            raise Divergence(Status.DIVERGED, self.t, f"{bad} became NaN or infinite")
-        ke = aux[AUX["KE"]]
-        w = self.work[0]
-        if ke > 10.0 * (abs(w) + e_guard) + 1e3 * e_guard:
-            raise Divergence(Status.DIVERGED, self.t, "kinetic energy",
-                             f"KE = {ke:.3g} J exceeds the driven work {w:.3g} J: energy created by the integrator")
-
-
-def divergence_cause(model, t: float, q, theta_R: float) -> str | None:
-    """What a state shows about why a run went on to diverge, as advice; None when nothing.
-
-    Looked at in the last state that passed the checks: a held particle whose centre is
-    beyond a side face of its socket (the bar left the socket: contact lost), or a particle
-    more than half a spacing from its place in the rigidly turned lattice (the lattice tore).
-
-    Parameters
-    ----------
-    model : macromol.core.Model
-    t : float
-        Time of the state [s].
-    q : ndarray
-        Its generalised coordinates.
-    theta_R : float
-        Driven grip angle [rad].
-    """
-    guard = model.guard
-    if guard is not None and np.all(np.isfinite(q)):
-        n = guard.held.shape[1]
-        pos = np.asarray(q[: 3 * n]).reshape(-1, 3)
-        for g, theta in ((0, model.left_angle(q)), (1, theta_R)):
-            idx = np.flatnonzero(guard.held[g])
-            c, s_ = math.cos(theta), math.sin(theta)
-            y, z = pos[idx, 1], pos[idx, 2]
-            reach = np.maximum(np.abs(c * y + s_ * z), np.abs(-s_ * y + c * z)) - guard.half_width
-            k = int(np.argmax(reach))
-            if reach[k] > 0.0:
-                return (f"at t = {t:.6g} s particle {int(idx[k])} was {reach[k] * 1e3:.3g} mm beyond a side face of the "
-                        f"{('left', 'right')[g]} socket: the bar left its socket and lost contact; check "
-                        f"grips.backlash_deg, grips.depth_layers and the twist (load.angles_deg), not the step")
-    if np.all(np.isfinite(q)) and model.n_free:
-        pos = np.asarray(q[: 3 * model.n_free]).reshape(-1, 3)
-        rest = model.lattice.positions[model.free]
-        left, right = model.left_angle(q), theta_R
-        # the rest lattice turned rigidly by the bar's mean angle (least squares about x):
-        # what a twisted bar stays near, within half its twist times the half-diagonal
-        y0, z0 = rest[:, 1] - rest[:, 1].mean(), rest[:, 2] - rest[:, 2].mean()
-        y, z = pos[:, 1] - rest[:, 1].mean(), pos[:, 2] - rest[:, 2].mean()
-        mean_angle = math.atan2(float(np.sum(y0 * z - z0 * y)), float(np.sum(y0 * y + z0 * z)))
-        turned = _turn_x(rest - [0.0, rest[:, 1].mean(), rest[:, 2].mean()], mean_angle) + [0.0, rest[:, 1].mean(), rest[:, 2].mean()]
-        d = np.linalg.norm(pos - turned, axis=1)
-        k = int(np.argmax(d))
-        twist_reach = abs(right - left) * 0.5 * math.hypot(model.lattice.width, model.lattice.width) + 0.5 * model.lattice.spacing
-        if d[k] > twist_reach:
-            return (f"at t = {t:.6g} s particle {int(model.free[k])} was {d[k] * 1e3:.3g} mm from its place in the turned "
-                    f"lattice (spacing {model.lattice.spacing * 1e3:.3g} mm): the lattice tore; check the material "
-                    f"(material.*), the contact (contact.*) and the twist before the step")
-    return None
-
-
-def _turn_x(p, angle):
-    c, s_ = math.cos(angle), math.sin(angle)
-    out = p.copy()
-    out[:, 1] = c * p[:, 1] - s_ * p[:, 2]
-    out[:, 2] = s_ * p[:, 1] + c * p[:, 2]
-    return out
-
-
-class _Progress:
-    """tqdm bar over simulated time with the current mode and steps/s; silent when disabled."""
-
-    def __init__(self, enabled: bool, model, backend):
-        self.bar = None
-        self._last_ckpt = time.perf_counter()
-        self._t0 = time.perf_counter()
-        self._last_ui = 0.0
-        if not enabled:
-            return
-        self.total = estimated_duration(model)
-        self.bar = progress_bar(True, total=self.total, unit="s", unit_scale=False, desc=f"{backend.name}",
-                                bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g}/{total:.4g} s sim [{elapsed}<{remaining}{postfix}]")
-        self._last = 0.0
-
-    def update(self, t, mode, steps):
-        if self.bar is None:
-            return
-        now = time.perf_counter()
-        if now - self._last_ui < 0.2:  # redraw at most five times a second
-            return
-        self._last_ui = now
-        if t > self.bar.total:  # the estimate was short: grow it (tqdm drops a total below n)
-            self.bar.total = 1.1 * t
-        self.bar.n = t
-        rate = steps / max(now - self._t0, 1e-9)
-        self.bar.set_postfix_str(f"mode {mode} ({MODE_NAMES[mode]}), {rate:,.0f} steps/s", refresh=False)
-        self.bar.refresh()
-
-    def due_checkpoint(self, every_s: float = 2.0) -> bool:
-        now = time.perf_counter()
-        if now - self._last_ckpt >= every_s:
-            self._last_ckpt = now
-            return True
-        return False
-
-    def close(self, done: bool = False, t: float | None = None):
-        if self.bar is not None:
-            if done and t is not None:
-                # the total was an estimate that grew as the run went: a finished run is at 100 %
-                self.bar.total = self.bar.n = t
-                self.bar.refresh()
-            self.bar.close()
-
-
-def estimated_duration(model) -> float:
-    """Rough simulated duration of the schedule: torsion angles + backlash travel + spring-back
-    (an unloading returns at most the angle of the torsion before it: the elastic bound).
-
-    Parameters
-    ----------
-    model : macromol.core.Model
-        Its controller (segments, rate) and grip backlash.
-
-    Returns
-    -------
-    float
-        Simulated seconds (1.0 for a schedule at rate 0); the progress bars' total.
-    """
-    ctrl = model.controller
-    total = 0.0
-    last_angle = 0.0
-    for seg in ctrl.segments:
-        if seg.end == "angle":
-            total += seg.angle
-            last_angle = seg.angle
-        elif seg.end == "contact":
-            total += (1.0 if seg.mode == 1 else 2.0) * model.backlash
-        else:
-            total += last_angle
-    return total / ctrl.rate if ctrl.rate > 0 else 1.0

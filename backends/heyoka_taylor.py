@@ -64,7 +64,8 @@ import numpy as np
 
 import heyoka as hy
 
-from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Statistics, Status, estimated_duration, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Statistics, Status, register
+from .sinks import estimated_duration
 from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, STICK_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]

@@ -204,11 +204,11 @@ def test_explicit_friction_matches_hht_in_socket_contact():
 def test_progress_bar_survives_a_run_longer_than_its_estimate(monkeypatch, capsys):
     """The bar's total is an estimate; a run that outlasts it grows the total (tqdm drops a
     total below n, and the bar format then failed with a TypeError)."""
-    from macromol.backends import base
+    from macromol.backends import sinks
 
     # tqdm drops the total once n ≥ total + 0.5 (in the bar's unit, s): 0.6 s simulated
-    monkeypatch.setattr(base, "estimated_duration", lambda model: 0.06)
-    monkeypatch.setattr(base._Progress, "update", _update_every_call(base._Progress.update))
+    monkeypatch.setattr(sinks, "estimated_duration", lambda model: 0.06)
+    monkeypatch.setattr(sinks.ProgressBar, "update", _update_every_call(sinks.ProgressBar.update))
     r = get_backend("numba-hht")(small_model(angle=3.0, time_scale=1.0)).run(progress=True)
     assert r.ok, r.message
     assert "sim" in capsys.readouterr().err

@@ -192,7 +192,7 @@ def test_backlash_bound_is_where_the_socket_stops_growing():
 
 
 def test_divergence_hint_names_a_bar_out_of_its_socket():
-    from macromol.backends.base import divergence_cause
+    from macromol.backends.driver import divergence_cause
     from macromol.core import build_model, load_scene
 
     model = build_model(load_scene("reversed-torsion"))
