@@ -29,6 +29,7 @@ __all__ = ["main", "describe_model"]
 #: for the warning, the diagrams' rings and the cost table's "trusted" settings
 from .runfiles import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
 from .core.columns import COL  # noqa: E402
+from .fileio import json_default  # noqa: E402
 from .progress import progress_bar  # noqa: E402
 
 
@@ -55,18 +56,8 @@ def _backend_names() -> str:
 JSON_HELP = "print the figures as JSON on stdout (for scripts); warnings stay on stderr"
 
 
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _print_json(payload) -> None:
-    print(json.dumps(payload, indent=2, default=_json_default))
+    print(json.dumps(payload, indent=2, default=json_default))
 
 
 def _scene_args(p: argparse.ArgumentParser, scene_default: str | None = "reversed-torsion") -> None:
