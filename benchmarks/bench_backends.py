@@ -7,17 +7,14 @@ the step and run timings never include it.
 """
 from __future__ import annotations
 
-from .common import (ALL_BACKENDS, LATTICES, STABILITY_LIMITED, Benchmark, build_model, require_backend,
-                     require_scene, require_xslow)
+from .common import (ALL_BACKENDS, LATTICES, Benchmark, build_model, require_backend, require_scene, require_xslow,
+                     stability_limited)
 
 #: the case of the accuracy track: the reversed schedule shrunk to +0.06°/−0.04°/+0.02° after
 #: 0.04° backlash at the physical rate (all nine modes, contact, friction; 0.13 s simulated),
-#: stiction transition 100 mm/s and scipy without event location as in the work–precision
-#: sweep (docs/benchmarks.md)
+#: stiction transition 100 mm/s and each back end at its default knob with the fixed options of its
+#: work–precision ladder (scipy without event location), as in the sweep (docs/benchmarks.md)
 ACCURACY_OVERRIDES = ("load.angles_deg=[0.06,-0.04,0.02]", "grips.backlash_deg=0.04", "contact.stiction_velocity_mm_s=100")
-#: per back end: the options of the accuracy track (the default knob, scipy without events)
-ACCURACY_OPTIONS = {"scipy-radau": {"events": False}, "scipy-bdf": {"events": False}, "scipy-lsoda": {"events": False},
-                    "scipy-dop853": {"events": False}}
 
 
 def _backend(name, model, **options):
@@ -84,7 +81,7 @@ class Step(Benchmark):
 
     def setup(self, backend, lattice):
         cls = require_backend(backend)
-        if backend in STABILITY_LIMITED and lattice != "16":
+        if stability_limited(cls) and lattice != "16":
             require_xslow("stability-limited back end on a large lattice")
         m = build_model(lattice, "clamped-torsion", ["load.angles_deg=[1.0]"])
         options = {"dt": 1e-5} if backend == "numba-hht" else {}
@@ -163,11 +160,11 @@ class Accuracy(Benchmark):
 
     def setup(self, cache, backend, lattice):
         cls = require_backend(backend)
-        if backend in STABILITY_LIMITED:
+        if stability_limited(cls):
             require_xslow("stability-limited back end: minutes per run")
         self.model = build_model(lattice, overrides=ACCURACY_OVERRIDES)
         require_scene(backend, self.model)
-        self.b = cls(self.model, **ACCURACY_OPTIONS.get(backend, {}))
+        self.b = cls(self.model, **cls.work_precision_ladder_or_default().fixed)
         self.b.prepare()
 
     def track_curve_error(self, cache, backend, lattice):

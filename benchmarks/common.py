@@ -17,9 +17,20 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # asv runs each benchmark in
 #: history, is the same on every machine.
 ALL_BACKENDS = ("numba-explicit", "numba-hht", "scipy-radau", "scipy-bdf", "scipy-lsoda", "scipy-dop853", "heyoka", "lammps")
 LATTICES = ("16", "63")
-#: back ends whose step is stability-limited (explicit adaptive, Taylor): their runs take
-#: minutes even on small cases and join only with MACROMOL_BENCH_XSLOW=1
-STABILITY_LIMITED = ("scipy-dop853", "heyoka")
+
+
+def stability_limited(cls) -> bool:
+    """A back end whose step is stability-limited (explicit adaptive, Taylor: scipy-dop853,
+    heyoka), read from its capabilities: its runs take minutes even on small cases and join
+    only with MACROMOL_BENCH_XSLOW=1.
+
+    Parameters
+    ----------
+    cls : type
+        A back-end class.
+    """
+    c = cls.capabilities
+    return c.kind == "taylor" or (c.kind == "explicit" and c.adaptive)
 
 
 class Benchmark:
