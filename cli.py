@@ -27,8 +27,10 @@ __all__ = ["main", "describe_model"]
 #: `macromol run` warns when the run's own energy ledger misses by more than this fraction of
 #: the driven work (the defaults close it to ≤ 0.05 % on the nine-mode scene); one threshold
 #: for the warning, the diagrams' rings and the cost table's "trusted" settings
-from .backends.results import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
+from .runfiles import LEDGER_TRUST as LEDGER_WARNING  # noqa: E402
 from .core.columns import COL  # noqa: E402
+from .fileio import json_default  # noqa: E402
+from .progress import progress_bar  # noqa: E402
 
 
 class _LazyHelp(str):
@@ -54,18 +56,8 @@ def _backend_names() -> str:
 JSON_HELP = "print the figures as JSON on stdout (for scripts); warnings stay on stderr"
 
 
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _print_json(payload) -> None:
-    print(json.dumps(payload, indent=2, default=_json_default))
+    print(json.dumps(payload, indent=2, default=json_default))
 
 
 def _scene_args(p: argparse.ArgumentParser, scene_default: str | None = "reversed-torsion") -> None:
@@ -284,7 +276,7 @@ def _cmd_show(args) -> int:
 def _cmd_run(args) -> int:
     from .backends import get_backend
     from .backends.base import parse_key_values
-    from .backends.results import RUN_FILES
+    from .runfiles import RUN_FILES
     from .core import load_scene
     from .core.memory import check_memory
     from .outputs import claim_folder, run_folder_name
@@ -302,10 +294,10 @@ def _cmd_run(args) -> int:
     if args.dt is not None:
         options["dt"] = args.dt
     if args.tol is not None:  # the tolerance knob: "tol" (HHT) or "rtol" (scipy solvers)
-        options["rtol" if cls.capabilities.knob == "rtol" else "tol"] = args.tol
+        options[cls.tolerance_option()] = args.tol
     if args.unsafe_dt:
         options["unsafe_dt"] = True
-    cls._validate(options)  # a bad option is an error before the folder is touched
+    cls.validate_options(options)  # a bad option is an error before the folder is touched
     check_memory(scene, cls.name)
     # the default folder is distinct per resolved scene, lattice, back end and options; an
     # occupied folder needs --overwrite; the lock keeps a second run out while this one runs
@@ -326,7 +318,7 @@ _RESUME_FIXED = {"scene": "reversed-torsion", "lattice": None, "overrides": [], 
 def _resume(args) -> int:
     """``macromol run --resume DIR``: continue the run in DIR from its last state snapshot, in DIR."""
     from .backends import get_backend
-    from .backends.results import RunResult
+    from .runfiles import RunResult
     from .core.scene import Scene
     from .outputs import FolderLock, run_is_alive
 
@@ -380,7 +372,7 @@ def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
     """The run of ``macromol run`` into the folder ``out`` it has claimed (``prior``, ``start``:
     the run it continues there and the snapshot it starts from, ``--resume``)."""
     from .backends.base import RunInterrupted
-    from .backends.results import RunWriter
+    from .runfiles import RunWriter
     from .core import build_model
     from .core.model import model_warnings
 
@@ -459,7 +451,7 @@ def rate_warnings(result, model) -> list[str]:
     list of str
         One line per warning, each with what to change; empty for a quasi-static run.
     """
-    from .backends.results import RATE_DISSIPATION_WARNING
+    from .runfiles import RATE_DISSIPATION_WARNING
 
     out = []
     if result.max_kinetic_ratio > 0.05:
@@ -565,14 +557,10 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
     ``macromol verify`` takes ~6 minutes, which used to pass in silence."""
     import time
 
-    from .backends import base
+    from .backends import driver
 
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
-                   bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
+    bar = progress_bar(progress, desc=f"verify {counter} {name}", unit=" run", leave=False, file=sys.stderr,
+                       bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
 
     n_runs = [0]
 
@@ -583,12 +571,12 @@ def _run_check(name, check, opts, counter, progress=True) -> list:
             bar.set_postfix_str(f"last: {backend.name} {lat} {result.status}, {result.statistics['wall_s']:.3g} s", refresh=False)
             bar.update(1)
             bar.refresh()  # a run's end is rare: always drawn (tqdm skips updates within its mininterval)
-    base.RUN_OBSERVERS.append(ran)
+    driver.RUN_OBSERVERS.append(ran)
     t0 = time.perf_counter()
     try:
         records = check(opts)
     finally:
-        base.RUN_OBSERVERS.remove(ran)
+        driver.RUN_OBSERVERS.remove(ran)
         if bar is not None:
             bar.close()
     verdicts = {}

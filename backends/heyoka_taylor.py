@@ -64,7 +64,8 @@ import numpy as np
 
 import heyoka as hy
 
-from .base import Backend, BackendError, Capabilities, Divergence, Option, Statistics, Status, register
+from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Statistics, Status, register
+from .sinks import estimated_duration
 from .heyoka_model import BOND_FLAGS, CONTACT_FLAGS, HYSTERESIS, PAIR_FLAGS, STICK_FLAGS, build_system, parameter_values
 
 __all__ = ["HeyokaTaylor", "HeyokaStatistics", "taylor_order"]
@@ -255,10 +256,6 @@ def _flags_from_values(S, sv, pars, use_slope: bool = True, band: float = 1.0):
     return f
 
 
-def _positive(x):
-    return x > 0
-
-
 @register
 class HeyokaTaylor(Backend):
     """heyoka adaptive Taylor integrator with event-located switches (see the module docstring)."""
@@ -266,6 +263,9 @@ class HeyokaTaylor(Backend):
     name = "heyoka"
     # order at the default tol; the actual order follows tol (taylor_order, stats.taylor_order)
     capabilities = Capabilities(kind="taylor", order=15, adaptive=True, native_events=True, uses_jacobian=False, knob="tol")
+    colour, marker = "#e377c2", "X"
+    verify_ladder = Ladder("tol", (1e-6, 1e-9, 1e-12))
+    work_precision_ladder = Ladder("tol", (1e-6, 1e-9, 1e-13))
     options = {
         "tol": Option(1e-12, lambda x: 1e-16 <= x < 1, "a number in [1e-16, 1)",
                       "heyoka tolerance (absolute on the scaled state: displacements in l, velocities in l/T0); sets order and step"),
@@ -567,12 +567,10 @@ class HeyokaTaylor(Backend):
         self._warned = True
         import warnings
 
-        from .base import _estimated_duration
-
         rate = S.friction_stiffness(self.ta.state, self.ta.pars, self.ta.time) / S.T0
         h = dt / nsteps
         wall_per_step = (time.perf_counter() - self._wall0) / max(self.stats.steps, 1)
-        todo = max(_estimated_duration(self.model) - self.t, 0.0)
+        todo = max(estimated_duration(self.model) - self.t, 0.0)
         eta_h = todo / h * wall_per_step / 3600.0
         if S.has_stick:
             why = "(the elastic-stick law: contact onsets and losses, where its r = δ̇/δ is singular, or a fast transient)"

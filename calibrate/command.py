@@ -9,7 +9,8 @@ import json
 from pathlib import Path
 
 from .data import read_experiment
-from .fit import PROFILE_FACTOR, calibrate, json_default
+from ..fileio import json_default
+from .fit import PROFILE_FACTOR, calibrate
 from .parameters import BOUNDS_OPTION
 
 __all__ = ["run_command", "CALIBRATION_FILES"]
@@ -58,7 +59,7 @@ def run_command(args, print_json) -> int:
     if args.tol is not None:
         from ..backends import get_backend
 
-        options["rtol" if get_backend(args.backend).capabilities.knob == "rtol" else "tol"] = args.tol
+        options[get_backend(args.backend).tolerance_option()] = args.tol
     start = {}
     if args.start_A0 is not None:
         start["A0"] = args.start_A0 * 1e9

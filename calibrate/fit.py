@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..fileio import atomic_write, json_default
 from ..sweeps import LocalClusterSession, dask_available, run_tasks
 from .data import Experiment, check_units
 from .objective import Objective, evaluate
@@ -22,7 +23,7 @@ from .parameters import ALL_PARAMETERS, LIMIT_MARGIN, PARAMETERS, parameters_for
     with_material, yield_limit_ratio
 from .start import precalibrate, precalibrate_yield
 
-__all__ = ["PROFILE_FACTOR", "CLUSTER_MIN_RUN_S", "calibrate", "json_default"]
+__all__ = ["PROFILE_FACTOR", "CLUSTER_MIN_RUN_S", "calibrate"]
 
 
 #: the profile check moves one parameter by this factor each way from the fit
@@ -43,37 +44,15 @@ class _Log:
     def add(self, row: dict):
         self.rows.append(row)
         if self.folder is not None:
-            from ..backends.results import _atomic_write_bytes
-
             text = "".join(json.dumps(r, default=json_default) + "\n" for r in self.rows)
-            _atomic_write_bytes(self.folder / "evaluations.jsonl", lambda p: Path(p).write_text(text))
+            atomic_write(self.folder / "evaluations.jsonl", lambda p: Path(p).write_text(text))
 
     def write_json(self, name: str, payload: dict):
         if self.folder is not None:
-            from ..backends.results import _atomic_write_bytes
-
             text = json.dumps(payload, indent=2, default=json_default)
-            _atomic_write_bytes(self.folder / name, lambda p: Path(p).write_text(text))
+            atomic_write(self.folder / name, lambda p: Path(p).write_text(text))
 
 
-def json_default(o):
-    """``json`` default of the calibration's files: numpy integers, floats and arrays as Python values, else ``str``.
-
-    Parameters
-    ----------
-    o : object
-
-    Returns
-    -------
-    int, float, list or str
-    """
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 class _Runner:
@@ -501,7 +480,7 @@ def calibrate(scene, experiment: Experiment, *, lattice=None, backend: str = "nu
     # validate the back end and its options here, not in a worker
     from ..backends import get_backend
 
-    get_backend(backend)._validate(base["options"])
+    get_backend(backend).validate_options(base["options"])
     runner = _Runner(base, objective, log, scheduler, progress, names)
     pre_yield = None
     try:
@@ -665,20 +644,18 @@ def _finite(o):
 
 
 def _write_curve(path: Path, branches: dict):
-    from ..backends.results import _atomic_write_bytes
 
     lines = ["branch,twist_deg,torque_Nm"]
     for b, (tw, T) in sorted(branches.items()):
         lines += [f"{b},{a:.9g},{t:.9g}" for a, t in zip(tw, T)]
     text = "\n".join(lines) + "\n"
-    _atomic_write_bytes(path, lambda p: Path(p).write_text(text))
+    atomic_write(path, lambda p: Path(p).write_text(text))
 
 
 def _write_overlay(exp: Experiment, branches: dict, path, start_branches: dict | None = None, title: str = ""):
     """``overlay.png``: :func:`macromol.plots.calibration_overlay_figure`, written atomically at 120 dpi."""
     from .. import plots
-    from ..backends.results import _atomic_write_bytes
 
     fig = plots.calibration_overlay_figure(exp, branches, start_branches, title)
-    _atomic_write_bytes(Path(path), lambda p: fig.savefig(p, dpi=120, format="png"))
+    atomic_write(Path(path), lambda p: fig.savefig(p, dpi=120, format="png"))
     plots.plt.close(fig)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..backends.results import _atomic_write_bytes, _jsonable
+from ..fileio import atomic_write, json_default
 from ..core.spectra import corner_psd, free_bar_frequencies
 from ..verification.cases import window_overrides
 from .captions import caption_acceleration, caption_energy, caption_hysteresis, caption_psd, caption_raw, caption_wp, \
@@ -264,7 +264,7 @@ def build_report(plan: ReportPlan, out=DEFAULT_OUT, runs_dir="runs", bench=None,
     tables["reproducibility"] = meta["table"]
     page = report_html(plan, figures, captions, tables, meta)
     html_path = out / "report.html"
-    _atomic_write_bytes(html_path, lambda p: Path(p).write_text(page, encoding="utf-8"))
+    atomic_write(html_path, lambda p: Path(p).write_text(page, encoding="utf-8"))
     write_json(out / "tables.json", {k: v.to_dict(orient="records") for k, v in tables.items()})
     for path in (html_path, out / "tables.json"):
         plots.publish(path)
@@ -289,5 +289,5 @@ def _claims(plan: ReportPlan, full, windows, wp: pd.DataFrame, wp_refs: dict, wp
                      wp_floor={lat: r["distance"] for lat, r in wp_refs.items() if r.get("distance") is not None})
     opts = VerifyOptions(scene=plan.scene, lattices=tuple(plan.lattices), overrides=tuple(plan.overrides),
                          cache_dir=str(cache / "verify"))
-    records = json.loads(json.dumps([r.as_dict() for r in claims(opts, data, progress=False)], default=_jsonable))
+    records = json.loads(json.dumps([r.as_dict() for r in claims(opts, data, progress=False)], default=json_default))
     return records, time.perf_counter() - t0, data

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..backends.results import RunResult, RunWriter, _atomic_write_bytes, _jsonable
+from ..fileio import atomic_write, json_default
+from ..runfiles import RunResult, RunWriter
 from ..core.columns import COL
 from .plan import RUN_BACKEND, ReportPlan
 
@@ -40,7 +41,7 @@ def canonical_json(obj) -> str:
     -------
     str
     """
-    return json.dumps(obj, sort_keys=True, default=_jsonable)
+    return json.dumps(obj, sort_keys=True, default=json_default)
 
 
 def cache_key(obj) -> str:
@@ -65,7 +66,7 @@ def write_json(path: Path, payload) -> None:
     path : path
     payload : object
     """
-    _atomic_write_bytes(Path(path), lambda p: Path(p).write_text(json.dumps(payload, indent=1, default=_jsonable)))
+    atomic_write(Path(path), lambda p: Path(p).write_text(json.dumps(payload, indent=1, default=json_default)))
 
 
 @dataclass
@@ -158,7 +159,7 @@ class RunStore:
         sc = load_scene(scene, overrides=list(overrides), lattice=lattice)
         cls = get_backend(backend)
         wanted = {"scene_hash": sc.hash(), "backend": cls.name,
-                  "options": json.loads(canonical_json(cls._validate(dict(options))))}
+                  "options": json.loads(canonical_json(cls.validate_options(dict(options))))}
         shape = "x".join(map(str, sc.lattice))
         cached = self.cache_dir / "runs" / f"{sc.name}-{shape}-{cls.name}-{cache_key(wanted)}"
         candidates = [cached]
@@ -197,10 +198,10 @@ class _ProgressSink:
     def __init__(self, writer, desc: str, model):
         from tqdm.auto import tqdm
 
-        from ..backends.base import _estimated_duration
+        from ..backends.sinks import estimated_duration
 
         self.writer = writer
-        self.bar = tqdm(total=_estimated_duration(model), desc=desc, unit="s sim", leave=False,
+        self.bar = tqdm(total=estimated_duration(model), desc=desc, unit="s sim", leave=False,
                         bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g} s sim [{elapsed}{postfix}]")
 
     def __call__(self, rows, final=False, result=None):
@@ -296,7 +297,7 @@ def check_records(name: str, opts, cache_dir: Path, refresh: bool) -> tuple[list
     records = [r.as_dict() for r in CHECKS[name](opts)]
     info = {"check": name, "options": ident["options"], "wall_s": time.perf_counter() - t0,
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    records = json.loads(json.dumps(records, default=_jsonable))
+    records = json.loads(json.dumps(records, default=json_default))
     write_json(path, {"info": info, "records": records})
     return records, {**info, "source": "computed"}
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..backends.results import versions
+from ..fileio import versions
 from ..core.columns import COL
 from ..core.curves import curve_figures
 from .plan import ReportPlan

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
-from ..backends.results import RunResult, _atomic_write_bytes, _jsonable
+from ..fileio import atomic_write, json_default
+from ..runfiles import RunResult
 from ..core.columns import COL
 from ..core.forcelaw import ForceLaw, lattice_distances
 from .records import Record, VerifyOptions, material_overrides
@@ -548,8 +549,8 @@ def plasticity(opts: VerifyOptions, grid: dict | None = None, max_deg: float = O
 
     def save():
         if cache is not None:
-            payload = json.dumps([r.as_dict() for r in out], indent=1, default=_jsonable)
-            _atomic_write_bytes(cache / "records.json", lambda p_: Path(p_).write_text(payload))
+            payload = json.dumps([r.as_dict() for r in out], indent=1, default=json_default)
+            atomic_write(cache / "records.json", lambda p_: Path(p_).write_text(payload))
 
     combos = [(p, s, R) for R in grid["range"] for p in grid["p"] for s in grid["s"]]
     for p, s, R in combos:

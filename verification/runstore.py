@@ -13,7 +13,8 @@ import json
 from pathlib import Path
 
 from ..backends import get_backend
-from ..backends.results import RunResult, RunWriter, _jsonable
+from ..fileio import json_default
+from ..runfiles import RunResult, RunWriter
 from ..core import build_model, load_scene
 
 __all__ = ["RunStore"]
@@ -58,7 +59,7 @@ class RunStore:
         dict
         """
         cls = get_backend(self.backend)
-        return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls._validate(self.options)}
+        return {"scene_hash": scene.hash(), "backend": cls.name, "options": cls.validate_options(self.options)}
 
     def run(self, lattice: str, overrides) -> tuple[RunResult, object]:
         """(result, model) of the store's scene with these overrides on this lattice.
@@ -75,7 +76,7 @@ class RunStore:
         scene = load_scene(self.scene, overrides=list(overrides), lattice=lattice)
         model = build_model(scene)
         ident = self.identity(scene)
-        key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=_jsonable).encode()).hexdigest()[:12]
+        key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=json_default).encode()).hexdigest()[:12]
         folder = None
         if self.folder is not None:
             folder = self.folder / f"{'x'.join(map(str, scene.lattice))}-{key}"
@@ -99,8 +100,8 @@ class RunStore:
             return None
         # an option asked for as None (the back end's default, e.g. the explicit step) is
         # resolved by the back end and written resolved: it matches whatever was written
-        stored = json.loads(json.dumps(md.get("options", {}), default=_jsonable))
-        wanted = json.loads(json.dumps(ident["options"], default=_jsonable))
+        stored = json.loads(json.dumps(md.get("options", {}), default=json_default))
+        wanted = json.loads(json.dumps(ident["options"], default=json_default))
         if set(stored) != set(wanted) or any(v is not None and stored[k] != v for k, v in wanted.items()):
             return None
         try:
