@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..progress import progress_bar
 from ..fileio import atomic_write, json_default
 from ..sweeps import LocalClusterSession, dask_available, run_tasks
 from .data import Experiment, check_units
@@ -80,11 +81,7 @@ class _Runner:
                 raise ValueError(f"scheduler = {scheduler!r} needs dask.distributed and macromol.sweeps; "
                                  f"pip install 'macromol[bench]' or use --scheduler serial") from None
             self.dask = False
-        self.bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(desc="calibrate", unit="run", bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
+        self.bar = progress_bar(progress, desc="calibrate", unit="run", bar_format="{desc}: {n} runs [{elapsed}{postfix}]")
 
     def _worth_a_cluster(self) -> bool:
         """Default scheduler: start the LocalCluster only for runs longer than its start-up.

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..progress import progress_bar
 from ..fileio import atomic_write, json_default
 from ..core.spectra import corner_psd, free_bar_frequencies
 from ..verification.cases import window_overrides
@@ -46,10 +47,7 @@ class PartsBar:
     _part: float = 0.0
 
     def __post_init__(self):
-        if self.enabled:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=self.total, desc="report", unit="part", position=0, leave=True)
+        self.bar = progress_bar(self.enabled, total=self.total, desc="report", unit="part", position=0, leave=True)
 
     def set_description(self, text):
         """Show ``report: TEXT`` beside the bar.

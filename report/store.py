@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..progress import progress_bar
 from ..fileio import atomic_write, json_default
 from ..runfiles import RunResult, RunWriter
 from ..core.columns import COL
@@ -196,12 +197,10 @@ class _ProgressSink:
     """Run sink that writes through ``RunWriter`` and moves a bar over simulated time at each checkpoint."""
 
     def __init__(self, writer, desc: str, model):
-        from tqdm.auto import tqdm
-
         from ..backends.sinks import estimated_duration
 
         self.writer = writer
-        self.bar = tqdm(total=estimated_duration(model), desc=desc, unit="s sim", leave=False,
+        self.bar = progress_bar(True, total=estimated_duration(model), desc=desc, unit="s sim", leave=False,
                         bar_format="{desc}: {percentage:3.0f}%|{bar}| t={n:.4g} s sim [{elapsed}{postfix}]")
 
     def __call__(self, rows, final=False, result=None):

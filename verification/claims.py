@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ..progress import progress_bar
 from ..core.columns import COL
 from ..core.convergence import observed_order_nonuniform
 from ..core.curves import BACKLASH_MODES, TORSION_MODES, UNLOADING_MODES, curve_distance, curve_figures, remove_backlash
@@ -208,8 +209,6 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
     -------
     ClaimData
     """
-    from tqdm.auto import tqdm
-
     from .cases import WindowSpec, window_overrides
     from .runstore import RunStore
 
@@ -219,7 +218,7 @@ def gather(opts: VerifyOptions, data: ClaimData | None = None, progress: bool = 
     store = RunStore(cache, max_wall_s=opts.run_wall_s, scene=data.scene, backend=RUN_BACKEND)
     todo = [lat for lat in data.lattices if lat not in data.nine_mode]
     steps = len(todo) + (data.window is None) + (data.work_precision is None) + 3 + (opts.full and data.plasticity is None)
-    bar = tqdm(total=steps, desc="claims", unit="part", leave=False, disable=not progress or None)
+    bar = progress_bar(progress, null=True, total=steps, desc="claims", unit="part", leave=False, disable=None)
     try:
         for lat in todo:
             bar.set_description(f"claims: nine modes on {lat}")

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import brentq
 
+from ..progress import progress_bar
 from ..fileio import atomic_write, json_default
 from ..runfiles import RunResult
 from ..core.columns import COL
@@ -538,8 +539,6 @@ def plasticity(opts: VerifyOptions, grid: dict | None = None, max_deg: float = O
     -------
     list of Record
     """
-    from tqdm.auto import tqdm
-
     grid = grid or GRID
     cache = Path(opts.cache_dir) / "plasticity" if opts.cache_dir else None
     store = RunStore(cache, max_wall_s=opts.run_wall_s)
@@ -557,7 +556,7 @@ def plasticity(opts: VerifyOptions, grid: dict | None = None, max_deg: float = O
         out.append(Record("plasticity", {"part": "law", "p": p, "s": s, "range": R}, law_figures(p, s, R), "info",
                           "stretch (x − d)/d of each stable root's bond; edges are the neighbouring unstable roots"))
     lattices = opts.lattice_list()
-    bar = tqdm(total=len(lattices) * len(combos), desc="plasticity onset", unit="case", disable=not progress or None)
+    bar = progress_bar(progress, null=True, total=len(lattices) * len(combos), desc="plasticity onset", unit="case", disable=None)
     try:
         for lattice in lattices:
             for p, s, R in combos:
