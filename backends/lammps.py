@@ -75,7 +75,7 @@ from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Optio
 from .kernels import (AUX_CONTACT_TORQUE_LEFT, AUX_CONTACT_TORQUE_RIGHT, AUX_D_CONTACT, AUX_D_FRICTION, AUX_U_CONTACT,
                       N_AUX, contact_forces)
 from .layout import AUX
-from .numba_explicit import slip_after_step
+from .numba_explicit import implicit_friction, pressed_contact
 
 import importlib.util
 
@@ -267,47 +267,25 @@ def _socket_contact(m, mu, x, v, f, tag, nlocal, loc, fext, cx, cy, cz, rot, the
     Df = 0.0
     if mu > 0.0:
         vs = m.c_vs
-        rad = m.c_radius
         for c in range(m.c_particle.shape[0]):
             p = m.c_particle[c]
             if m.c_grip[c] == 0:
                 th, om = theta, omega
             else:
                 th, om = theta_R, omega_R
-            ca = math.cos(th)
-            sa = math.sin(th)
-            nx, ny, nz = m.c_normal[c, 0], m.c_normal[c, 1], m.c_normal[c, 2]
-            ex_, ey_, ez_ = nx, ca * ny - sa * nz, sa * ny + ca * nz
-            px, py, pz = st[p, 0], st[p, 1], st[p, 2]
-            delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
-            if not delta > 0.0:
+            Fn, ex_, ey_, ez_, gy, gz, vrx, vry, vrz, ddot = pressed_contact(m, c, th, om)
+            if not Fn > 0.0:
                 continue
-            gy, gz = -pz, py
-            vrx, vry, vrz = st[p, 3], st[p, 4] - om * gy, st[p, 5] - om * gz
-            ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
-            D = min(delta / m.c_depth, 1.0)
-            raw = m.c_k * delta**m.c_exp + m.c_damp * D * D * (3.0 - 2.0 * D) * ddot
-            if not raw > 0.0:
-                continue
-            Fn = raw
             mi = m.mass[p]
             i = loc[p]
-            # the next midpoint velocity without (further) friction: u_{n+1/2} + h (pair + contact so far)/m
+            # the next midpoint velocity without (further) friction, relative to the face:
+            # u_{n+1/2} + h (pair + contact so far)/m
             wx = st[p, 3] + h * (f[i, 0] + st[p, 6]) / mi
             wy = st[p, 4] + h * (f[i, 1] + st[p, 7]) / mi - om * gy
             wz = st[p, 5] + h * (f[i, 2] + st[p, 8]) / mi - om * gz
-            wn = ex_ * wx + ey_ * wy + ez_ * wz
-            tx, ty, tz = wx - wn * ex_, wy - wn * ey_, wz - wn * ez_
-            s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
-            if s_star <= 0.0:
+            fx, fy, fz = implicit_friction(Fn, wx, wy, wz, ex_, ey_, ez_, h / mi * Fn, mu, vs)
+            if fx == 0.0 and fy == 0.0 and fz == 0.0:
                 continue
-            s_new = slip_after_step(s_star, h / mi * Fn, mu, vs)
-            if s_new < vs:
-                d = s_new / vs
-                F = Fn * mu * d * d * (3.0 - 2.0 * d)
-            else:
-                F = Fn * mu
-            fx, fy, fz = -F * tx / s_star, -F * ty / s_star, -F * tz / s_star
             st[p, 6] += fx
             st[p, 7] += fy
             st[p, 8] += fz

@@ -103,6 +103,55 @@ def stability_limit(rho_b: float) -> float:
 
 
 @njit(cache=True, fastmath=False)
+def pressed_contact(m, c, th, om):
+    """Grip contact ``c``'s normal state from the particle rows of ``m.state`` (positions,
+    velocities), its face turned by θ at rate ω: ``(Fn, ex, ey, ez, gy, gz, vrx, vry, vrz, ddot)``
+    — the IMPACT normal force (core.contact, DESIGN §4), the face normal in the world, the
+    rotation's lever (−z, y), the velocity relative to the face and its normal part. ``Fn = 0``
+    where the particle is off its face or the contact would pull: no friction there.
+
+    The start of the implicit friction of this back end and of LAMMPS' socket callback.
+    """
+    st = m.state
+    p = m.c_particle[c]
+    ca = math.cos(th)
+    sa = math.sin(th)
+    nx, ny, nz = m.c_normal[c, 0], m.c_normal[c, 1], m.c_normal[c, 2]
+    ex_, ey_, ez_ = nx, ca * ny - sa * nz, sa * ny + ca * nz
+    px, py, pz = st[p, 0], st[p, 1], st[p, 2]
+    gy, gz = -pz, py
+    vrx, vry, vrz = st[p, 3], st[p, 4] - om * gy, st[p, 5] - om * gz
+    ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
+    delta = ex_ * px + ey_ * py + ez_ * pz + m.c_radius - m.c_offset[c]
+    Fn = 0.0
+    if delta > 0.0:
+        D = min(delta / m.c_depth, 1.0)
+        raw = m.c_k * delta**m.c_exp + m.c_damp * D * D * (3.0 - 2.0 * D) * ddot
+        if raw > 0.0:
+            Fn = raw
+    return Fn, ex_, ey_, ez_, gy, gz, vrx, vry, vrz, ddot
+
+
+@njit(cache=True, fastmath=False)
+def implicit_friction(Fn, wx, wy, wz, ex_, ey_, ez_, kFn, mu, vs):
+    """The regularised Coulomb force ``−Fn μ STEP(s₊, 0, 0, v_s, 1) t̂`` (core.contact) at the
+    slip s₊ after the step: ``(w_x, w_y, w_z)`` is the predicted velocity relative to the face
+    without friction, ``kFn`` its step coefficient (slip_after_step). ``(0, 0, 0)`` at no slip."""
+    wn = ex_ * wx + ey_ * wy + ez_ * wz
+    tx, ty, tz = wx - wn * ex_, wy - wn * ey_, wz - wn * ez_
+    s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if s_star <= 0.0:
+        return 0.0, 0.0, 0.0
+    s_new = slip_after_step(s_star, kFn, mu, vs)
+    if s_new < vs:
+        d = s_new / vs
+        F = Fn * mu * d * d * (3.0 - 2.0 * d)
+    else:
+        F = Fn * mu
+    return -F * tx / s_star, -F * ty / s_star, -F * tz / s_star
+
+
+@njit(cache=True, fastmath=False)
 def slip_after_step(s_star, kFn, mu, vs):
     """Solve ``s + κ Fn μ STEP(s, 0, 0, v_s, 1) = s*`` for s ∈ [0, s*] (monotone: Newton + bisection)."""
     if s_star <= 0.0:
@@ -144,13 +193,11 @@ def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_ener
     generalized_force(q, v_lag, theta_R, omega_R, m, pairs, Q, aux, with_energy)
     if mu == 0.0:
         return
-    st = m.state
     kappa_c = gamma * h / (1.0 - am)
     rd = 3 * m.n_free
     theta_L = q[rd] if m.has_rotor else 0.0
     omega_L = v[rd] if m.has_rotor else 0.0
     vs = m.c_vs
-    rad = m.c_radius
     Df = 0.0
     for c in range(m.c_particle.shape[0]):
         i = m.c_particle[c]
@@ -161,44 +208,18 @@ def step_force(q, v, v_lag, a, theta_R, omega_R, m, mu, pairs, Q, aux, with_ener
             th, om = theta_L, omega_L
         else:
             th, om = theta_R, omega_R
-        ca = math.cos(th)
-        sa = math.sin(th)
-        nx, ny, nz = m.c_normal[c, 0], m.c_normal[c, 1], m.c_normal[c, 2]
-        ex_, ey_, ez_ = nx, ca * ny - sa * nz, sa * ny + ca * nz
-        px, py, pz = st[i, 0], st[i, 1], st[i, 2]
-        delta = ex_ * px + ey_ * py + ez_ * pz + rad - m.c_offset[c]
-        if not delta > 0.0:
+        Fn, ex_, ey_, ez_, gy, gz, vrx, vry, vrz, ddot = pressed_contact(m, c, th, om)
+        if not Fn > 0.0:
             continue
-        gy, gz = -pz, py
-        vrx, vry, vrz = st[i, 3], st[i, 4] - om * gy, st[i, 5] - om * gz
-        ddot = ex_ * vrx + ey_ * vry + ez_ * vrz
-        D = min(delta / m.c_depth, 1.0)
-        raw = m.c_k * delta**m.c_exp + m.c_damp * D * D * (3.0 - 2.0 * D) * ddot
-        if not raw > 0.0:
-            continue
-        Fn = raw
         mi = m.mass[i]
-        # the particle's velocity at the end of the step without (further) friction
+        # the particle's velocity at the end of the step without (further) friction, relative to the face
         b = 3 * si
         wx = v[b] + h * (1.0 - gamma) * a[b] + h * gamma * (Q[b] / mi - am * a[b]) / (1.0 - am)
-        wy = v[b + 1] + h * (1.0 - gamma) * a[b + 1] + h * gamma * (Q[b + 1] / mi - am * a[b + 1]) / (1.0 - am)
-        wz = v[b + 2] + h * (1.0 - gamma) * a[b + 2] + h * gamma * (Q[b + 2] / mi - am * a[b + 2]) / (1.0 - am)
-        # relative to the face, tangential part
-        wy -= om * gy
-        wz -= om * gz
-        wn = ex_ * wx + ey_ * wy + ez_ * wz
-        tx, ty, tz = wx - wn * ex_, wy - wn * ey_, wz - wn * ez_
-        s_star = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if s_star <= 0.0:
+        wy = v[b + 1] + h * (1.0 - gamma) * a[b + 1] + h * gamma * (Q[b + 1] / mi - am * a[b + 1]) / (1.0 - am) - om * gy
+        wz = v[b + 2] + h * (1.0 - gamma) * a[b + 2] + h * gamma * (Q[b + 2] / mi - am * a[b + 2]) / (1.0 - am) - om * gz
+        fx, fy, fz = implicit_friction(Fn, wx, wy, wz, ex_, ey_, ez_, kappa_c / mi * Fn, mu, vs)
+        if fx == 0.0 and fy == 0.0 and fz == 0.0:
             continue
-        kFn = kappa_c / mi * Fn
-        s_new = slip_after_step(s_star, kFn, mu, vs)
-        if s_new < vs:
-            d = s_new / vs
-            F = Fn * mu * d * d * (3.0 - 2.0 * d)
-        else:
-            F = Fn * mu
-        fx, fy, fz = -F * tx / s_star, -F * ty / s_star, -F * tz / s_star
         Q[b] += fx
         Q[b + 1] += fy
         Q[b + 2] += fz
