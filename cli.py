@@ -284,6 +284,8 @@ def _cmd_run(args) -> int:
     # what the command line says is checked before the scene is built (issue 21: -1 was accepted)
     if args.max_wall is not None and not args.max_wall > 0:  # as verify: NaN and ≤ 0 refused
         raise ValueError(f"run: --max-wall = {args.max_wall!r} is not allowed: a wall time > 0 s")
+    if not args.snapshot_every >= 0:  # NaN refused too
+        raise ValueError(f"run: --snapshot-every = {args.snapshot_every!r} is not allowed: wall seconds ≥ 0")
     if args.resume is not None:
         return _resume(args)
     if args.time_scale is not None:
@@ -326,7 +328,7 @@ def _resume(args) -> int:
     if given:
         names = ", ".join("scene" if k == "scene" else "--" + k.replace("_", "-").replace("overrides", "set") for k in given)
         raise ValueError(f"run --resume: {names} cannot be given: the scene, lattice, back end, options and folder are "
-                         f"the run's own (run.json); allowed with --resume: --max-wall, --no-progress, --json")
+                         f"the run's own (run.json); allowed with --resume: --max-wall, --snapshot-every, --no-progress, --json")
     out = Path(args.resume)
     if not (out / "run.json").is_file():
         raise ValueError(f"run --resume = '{out}' is not allowed: no run.json there; allowed: the folder of a run that "
@@ -359,8 +361,8 @@ def _resume(args) -> int:
 def _resumable_snapshot(prior):
     """The latest state snapshot of ``prior`` that has a sample at its instant (the ledger's
     values there are what the continued run adds to): the final one of a run stopped at a
-    control instant, else (a run killed, or written before the final sample was taken) the
-    last mode end."""
+    control instant, else (a run killed, or written before the final sample was taken) its
+    last checkpoint or mode end, whichever is later."""
     t = prior.samples[COL.t].to_numpy()
     for snap in reversed(prior.states):
         if len(t) and np.min(np.abs(t - snap.t)) <= 1e-12 * max(1.0, abs(snap.t)):
@@ -390,6 +392,7 @@ def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
     writer = RunWriter(out, backend, prior=prior, start=start)
     try:
         result = backend.run(sink=writer, progress=not args.json and not args.no_progress, max_wall_s=args.max_wall,
+                             resume_every_s=args.snapshot_every,
                              notify=_note, start=start)
     except RunInterrupted as exc:  # SIGINT / SIGTERM: the files are final, status "interrupted"
         t = float(exc.result.samples[COL.t].iloc[-1]) if exc.result is not None and len(exc.result.samples) else 0.0
@@ -704,6 +707,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
     s.add_argument("--resume", metavar="DIR", help="continue the run in DIR (stopped by --max-wall, a signal or a kill) "
                    "from its last state snapshot, in DIR, with its own scene, back end and options")
+    s.add_argument("--snapshot-every", type=float, default=300.0, metavar="SECONDS",
+                   help="wall seconds between resumable state snapshots inside a mode (default 300: a killed run "
+                        "loses at most that much to --resume); 0: at every control instant")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true", help=JSON_HELP + " (no progress bar)")
     s.set_defaults(func=_cmd_run)

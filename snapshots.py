@@ -50,10 +50,13 @@ class Snapshot:
     Attributes
     ----------
     kind : str
-        ``"mode_end"`` (a mode of the schedule just ended) or ``"final"`` (the end of the
-        run: completed, diverged, interrupted or at the wall-time cap).
+        ``"mode_end"`` (a mode of the schedule just ended), ``"checkpoint"`` (a moment of a
+        long run, every ``resume_every_s`` of wall time: what ``macromol run --resume``
+        continues from after a kill; only the latest is kept, and none once the run has its
+        final one) or ``"final"`` (the end of the run: completed, diverged, interrupted or at
+        the wall-time cap).
     mode : int
-        The mode that ended (``mode_end``) or the mode the run was in (``final``).
+        The mode that ended (``mode_end``) or the mode the run was in (``checkpoint``, ``final``).
     t : float
         Simulated time [s].
     theta_R, omega_R : float

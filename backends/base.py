@@ -43,7 +43,7 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 
 from ..runfiles import Statistics
-from .driver import StopSignals, drive
+from .driver import RESUME_EVERY_S, StopSignals, drive
 from .status import BackendError, Divergence, RunInterrupted, Status
 
 __all__ = [
@@ -388,7 +388,7 @@ class Backend(abc.ABC):
         return self.stats.compile_s
 
     def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None,
-            notify: Callable[[str], None] | None = None):
+            notify: Callable[[str], None] | None = None, resume_every_s: float | None = RESUME_EVERY_S):
         """Run the model's load schedule to its end (or to a failure) and return a RunResult.
 
         Parameters
@@ -410,6 +410,12 @@ class Backend(abc.ABC):
             without the progress bar: a compile that takes long, and a projected wall time
             above :data:`~macromol.backends.sinks.LONG_RUN_NOTICE_S` (measured at
             :data:`~macromol.backends.sinks.PROJECT_AT_S`).
+        resume_every_s : float or None
+            Wall seconds between resumable snapshots (kind ``"checkpoint"``: a state snapshot
+            with a sample at its instant, written through a ``sink`` with a ``state`` method)
+            inside a mode, so that a run killed without warning (SIGKILL, a machine that goes
+            away) loses at most this much work to ``macromol run --resume``; None: snapshots
+            at mode ends only.
 
         Raises
         ------
@@ -420,6 +426,6 @@ class Backend(abc.ABC):
         """
         stop = StopSignals()
         with stop:
-            result = drive(self, stop, sink, progress, max_wall_s, start, notify)
+            result = drive(self, stop, sink, progress, max_wall_s, start, notify, resume_every_s)
         stop.redeliver(result)
         return result

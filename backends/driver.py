@@ -30,7 +30,7 @@ from .layout import AUX
 from .sinks import ProgressBar, ProjectionNotices
 from .status import Divergence, RunInterrupted, Status, signal_name
 
-__all__ = ["drive", "StopSignals", "RUN_OBSERVERS", "Checkpoints", "check_state", "divergence_cause"]
+__all__ = ["drive", "StopSignals", "RUN_OBSERVERS", "RESUME_EVERY_S", "Checkpoints", "check_state", "divergence_cause"]
 
 #: ``observer(backend, result)`` for every finished :meth:`Backend.run` of this process: what
 #: lets a command that runs many (``macromol verify``) move a bar per run without threading
@@ -91,6 +91,12 @@ class StopSignals:
         if callable(prev):
             prev(self.signum, None)
 
+#: default wall seconds between resumable snapshots inside a mode (Backend.run's
+#: ``resume_every_s``, ``macromol run --snapshot-every``): a killed run loses at most this much.
+#: (the state file is rewritten whole, mode ends and the checkpoint, atomically)
+RESUME_EVERY_S = 300.0
+
+
 class Checkpoints:
     """When the run loop hands its new rows to the file sink: every ``every_s`` of wall time.
 
@@ -114,7 +120,7 @@ class Checkpoints:
 
 
 def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None,
-          notify=None) -> RunResult:
+          notify=None, resume_every_s: float | None = RESUME_EVERY_S) -> RunResult:
     """Run ``backend``'s model through its load schedule (what :meth:`Backend.run` does inside
     :class:`StopSignals`).
 
@@ -124,7 +130,7 @@ def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wal
         A back end (prepared here when it is not yet).
     stop : StopSignals
         The signal flag polled at each control instant.
-    sink, progress, max_wall_s, start, notify
+    sink, progress, max_wall_s, start, notify, resume_every_s
         As :meth:`macromol.backends.base.Backend.run`.
 
     Returns
@@ -150,8 +156,11 @@ def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wal
 
     def snapshot(kind, mode, state, theta, omega):
         # the particles' state at a mode end and at the end of the run: what the
-        # plasticity check reads (which bonds changed basin) and what a restart needs
+        # plasticity check reads (which bonds changed basin) and what a restart needs; a
+        # checkpoint replaces the one before it, and the final snapshot replaces the last
         snap = snapshot_from_backend(backend, kind, mode, state, theta, omega)
+        if kind in ("checkpoint", "final"):
+            backend.snapshots = [s for s in backend.snapshots if s.kind != "checkpoint"]
         backend.snapshots.append(snap)
         if sink is not None and hasattr(sink, "state"):
             sink.state(backend.snapshots)
@@ -163,6 +172,7 @@ def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wal
     # the sinks besides the file: the bar and the long-run notices; the file sink's checkpoints
     bar = ProgressBar(progress, model, backend)
     checkpoints = Checkpoints()
+    resumable = Checkpoints(resume_every_s) if resume_every_s is not None and sink is not None and hasattr(sink, "state") else None
     notices = ProjectionNotices(backend, notify, wall0, t_start, max_wall_s)
     last_sample_theta = None
     max_ke_ratio = 0.0
@@ -240,8 +250,18 @@ def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wal
                 # the mode that just ended, with the controller already at the next one
                 # (a restart from here continues the schedule)
                 snapshot("mode_end", mode, new, theta, 0.0 if new.finished else ctrl.drive(new, backend.t)[1])
+            switched = new is not cs
             cs = new
             bar.update(backend.t, mode, backend.stats.steps)
+            if resumable is not None and not switched and not cs.finished and resumable.due():
+                # a resumable moment inside a mode: a sample at this instant (the ledger's values
+                # a resumed run continues from), written before the snapshot that points at it —
+                # killed in between, the folder still holds the checkpoint before, complete
+                if rows[-1][COL.t] < backend.t:
+                    sample(theta, omega, mode, Q, aux)
+                sink(pending, final=False)
+                pending = []
+                snapshot("checkpoint", mode, cs, theta, omega)
             if sink is not None and pending and checkpoints.due():
                 sink(pending, final=False)
                 pending = []

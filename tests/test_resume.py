@@ -122,3 +122,60 @@ def test_a_killed_run_continues_from_its_last_mode_end(capsys, tmp_path, whole):
     assert np.all(np.diff(r.samples[COL.t].to_numpy()) > 0)
     for mode, value in whole.summary()["peak_torque_Nm"].items():
         assert summary["peak_torque_Nm"][mode] == pytest.approx(value, rel=1e-5)
+
+
+def test_a_killed_run_continues_from_its_last_checkpoint(capsys, tmp_path, whole):
+    """Inside a mode a run writes resumable snapshots (``resume_every_s``; here at every control
+    instant): the folder a SIGKILL leaves (copied at a checkpoint inside mode 5, run.json still
+    ``running``, its process gone) continues from that checkpoint, not from the mode end before
+    it, and gives the uninterrupted run's figures. The finished run keeps no checkpoint."""
+    import os
+    import shutil
+
+    from macromol.backends import get_backend
+    from macromol.core import build_model, load_scene
+    from macromol.outputs import LOCK_FILE
+    from macromol.runfiles import RunWriter
+
+    end4 = next(s for s in whole.states if s.kind == "mode_end" and s.mode == 4)
+    end5 = next(s for s in whole.states if s.kind == "mode_end" and s.mode == 5)
+    t_kill = end4.t + 0.6 * (end5.t - end4.t)
+    killed = tmp_path / "killed"
+    seen = {}
+
+    class KilledInMode5(RunWriter):
+        def state(self, snapshots):
+            super().state(snapshots)
+            kinds = [s.kind for s in snapshots]
+            assert kinds.count("checkpoint") <= 1, kinds  # each checkpoint replaces the one before
+            last = snapshots[-1]
+            if "t" not in seen and last.kind == "checkpoint" and last.t > t_kill:
+                seen["t"] = last.t
+                shutil.copytree(self.folder, killed)  # what a SIGKILL right now leaves
+
+    scene = load_scene("reversed-torsion", overrides=["load.angles_deg=[3,-2,1]", "grips.backlash_deg=0.6"], lattice="16")
+    backend = get_backend("numba-hht")(build_model(scene))
+    done = backend.run(sink=KilledInMode5(tmp_path / "full", backend), resume_every_s=0.0)
+    assert done.ok and "t" in seen
+    assert [s.kind for s in RunResult.load(tmp_path / "full").states].count("checkpoint") == 0
+    (killed / LOCK_FILE).unlink(missing_ok=True)
+    meta = json.loads((killed / "run.json").read_text())
+    assert meta["status"] == "running"
+    meta.update(pid=2**22 + os.getpid(), host="gone", heartbeat_unix=0.0)
+    (killed / "run.json").write_text(json.dumps(meta))
+    # the checkpoint's instant has its sample: the ledger's values the resumed run adds to
+    left = RunResult.load(killed)
+    assert left.states[-1].kind == "checkpoint" and left.samples[COL.t].iloc[-1] == pytest.approx(seen["t"], abs=1e-12)
+    code, text, err = run_cli(capsys, "run", "--resume", str(killed), "--no-progress", "--json")
+    assert code == 0, err
+    r = RunResult.load(killed)
+    assert r.metadata["segments"][1]["t_start_s"] == pytest.approx(seen["t"], abs=1e-12) and seen["t"] > end4.t
+    assert np.all(np.diff(r.samples[COL.t].to_numpy()) > 0)
+    summary = json.loads(text)
+    for mode, value in whole.summary()["peak_torque_Nm"].items():
+        assert summary["peak_torque_Nm"][mode] == pytest.approx(value, rel=1e-5)
+
+
+def test_snapshot_every_must_be_a_wall_time(capsys):
+    code, _, err = run_cli(capsys, "run", *SCENE, "--snapshot-every", "-1")
+    assert code != 0 and "--snapshot-every = -1.0 is not allowed" in err
