@@ -12,10 +12,17 @@ from contextlib import contextmanager
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # asv runs each benchmark in a fresh process
 
-#: every back end the project ships; the optional ones skip where their package is missing.
-#: Fixed here (not read from the registry) so the parameter grid, and with it the result
-#: history, is the same on every machine.
-ALL_BACKENDS = ("numba-explicit", "numba-hht", "scipy-radau", "scipy-bdf", "scipy-lsoda", "scipy-dop853", "heyoka", "lammps")
+def _shipped_backends() -> tuple:
+    # the registry's back ends, then the optional ones this machine lacks (registered only where
+    # their package is installed): the same grid, and result history, on every machine, and a
+    # new back end joins it with its own file
+    from macromol.backends import BACKENDS, OPTIONAL_BACKENDS
+
+    return (*BACKENDS, *(name for name in OPTIONAL_BACKENDS if name not in BACKENDS))
+
+
+#: every back end the project ships; the optional ones skip where their package is missing
+ALL_BACKENDS = _shipped_backends()
 LATTICES = ("16", "63")
 
 
