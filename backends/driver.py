@@ -151,7 +151,11 @@ def drive(backend, stop: StopSignals, sink=None, progress: bool = False, max_wal
     backend.start_slip = None if start is None else start.slip
     # and the elastic-stick friction's stick displacement (None: zero)
     backend.start_stick = None if start is None else start.stick
-    backend._start(q0, v0, t_start, cs.theta0)
+    # the drive angle at the start itself: a restart inside a mode (a checkpoint, a run stopped
+    # by a signal or --max-wall) is past its segment's start angle θ0 (at 7.644 s into mode 3 of
+    # heyoka's stick run, 0.44° past: the right grip's faces put back there moved every δ, so
+    # the stick law's ζ = ξ/(cδ) and touch flags came out wrong and 2 J of stick energy vanished)
+    backend._start(q0, v0, t_start, ctrl.drive(cs, t_start)[0])
     backend.snapshots = []
 
     def snapshot(kind, mode, state, theta, omega):

@@ -383,3 +383,43 @@ def test_compiled_catch_up_equals_the_switch_functions(friction):
             np.testing.assert_array_equal(new[lo:][live], old[lo:][live], err_msg=f"event of flag {index - lo}")
             checked += 1
     assert checked > 100
+
+
+def test_restart_inside_a_mode_continues_the_run(short_run):
+    """A restart from a checkpoint inside the loading mode (ξ ≠ 0, the drive past its segment's
+    start angle) continues the uninterrupted run: the same torques to 1e-6 of the peak and a
+    ledger that stays closed. The driver once started the back end at the segment's start
+    angle θ0: the right grip's faces put back there moved every δ, and the stick law's ζ and
+    touch flags came out wrong (on the nine modes, 2 J of stick energy lost, torques 1.4 % off)."""
+    from macromol.core.columns import COL
+
+    b, r = short_run
+
+    class Checkpoints:
+        snaps: list = []
+
+        def __call__(self, rows, final=False, result=None):
+            pass
+
+        def state(self, snapshots):
+            s = snapshots[-1]
+            if s.kind == "checkpoint" and s.mode == 2:
+                self.snaps.append(s)
+
+    keep = Checkpoints()
+    again = get_backend("heyoka")(b.model, tol=1e-9)
+    r1 = again.run(sink=keep, resume_every_s=0.0)
+    assert r1.ok, r1.message
+    loaded = [s for s in keep.snaps if s.stick is not None and np.max(np.abs(s.stick)) > 0]
+    assert loaded, "checkpoints inside mode 2 with the contacts' stick displacement"
+    snap = loaded[len(loaded) // 2]
+    assert abs(snap.theta_R - snap.segment_theta0) > 1e-4, "past the segment's start angle"
+    r2 = get_backend("heyoka")(b.model, tol=1e-9).run(start=snap)
+    assert r2.ok, r2.message
+    a = r1.samples[r1.samples[COL.t] >= snap.t - 1e-12]
+    c = r2.samples
+    peak = np.max(np.abs(r1.samples[COL.torque]))
+    ref = np.interp(c[COL.t].to_numpy(), a[COL.t].to_numpy(), a[COL.torque].to_numpy())
+    assert np.max(np.abs(c[COL.torque].to_numpy() - ref)) < 1e-6 * peak
+    w = max(float(np.max(np.abs(r2.samples[COL.W_driven]))), 1e-30)
+    assert np.max(np.abs(r2.samples[COL.residual])) < 1e-6 * max(w, float(np.max(np.abs(r1.samples[COL.W_driven]))))
