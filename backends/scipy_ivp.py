@@ -161,6 +161,7 @@ from numba import njit, types
 from numba.experimental import structref
 
 from .base import Backend, BackendError, Capabilities, Divergence, Ladder, Option, Status, positive, register
+from .driver import RESUME_EVERY_S
 from .kernels import AUX_TORQUE, N_AUX, CompiledModel, build_neighbours, generalized_force, neighbour_status
 from .layout import RATE_INDEX
 from .scipy_newton import CappedBDF, NoiseTolerantRadau
@@ -553,9 +554,10 @@ class _ScipyBackend(Backend):
         self._deadline = getattr(self, "_deadline", None)
         self.n_solvers = 0  # solver (re)starts: one per drive line unless restart="control"
 
-    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None, notify=None):
+    def run(self, sink=None, progress: bool = False, max_wall_s: float | None = None, start=None, notify=None,
+            resume_every_s: float | None = RESUME_EVERY_S):
         """:meth:`Backend.run` (``start``: restart from a state snapshot, ``notify``: long-run
-        notices); the wall limit is also
+        notices, ``resume_every_s``: resumable checkpoints); the wall limit is also
         checked between solver steps.
 
         One stretch between control instants can take many steps (contact onset, or the
@@ -564,7 +566,8 @@ class _ScipyBackend(Backend):
         """
         self._deadline = (time.perf_counter() + max_wall_s) if max_wall_s is not None else None
         self._max_wall = max_wall_s
-        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start, notify=notify)
+        return super().run(sink=sink, progress=progress, max_wall_s=max_wall_s, start=start, notify=notify,
+                           resume_every_s=resume_every_s)
 
     # ---- evaluations ---------------------------------------------------------------------------
     def _rhs(self, t, y):

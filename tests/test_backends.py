@@ -236,3 +236,19 @@ def test_a_restart_closes_its_own_energy_ledger():
     assert again.ok, again.message
     assert abs(again.samples["theta_R_rad"].iloc[0] - first.snapshots[0].theta_R) < 1e-12
     assert again.energy_residual_rel() < 1e-3
+
+
+def test_every_back_end_takes_the_contract_s_run_arguments():
+    """A back end that overrides ``run`` (scipy's, for its wall limit between solver steps)
+    takes every argument of :meth:`Backend.run`, with its default: the CLI passes them all
+    (``resume_every_s`` was once refused by scipy's override)."""
+    import inspect
+
+    from macromol.backends import BACKENDS, Backend
+
+    base = inspect.signature(Backend.run).parameters
+    for name, cls in BACKENDS.items():
+        params = inspect.signature(cls.run).parameters
+        for arg, p in base.items():
+            assert arg in params, (name, arg)
+            assert params[arg].default == p.default, (name, arg)
