@@ -165,6 +165,7 @@ def describe_model(model) -> dict:
         "saint_venant_Nm_per_rad": model.saint_venant,
         "critical_dt_s": float(crit["critical_dt"]),
         "critical_dt_damped_s": float(crit["critical_dt_damped"]),
+        "critical_dt_method": crit["method"],
         "omega_max_rad_s": float(crit["omega_max"]),
         "contact": {"stiffness": model.contact.stiffness, "exponent": model.contact.exponent,
                     "damping_N_s_per_m": model.contact.damping, "damping_depth_mm": model.contact.damping_depth * 1e3,
@@ -261,7 +262,8 @@ def _cmd_show(args) -> int:
         print(f"  friction: μ = {c['friction']:g}, regularised over v_s = {c['stiction_velocity_mm_s']:g} mm/s (Adams, the paper's)")
     print(f"  elastic: C11 = {el['C11_GPa']:.4g} GPa, C12 = {el['C12_GPa']:.4g} GPa, C44 = {el['C44_GPa']:.4g} GPa; "
           f"Saint-Venant T/θ = {info['saint_venant_Nm_per_rad']:.4g} N·m/rad")
-    print(f"  critical explicit step: {info['critical_dt_s']:.4g} s (undamped), {info['critical_dt_damped_s']:.4g} s (damped)")
+    how = {"gershgorin": "Gershgorin bound: a safe step below the eigenvalue's"}.get(info["critical_dt_method"], "largest eigenvalue")
+    print(f"  critical explicit step: {info['critical_dt_s']:.4g} s (undamped), {info['critical_dt_damped_s']:.4g} s (damped); {how}")
     print(f"  load: {info['load']['rate_deg_s']:.4g} °/s, control every {info['load']['control_interval_s']:.3g} s, "
           f"backlash ±{info['backlash_deg']:.3g}°")
     if info["load"]["start_angle_deg"]:

@@ -589,8 +589,10 @@ class LammpsBackend(Backend):
             # the step is the caller's: the eigenvalue problem of the critical step is skipped (at
             # 10⁶ particles it needs more memory than the stepping: 57 kB per particle, docs/benchmarks.md)
             self.dt_critical = self.dt_critical_damped = math.nan
+            self.critical_method = "given"
         else:
             crit = m.critical_time_step()
+            self.critical_method = crit["method"]  # dense, lanczos…, gershgorin (benchmarks/scaling.py records it)
             # central difference (ρ_b = 1) with the lagged damping velocity: what LAMMPS' velocity
             # Verlet is with a velocity-dependent pair force (module docstring)
             self.dt_critical = stability_limit(1.0) / crit["omega_max"]

@@ -352,6 +352,7 @@ class NumbaExplicit(Backend):
     def _prepare(self):
         m = self.model
         crit = m.critical_time_step()
+        self.critical_method = crit["method"]  # dense, lanczos…, gershgorin (benchmarks/scaling.py records it)
         rho = self.opts["rho_b"]
         omega_s = stability_limit(rho)
         self.extrapolate = self.opts["damping_velocity"] == "extrapolated"

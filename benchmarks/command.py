@@ -43,8 +43,8 @@ def add_arguments(p) -> None:
     s.add_argument("--steps", type=int, default=300, help="steps per timed stretch (default: %(default)s)")
     s.add_argument("--repeats", type=int, default=3, help="timed stretches per lattice (default: %(default)s)")
     s.add_argument("--backends", default="numba-explicit",
-                   help="comma-separated back ends: numba-explicit, lammps (default: %(default)s)")
-    s.add_argument("--ranks", default="1", help="comma-separated MPI rank counts of the lammps back end (default: %(default)s)")
+                   help="comma-separated explicit back ends, e.g. numba-explicit,lammps (default: %(default)s)")
+    s.add_argument("--ranks", default="1", help="comma-separated MPI rank counts of the back ends with a 'ranks' option: lammps (default: %(default)s)")
     s.add_argument("--out", default="runs/bench/scaling", help="output folder (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
     s = sub.add_parser("compile", help="compile time of each back end in a fresh process, cold and warm caches")
@@ -137,14 +137,16 @@ def _scaling(args, print_json) -> int:
     _positive("repeats", args.repeats, integer=True)
     sizes = [x.strip() for x in args.sizes.split(",")] if args.sizes else list(DEFAULT_SIZES)
     backends = [x.strip() for x in args.backends.split(",") if x.strip()]
-    allowed = ("numba-explicit", "lammps")
+    from ..backends import OPTIONAL_BACKENDS, get_backend
+    from .scaling import explicit_backends
+
+    for b in backends:
+        if b in OPTIONAL_BACKENDS:
+            get_backend(b)  # a missing extra says what to install, before any lattice is built
+    allowed = explicit_backends()
     for b in backends:
         if b not in allowed:
-            raise ValueError(f"--backends {b!r} is not allowed: {', '.join(allowed)} (the explicit back ends on the clamped scene)")
-    if "lammps" in backends:
-        from ..backends import get_backend
-
-        get_backend("lammps")  # a missing extra says what to install, before any lattice is built
+            raise ValueError(f"--backends {b!r} is not allowed: {', '.join(allowed)} (the fixed-step explicit back ends, on the clamped scene)")
     try:
         ranks = [int(x) for x in args.ranks.split(",") if x.strip()]
     except ValueError:

@@ -20,7 +20,7 @@ from pathlib import Path
 from macromol.fileio import atomic_write
 from macromol.progress import progress_bar
 
-__all__ = ["SCALED_DT_ABOVE", "scaled_dt", "DEFAULT_SIZES", "cubic_lattice", "measure_size", "scaling", "fit_scaling", "available_memory_bytes"]
+__all__ = ["explicit_backends", "runs_on_ranks", "DEFAULT_SIZES", "cubic_lattice", "measure_size", "scaling", "fit_scaling", "available_memory_bytes"]
 
 #: cubic lattices of the 30×10×10 mm part (nx = 3(ny − 1) + 1), 16 … 105 633 particles
 DEFAULT_SIZES = ("16", "63", "160", "13x5x5", "19x7x7", "28x10x10", "43x15x15", "64x22x22", "97x33x33")
@@ -42,21 +42,19 @@ def cubic_lattice(text: str) -> tuple[str, int]:
     return f"{nx}x{ny}x{nz}", nx * ny * nz
 
 
-#: above this many particles the step is not found from the model's own eigenvalue problem
-#: (its sparse matrices and ``eigsh`` need ~57 kB per particle, docs/benchmarks.md) but scaled
-#: from the 16-particle lattice's: the stiffest mode's frequency goes as 1/l for one material
-SCALED_DT_ABOVE = 200_000
+def explicit_backends() -> tuple[str, ...]:
+    """The registered back ends this benchmark times: the fixed-step explicit ones (capabilities
+    ``kind == "explicit"`` and not ``adaptive``: a step count times ``dt`` is their work)."""
+    from macromol.backends import BACKENDS
+
+    return tuple(n for n, cls in BACKENDS.items() if cls.capabilities.kind == "explicit" and not cls.capabilities.adaptive)
 
 
-def scaled_dt(model, backend: str) -> float:
-    """The back end's default step on the 16-particle lattice times l / l₁₆ (see :data:`SCALED_DT_ABOVE`)."""
+def runs_on_ranks(backend: str) -> bool:
+    """Does ``backend`` run one simulation on several MPI ranks (it has a ``ranks`` option)?"""
     from macromol.backends import get_backend
-    from macromol.core import build_model, load_scene
 
-    small = build_model(load_scene("clamped-torsion", lattice="16"))
-    b = get_backend(backend)(small)
-    b.prepare()
-    return float(b.dt) * model.lattice.spacing / small.lattice.spacing
+    return "ranks" in get_backend(backend).options
 
 
 def measure_size(lattice: str, steps: int = 300, repeats: int = 3, backend: str = "numba-explicit", ranks: int = 1) -> dict:
@@ -78,12 +76,11 @@ def measure_size(lattice: str, steps: int = 300, repeats: int = 3, backend: str 
     t0 = time.perf_counter()
     model = build_model(load_scene("clamped-torsion", lattice=lattice))
     build_s = time.perf_counter() - t0
-    options = {"ranks": int(ranks)} if backend == "lammps" else {}
-    if ranks != 1 and backend != "lammps":
-        raise ValueError(f"--ranks {ranks}: only the lammps back end runs on MPI ranks; allowed: 1 for {backend}")
-    scaled = model.lattice.n > SCALED_DT_ABOVE
-    if scaled:
-        options.update(dt=scaled_dt(model, backend), unsafe_dt=True)
+    options = {"ranks": int(ranks)} if runs_on_ranks(backend) else {}
+    if ranks != 1 and not options:
+        raise ValueError(f"--ranks {ranks}: {backend} does not run on MPI ranks (no 'ranks' option); allowed: 1 for {backend}")
+    # each back end takes its own default step: above core.memory.STABILITY_BOUND_ABOVE
+    # particles its stability limit is the Gershgorin bound (one pass over the pairs)
     b = get_backend(backend)(model, **options)
     t0 = time.perf_counter()
     b.prepare()
@@ -107,7 +104,7 @@ def measure_size(lattice: str, steps: int = 300, repeats: int = 3, backend: str 
         rss += engine.peak_rss_bytes()
     us = statistics.median(per_step) * 1e6
     n = int(model.lattice.n)
-    return {"backend": backend, "ranks": int(ranks), "clock": "wall" if wall else "thread CPU", "dt_scaled": scaled,
+    return {"backend": backend, "ranks": int(ranks), "clock": "wall" if wall else "thread CPU", "dt_method": getattr(b, "critical_method", None),
             "lattice": "x".join(map(str, model.lattice.shape)), "particles": n, "pair_candidates": int(len(model.pairs)),
             "build_s": build_s, "prepare_s": prepare_s, "dt_s": float(b.dt), "steps_per_repeat": steps, "repeats": repeats,
             "step_us": us, "ns_per_particle_step": us * 1e3 / n, "ns_per_pair_step": us * 1e3 / max(len(model.pairs), 1),
@@ -183,10 +180,10 @@ def scaling(sizes=DEFAULT_SIZES, steps: int = 300, repeats: int = 3, folder="run
     Returns ``rows`` (one per lattice, back end and rank count), ``fit`` (:func:`fit_scaling`,
     of the first back end on one rank) and ``fits`` (one per back end and rank count, keyed
     ``backend@ranks``) and ``outputs``; the JSON table is rewritten atomically after each row.
-    Rank counts other than 1 apply to ``lammps`` only.
+    Rank counts other than 1 apply to the back ends with a ``ranks`` option (lammps).
     """
     names = [cubic_lattice(s)[0] for s in sizes]
-    combos = [(b, k) for b in backends for k in ranks if k == 1 or b == "lammps"]
+    combos = [(b, k) for b in backends for k in ranks if k == 1 or runs_on_ranks(b)]
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rows: list[dict] = []

@@ -19,7 +19,7 @@ import os
 
 from .units import SceneError
 
-__all__ = ["ALLOW_LARGE_ENV", "MATRIX_FREE_ABOVE", "estimate_memory", "available_memory", "check_memory"]
+__all__ = ["ALLOW_LARGE_ENV", "MATRIX_FREE_ABOVE", "STABILITY_BOUND_ABOVE", "estimate_memory", "available_memory", "check_memory"]
 
 #: set to 1 to run a case whose estimate exceeds the available memory
 ALLOW_LARGE_ENV = "MACROMOL_ALLOW_LARGE"
@@ -31,6 +31,10 @@ _PER_PARTICLE = 64_000
 #: above this many particles Model.critical_time_step applies the rest matrices matrix-free:
 #: assembled they would take ~57 kB per particle (2.9 GB here)
 MATRIX_FREE_ABOVE = 50_000
+#: above this many particles Model.critical_time_step takes the Gershgorin bound instead of
+#: Lanczos (621 products and 94 s of CPU on 105 633 particles, more products as the spectrum's
+#: top crowds; the bound: one pass over the pairs, a step 0.94–0.99× the eigenvalue's)
+STABILITY_BOUND_ABOVE = 200_000
 #: ... and above MATRIX_FREE_ABOVE particles, where the limit's Lanczos applies
 #: the rest matrices matrix-free (Model.rest_operators): 6.3 kB per particle on 97x33x33
 #: (662 MB peak, interpreter included)

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from .contact import ContactParameters, contact_forces
 from .forcelaw import ForceLaw, StaircaseLaw, lattice_distances, shear_stiffness_factor, staircase_pairs
-from .memory import MATRIX_FREE_ABOVE
+from .memory import MATRIX_FREE_ABOVE, STABILITY_BOUND_ABOVE
 from .units import SceneError
 from .grips import GripContacts, SocketGuard, contact_candidates, glued_layers, saint_venant_stiffness, socket_guard, socket_half_width
 from .lattice import Lattice, build_lattice, pair_candidates
@@ -425,6 +425,40 @@ class Model:
         C = LinearOperator((n, n), matvec=lambda x: C_rest @ x + pairs.damping(x), dtype=float)
         return K, C
 
+    def stability_bounds(self, include_contact: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Gershgorin row sums of S K S and S C S at rest (S = M^-½): bounds of their spectra.
+
+        Row i's sums R_K,i = Σ_j |(S K S)_ij| and R_C,i bound every mode x (‖x‖ = 1):
+        xᵀ(αSKS + βSCS)x ≤ max_i (α R_K,i + β R_C,i) for α, β ≥ 0 (Gershgorin's circle
+        theorem on the combination, and the triangle inequality), so max R_K ≥ λ_max(SKS) —
+        a bound, never an underestimate — and each mode's point (ω², c) = (xᵀSKSx, xᵀSCSx) lies
+        under the rows' points. One pass over the pairs, O(pairs) memory. Measured against the
+        eigenvalue (``tests/test_model.py``, docs/benchmarks.md): max R_K is 1.01–1.15× λ_max from
+        16 to 931 particles.
+
+        Returns
+        -------
+        (R_K, R_C) : ndarrays, shape (ndof,), in 1/s² and 1/s
+        """
+        q, v = self.initial_state()
+        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True, pair_jacobian=False)
+        K_rest, C_rest = self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
+        s = 1.0 / np.sqrt(self.mass_vector)
+        pairs = ev.pair_terms
+        rows = []
+        for M_rest, damping in ((K_rest, False), (C_rest, True)):
+            local = M_rest
+            off = np.zeros(self.ndof)
+            if pairs is not None and pairs.n_free:
+                n = pairs.n_free
+                diagonal, off_pairs = pairs.gershgorin_parts(s[0: 3 * n: 3], damping)
+                r, c_, vals = [], [], []
+                _blocks(r, c_, vals, np.arange(n), np.arange(n), diagonal)
+                local = M_rest + _csr(r, c_, vals, M_rest.shape)
+                off[: 3 * n] = off_pairs
+            rows.append(s * (abs(local) @ s) + s * off)
+        return rows[0], rows[1]
+
     def _with_rest_contacts(self, K, C, include_contact: bool):
         """K and C (CSR) plus, with ``include_contact``, every facing candidate's linearised contact."""
         if include_contact and len(self.contacts.particle) and self.scene is not None:
@@ -455,7 +489,7 @@ class Model:
         k_lin = c.stiffness * c.exponent * d_ref ** (c.exponent - 1.0)
         return k_lin, c.damping
 
-    def critical_time_step(self, matrix_free: bool | None = None) -> dict:
+    def critical_time_step(self, matrix_free: bool | None = None, method: str = "auto") -> dict:
         """Explicit stability limit from the largest eigenvalue of M⁻¹K at rest.
 
         Returns ``critical_dt`` = 2/ω_max (central difference, undamped), ``omega_max``,
@@ -468,7 +502,19 @@ class Model:
         matrices or, above :data:`~macromol.core.memory.MATRIX_FREE_ABOVE` particles (or with ``matrix_free=True``),
         on :meth:`rest_operators` (the same λ to 1e-10; ~7× slower per product in numpy, but
         ~6 kB per particle instead of ~57 kB: 10⁶ particles fit in this machine's 24 GB).
+
+        ``method``: ``"eigen"`` (the above), ``"bound"`` (Gershgorin bounds of K and C,
+        :meth:`stability_bounds`: a step 0.94–0.99× the eigenvalue's, always on the stable
+        side, in one pass over the pairs) or ``"auto"``: the bound above
+        :data:`~macromol.core.memory.STABILITY_BOUND_ABOVE` particles, where Lanczos needs
+        more products as the top of the spectrum crowds (232 on 9 675 particles, 621 on
+        105 633: 94 s) and would take most of an hour at 10⁶. ``method`` in the result says
+        which one gave it: ``dense``, ``lanczos``, ``lanczos-matrix-free`` or ``gershgorin``.
         """
+        if method not in ("auto", "eigen", "bound"):
+            raise ValueError(f"critical_time_step: method = {method!r} is not known; allowed: 'auto', 'eigen', 'bound'")
+        if method == "bound" or (method == "auto" and self.lattice.n > STABILITY_BOUND_ABOVE):
+            return self._critical_time_step_bound()
         if matrix_free is None:
             matrix_free = self.lattice.n > MATRIX_FREE_ABOVE
         m = self.mass_vector
@@ -486,7 +532,8 @@ class Model:
                 dts = np.where(omega > 0, 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta), np.inf)
             pos = omega > 0
             return {"critical_dt": 2.0 / omega[i], "omega_max": float(omega[i]), "zeta_max": float(zeta[i]),
-                    "critical_dt_damped": float(dts.min()), "modes_omega": omega[pos], "modes_zeta": zeta[pos]}
+                    "critical_dt_damped": float(dts.min()), "modes_omega": omega[pos], "modes_zeta": zeta[pos],
+                    "method": "dense"}
         from scipy.sparse.linalg import LinearOperator, eigsh
 
         # large models: Lanczos (ARPACK) on M^-1/2 K M^-1/2, assembled or applied matrix-free
@@ -499,6 +546,37 @@ class Model:
         omega = float(np.sqrt(lam[0]))
         x = vec[:, 0]
         zeta = float(x @ (s * (C @ (s * x)))) / (2 * omega)
+        return self._top_and_rotor(omega, zeta, "lanczos-matrix-free" if matrix_free else "lanczos")
+
+    def _critical_time_step_bound(self) -> dict:
+        """:meth:`critical_time_step` from the Gershgorin rows (``method="bound"``).
+
+        Undamped: ω_max ≤ √(max R_K). Damped: central difference with the lagged damping
+        velocity is stable for a mode (ω², c) iff h²ω²/4 + h c/2 ≤ 1 — linear in (ω², c) — so
+        with :meth:`stability_bounds` every mode is stable at the smallest of the rows' limits
+        (√(R_C² + 4R_K) − R_C)/R_K, i.e. (2/ω)(√(1+ζ²) − ζ) at ω = √R_K, ζ = R_C/(2ω). The
+        rows returned as ``modes_omega``/``modes_zeta`` are the ones no other row exceeds in
+        both R_K and R_C; a scheme whose stable set in the (ω², c) plane is convex (the
+        explicit back end's tables: ``tests/test_model.py``) is stable at their smallest limit.
+        """
+        r_k, r_c = self.stability_bounds()
+        order = np.lexsort((-r_c, -r_k))  # R_K falling, ties by R_C falling
+        r_k, r_c = r_k[order], r_c[order]
+        best_c = np.maximum.accumulate(r_c)
+        front = np.ones(len(r_k), bool)
+        front[1:] = r_c[1:] > best_c[:-1]  # exceeds every row of larger R_K in R_C
+        front &= r_k > 0
+        w = np.sqrt(r_k[front])
+        z = r_c[front] / (2.0 * w)
+        out = self._top_and_rotor(float(w[0]), float(z[0]), "gershgorin")
+        dts = 2.0 / w * (np.sqrt(1 + z**2) - z)
+        out["critical_dt_damped"] = float(min(out["critical_dt_damped"], dts.min()))
+        out["modes_omega"] = np.concatenate([w, out["modes_omega"][1:]])
+        out["modes_zeta"] = np.concatenate([z, out["modes_zeta"][1:]])
+        return out
+
+    def _top_and_rotor(self, omega: float, zeta: float, method: str) -> dict:
+        """The result of :meth:`critical_time_step` from its top mode (ω, ζ) and the left-grip rotor."""
         dt = 2.0 / omega * (np.sqrt(1 + zeta**2) - zeta)
         modes = [(omega, zeta)]
         if self.rotor is not None:
@@ -508,7 +586,8 @@ class Model:
             dt = min(dt, 2.0 / wr * (np.sqrt(1 + zr**2) - zr))
             modes.append((wr, zr))
         return {"critical_dt": 2.0 / omega, "omega_max": omega, "zeta_max": zeta, "critical_dt_damped": float(dt),
-                "modes_omega": np.array([w for w, _ in modes]), "modes_zeta": np.array([z for _, z in modes])}
+                "modes_omega": np.array([w for w, _ in modes]), "modes_zeta": np.array([z for _, z in modes]),
+                "method": method}
 
     def interacting_pairs_at_rest(self) -> int:
         """Pairs closer than the cutoff in the undeformed lattice."""
@@ -619,6 +698,49 @@ class PairOperator:
         d = self._gather(y)
         c = self.f * self._dot(self.u, d)
         return self._scatter([c * self.u[a] for a in range(3)])
+
+    def gershgorin_parts(self, s_particle, damping: bool = False):
+        """The pair blocks' share of the Gershgorin row sums of ``S K S`` (or ``S C S``), S = M^-1/2.
+
+        Parameters
+        ----------
+        s_particle : ndarray, shape (n_free,)
+            1/√m per free particle.
+        damping : bool
+            C's blocks ``f uuᵀ`` instead of K's ``A``.
+
+        Returns
+        -------
+        diagonal : ndarray, shape (n_free, 3, 3)
+            Σ of the blocks A over each particle's pairs (K_ii's pair part, signed: the caller
+            adds the non-pair part before taking absolute values).
+        off_diagonal : ndarray, shape (3 n_free,)
+            Σ over each row's off-diagonal pair blocks of |A_ab| · s of the column (the other
+            particle's; a glued one has no column).
+        """
+        n = self.n_free
+        s_ext = np.append(np.asarray(s_particle, dtype=float), 0.0)  # a glued particle's column is not a DOF
+        s_j, s_k = s_ext[self.sj], s_ext[self.sk]
+        diagonal = np.zeros((n, 3, 3))
+        off = np.zeros(3 * n)
+        for a in range(3):
+            row_abs = np.zeros(len(self.sj))
+            for b in range(3):
+                if damping:
+                    A_ab = self.f * self.u[a] * self.u[b]
+                else:
+                    A_ab = self.radial * self.u[a] * self.u[b]
+                    if a == b:
+                        A_ab = A_ab + self.F_x
+                    if self.fw is not None:
+                        A_ab = A_ab + self.u[a] * self.fw[b]
+                diagonal[:, a, b] = (np.bincount(self.sj, weights=A_ab, minlength=n + 1)
+                                     + np.bincount(self.sk, weights=A_ab, minlength=n + 1))[:n]
+                row_abs += np.abs(A_ab)
+            # row (j, a) sees −A at column k and row (k, a) −A at column j
+            off[a::3] = (np.bincount(self.sj, weights=row_abs * s_k, minlength=n + 1)
+                         + np.bincount(self.sk, weights=row_abs * s_j, minlength=n + 1))[:n]
+        return diagonal, off
 
 
 def _blocks(rows, cols, vals, si, sj, B):

@@ -29,6 +29,7 @@ def run_cli(capsys, *argv):
     (["work-precision", "--repeats", "0"], "--repeats = 0"),
     (["scaling", "--sizes", "5x2x2"], "not cubic"),
     (["scaling", "--sizes", "big"], "lattice 'big'"),
+    (["scaling", "--backends", "scipy-dop853"], "--backends 'scipy-dop853' is not allowed: numba-explicit, lammps (the fixed-step explicit"),
     (["compile", "--cache", "hot"], "--cache = 'hot' is not allowed"),
     (["compile", "--backends", "numba-hhtt"], "did you mean 'numba-hht'"),
     (["compile", "--lattice", "17"], "lattice.size = '17'"),

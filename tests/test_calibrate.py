@@ -394,17 +394,27 @@ def test_fix_yield_shear_fits_A0_alone(yield_twin, tmp_path, capsys):
 
 
 def test_the_law_s_limit_is_a_bound_not_a_crash(yield_twin):
-    """A0 held where the slider refuses τ_y above 65 MPa, data at 70 MPa: the fit ends on the
-    limit with a warning that says so, every run completes."""
+    """A0 held where the slider refuses τ_y above 65 MPa, data at 70 MPa: the limit is the
+    optimiser's bound, every run completes, and the report says where the fit ended — on the
+    limit (with the warning that says so) or, as with scipy 1.17, whose first Gauss–Newton step
+    from 30 MPa lands at 63.8 MPa where this 29×-too-soft bar no longer yields at 3°, in a flat
+    stretch below it (with the warning that τ_y is not identifiable there)."""
     scene, path = yield_twin
     kappa = C.yield_limit_ratio(scene)
     A0 = 65e6 / kappa
     rep = C.calibrate(scene, C.read_experiment(path), start={"A0": A0, "eta0": ETA_PLASTIC, "yield_shear": 30e6},
                       fix=["A0", "eta0"], scheduler="serial", progress=False, plot=False, max_evals=6, unit_check=False)
-    assert rep["bounds"]["yield_shear_Pa"][1] == pytest.approx(65e6 * (1 - 1e-3), rel=1e-12)
-    assert rep["fitted"]["yield_shear_Pa"] == pytest.approx(65e6, rel=2e-3)
-    assert rep["yield_limit"]["reached"] is True and rep["fitted_run_status"] == "completed"
-    assert any("ended on the law's limit" in w for w in rep["warnings"])
+    limit = 65e6 * (1 - 1e-3)
+    assert rep["bounds"]["yield_shear_Pa"][1] == pytest.approx(limit, rel=1e-12)
+    assert rep["fitted_run_status"] == "completed"
+    fitted = rep["fitted"]["yield_shear_Pa"]
+    assert 30e6 < fitted <= limit * (1 + 1e-12)  # moved toward the data's 70 MPa, never past the limit
+    if rep["yield_limit"]["reached"]:
+        assert fitted == pytest.approx(65e6, rel=2e-3)
+        assert any("ended on the law's limit" in w for w in rep["warnings"])
+    else:
+        assert rep["uncertainty"]["identifiable"]["yield_shear"] is False
+        assert any("yield_shear is not identifiable" in w for w in rep["warnings"])
 
 
 def test_a_point_past_the_moving_limit_is_run_on_it(yield_twin, tmp_path):

@@ -332,6 +332,69 @@ def test_critical_time_step_of_a_large_model_is_the_assembled_eigenvalue():
     assert got["zeta_max"] == pytest.approx(x @ (s @ C @ s @ x) / (2 * omega), rel=1e-6)
 
 
+@pytest.mark.parametrize("scene,lattice,extra", [
+    ("clamped-torsion", "63", ()), ("reversed-torsion", "16", ()), ("reversed-torsion-stick", "63", ()),
+    ("reversed-torsion-plastic", "63", ()), ("reversed-torsion", "63", ("material.damping_envelope=step",))])
+def test_gershgorin_rows_of_the_pair_operator_equal_the_assembled_matrices(scene, lattice, extra):
+    """``Model.stability_bounds`` (pairs never assembled) gives the row sums of |S K S| and
+    |S C S| of the assembled rest matrices, and they bound the spectra: max R ≥ λ_max, and
+    every mode's (ω², c) lies under the rows' (the combination α K + β C at three weights)."""
+    import scipy.sparse as sp
+
+    m = build_model(load_scene(scene, overrides=list(extra)), lattice)
+    r_k, r_c = m.stability_bounds()
+    K, C = m.rest_matrices()
+    S = sp.diags(1.0 / np.sqrt(m.mass_vector))
+    Kt, Ct = (S @ K @ S).toarray(), (S @ C @ S).toarray()
+    np.testing.assert_allclose(r_k, np.abs(Kt).sum(axis=1), rtol=1e-12, atol=1e-12 * r_k.max())
+    np.testing.assert_allclose(r_c, np.abs(Ct).sum(axis=1), rtol=1e-12, atol=1e-12 * r_c.max())
+    lam_k = np.linalg.eigvalsh(Kt).max()
+    assert lam_k <= r_k.max() <= 1.2 * lam_k  # a bound, and a useful one (1.01–1.15× measured)
+    for alpha, beta in ((1.0, 0.0), (0.0, 1.0), (1.0, 1e7)):
+        assert np.linalg.eigvalsh(alpha * Kt + beta * Ct).max() <= (alpha * r_k + beta * r_c).max() * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("scene,lattice", [("clamped-torsion", "63"), ("reversed-torsion", "160"), ("reversed-torsion-stick", "63")])
+def test_the_bound_step_is_stable_wherever_the_eigenvalue_step_is(scene, lattice):
+    """``method="bound"``: a step no larger than the eigenvalue's, undamped and damped (the
+    dense path's damped limit is the smallest over all modes), and not needlessly small."""
+    m = model(scene, lattice)
+    exact = m.critical_time_step(method="eigen")
+    bound = m.critical_time_step(method="bound")
+    assert exact["method"] == "dense" and bound["method"] == "gershgorin"
+    assert 0.85 * exact["critical_dt"] <= bound["critical_dt"] <= exact["critical_dt"]
+    assert 0.5 * exact["critical_dt_damped"] <= bound["critical_dt_damped"] <= exact["critical_dt_damped"]
+
+
+def test_explicit_schemes_stable_sets_are_convex_so_the_rows_bound_holds():
+    """The bound path's damped limit takes the smallest over the Gershgorin rows, which is safe
+    for a scheme whose stable (ω², c) set at a fixed step is convex: for the explicit back end's
+    schemes (Ω_s(ζ) of each ρ_b and damping velocity) its boundary (Ω_s², 2ζΩ_s) is a straight
+    line — h²ω²/4 + h c/2 ≤ 1 (lagged) and h²ω²/4 + h c ≤ 1 (extrapolated) at ρ_b = 1."""
+    from macromol.backends.numba_explicit import damped_stability_limit
+
+    z = np.concatenate([[0.0], np.geomspace(1e-3, 5.0, 12)])
+    for rho in (0.5, 0.8, 1.0):
+        for extrapolate in (True, False):
+            omega = np.array([damped_stability_limit(rho, zz, extrapolate) for zz in z])
+            X, Y = omega**2, 2 * z * omega
+            slope = np.diff(X) / np.diff(Y)
+            assert np.all(np.diff(Y) > 0) and np.all(slope < 0)
+            # straight to the limit finder's resolution (ρ_b = 1: ~1e-3)
+            np.testing.assert_allclose(slope, slope.mean(), rtol=2e-3)
+
+
+def test_auto_takes_the_bound_above_its_threshold(monkeypatch):
+    import macromol.core.model as model_module
+
+    m = model("reversed-torsion", "63")
+    assert m.critical_time_step()["method"] == "dense"
+    monkeypatch.setattr(model_module, "STABILITY_BOUND_ABOVE", m.lattice.n - 1)
+    assert m.critical_time_step()["method"] == "gershgorin"
+    with pytest.raises(ValueError, match="method = 'gersh' is not known; allowed: 'auto', 'eigen', 'bound'"):
+        m.critical_time_step(method="gersh")
+
+
 @pytest.mark.parametrize("lattice", ["16", "63", "160"])
 def test_critical_time_step_range(lattice):
     dt = model("reversed-torsion", lattice).critical_time_step()["critical_dt"]
