@@ -38,7 +38,7 @@ def add_arguments(p) -> None:
     _dask_args(s)
     s.add_argument("--out", default="runs/bench/work-precision", help="output folder (default: %(default)s)")
     s.add_argument("--json", action="store_true", help="print the measurements as JSON on stdout (for scripts)")
-    s = sub.add_parser("scaling", help="explicit step cost and peak memory from 16 to 1e5 particles")
+    s = sub.add_parser("scaling", help="explicit step cost and peak memory against the lattice size (default 16 … 1e5 particles; 208x70x70 = 1e6 runs in ~6 GB)")
     s.add_argument("--sizes", help="comma-separated lattices (default: 16 … 97x33x33 = 105633 particles)")
     s.add_argument("--steps", type=int, default=300, help="steps per timed stretch (default: %(default)s)")
     s.add_argument("--repeats", type=int, default=3, help="timed stretches per lattice (default: %(default)s)")

@@ -1,4 +1,4 @@
-"""Scaling of the explicit back end with the lattice size: step cost and peak memory, 16 to 10⁵ particles.
+"""Scaling of the explicit back ends with the lattice size: step cost and peak memory, 16 to 10⁶ particles.
 
 Contract: :func:`scaling` measures each lattice in a fresh child process (so its peak
 resident memory is that lattice's own): model build time, back-end prepare time, the median
