@@ -306,16 +306,64 @@ def _cmd_run(args) -> int:
     # the default folder is distinct per resolved scene, lattice, back end and options; an
     # occupied folder needs --overwrite; the lock keeps a second run out while this one runs
     out = args.out if args.out is not None else Path("runs") / run_folder_name(scene, cls, options)
+    start, origin = _start_from(args.start_from, scene) if args.start_from is not None else (None, None)
     lock = claim_folder(out, overwrite=args.overwrite, results=RUN_FILES)
     out = Path(out)
     try:
-        return _run_in(args, scene, cls, options, out)
+        return _run_in(args, scene, cls, options, out, start=start, origin=origin)
     finally:
         lock.release()
 
 
+def _start_from(text: str, scene):
+    """The mode-end snapshot ``run --start-from DIR:MODE`` names, checked against ``scene``.
+
+    A relay: each mode of the schedule starts from a state, so an expensive back end can take
+    the later modes from the end of a cheaper one's earlier modes (issue 17: heyoka's modes 4–9
+    from numba-hht's state at the end of mode 3, beside heyoka's own run through mode 3, and
+    the two compared where they overlap). Returns the snapshot and where it came from (the
+    run's metadata keeps it as ``started_from``).
+    """
+    from .runfiles import RunResult
+
+    folder, sep, mode_text = text.rpartition(":")
+    try:
+        mode = int(mode_text)
+    except ValueError:
+        mode = None
+    if not sep or not folder or mode is None or mode < 1:
+        raise ValueError(f"run --start-from = {text!r} is not allowed: DIR:MODE, the folder of a run and a mode "
+                         f"it ended (an integer ≥ 1), e.g. runs/hht:3")
+    if not (Path(folder) / "run.json").is_file():
+        raise ValueError(f"run --start-from = {text!r} is not allowed: no run.json in '{folder}'")
+    prior = RunResult.load(folder)
+    if prior.metadata.get("scene_hash") != scene.hash():
+        raise ValueError(f"run --start-from = {text!r} is not allowed: that run's scene (hash "
+                         f"{prior.metadata.get('scene_hash')}) is not this one ({scene.hash()}); allowed: a run of the "
+                         f"same scene, lattice and --set values")
+    ends = {s.mode: s for s in prior.states if s.kind == "mode_end"}
+    if mode not in ends:
+        raise ValueError(f"run --start-from = {text!r} is not allowed: that run has no state at the end of mode {mode}; "
+                         f"allowed: {', '.join(map(str, sorted(ends))) or 'none (it kept no mode end)'}")
+    start = ends[mode]
+    if start.finished:
+        raise ValueError(f"run --start-from = {text!r} is not allowed: mode {mode} ends the schedule; nothing follows it")
+    from .core.curves import remove_backlash
+
+    # the twist without backlash there, from the origin's own samples: this run's curve
+    # continues that one's (its residual twists are then the same quantity)
+    nb = remove_backlash(prior.samples)
+    at = np.nonzero(np.abs(nb[COL.t].to_numpy() - start.t) <= 1e-12 * max(1.0, abs(start.t)))[0]
+    if not len(at):
+        raise ValueError(f"run --start-from = {text!r} is not allowed: that run has no sample at the end of mode {mode} "
+                         f"(t = {start.t:.9g} s) to continue its curve from")
+    origin = {"folder": str(Path(folder).resolve()), "mode": mode, "t_s": float(start.t),
+              "backend": prior.metadata.get("backend"), "twist_nb_rad": float(nb[COL.twist_nb].to_numpy()[at[-1]])}
+    return start, origin
+
+
 #: what ``run --resume`` takes from the run it continues, not from the command line
-_RESUME_FIXED = {"scene": "reversed-torsion", "lattice": None, "overrides": [], "backend": "numba-hht", "option": [],
+_RESUME_FIXED = {"scene": "reversed-torsion", "lattice": None, "overrides": [], "backend": "numba-hht", "option": [], "start_from": None,
                  "dt": None, "tol": None, "time_scale": None, "unsafe_dt": False, "out": None, "overwrite": False}
 
 
@@ -355,7 +403,7 @@ def _resume(args) -> int:
                              f"{meta['scene_hash']}; allowed: a folder written by this version of macromol")
         cls = get_backend(meta["backend"])
         options = {k: v for k, v in meta["options"].items() if v is not None}
-        return _run_in(args, scene, cls, options, out, prior=prior, start=start)
+        return _run_in(args, scene, cls, options, out, prior=prior, start=start, origin=meta.get("started_from"))
     finally:
         lock.release()
 
@@ -372,9 +420,10 @@ def _resumable_snapshot(prior):
     return prior.states[-1]  # RunWriter names what is missing
 
 
-def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
+def _run_in(args, scene, cls, options, out, prior=None, start=None, origin=None) -> int:
     """The run of ``macromol run`` into the folder ``out`` it has claimed (``prior``, ``start``:
-    the run it continues there and the snapshot it starts from, ``--resume``)."""
+    the run it continues there and the snapshot it starts from, ``--resume``; ``start`` and
+    ``origin`` without ``prior``: another run's mode end, ``--start-from``)."""
     from .backends.base import RunInterrupted
     from .runfiles import RunWriter
     from .core import build_model
@@ -385,6 +434,8 @@ def _run_in(args, scene, cls, options, out, prior=None, start=None) -> int:
     warnings = model_warnings(model)
     _warn(warnings)
     backend = cls(model, **options)
+    if origin is not None:
+        backend.started_from = origin  # make_metadata writes it into run.json
     rtol = backend.opts.get("rtol")
     if rtol is not None and rtol >= 1e-4 and model.controller.segments and any(
             seg.end == "contact" for seg in model.controller.segments):
@@ -709,6 +760,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-wall", type=float, help="stop cleanly after this many wall seconds")
     s.add_argument("--resume", metavar="DIR", help="continue the run in DIR (stopped by --max-wall, a signal or a kill) "
                    "from its last state snapshot, in DIR, with its own scene, back end and options")
+    s.add_argument("--start-from", metavar="DIR:MODE",
+                   help="start at the end of mode MODE of the run in DIR (its state snapshot there; the same scene "
+                        "and lattice), e.g. a cheap back end's run, to spend this back end on the later modes only")
     s.add_argument("--snapshot-every", type=float, default=300.0, metavar="SECONDS",
                    help="wall seconds between resumable state snapshots inside a mode (default 300: a killed run "
                         "loses at most that much to --resume); 0: at every control instant")

@@ -101,6 +101,8 @@ def make_metadata(backend) -> dict:
         "versions": versions(),
         "platform": platform.platform(),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        # run --start-from: the run and mode end this one started from (None: the lattice at rest)
+        "started_from": getattr(backend, "started_from", None),
     }
 
 
@@ -174,7 +176,9 @@ class RunResult:
 
     def summary(self) -> dict:
         """The figures ``macromol run --json`` prints."""
-        figs = curve_figures(self.samples)
+        # a run started inside the schedule (run --start-from) measures its twist from the origin's
+        origin = self.metadata.get("started_from") or {}
+        figs = curve_figures(self.samples, origin.get("twist_nb_rad", 0.0))
         st = self.statistics
         return {
             "backend": self.metadata["backend"],

@@ -19,7 +19,7 @@ TORSION_MODES = (2, 5, 8)
 UNLOADING_MODES = (3, 6, 9)
 
 
-def remove_backlash(samples: pd.DataFrame) -> pd.DataFrame:
+def remove_backlash(samples: pd.DataFrame, start_twist_nb: float = 0.0) -> pd.DataFrame:
     """Samples without the backlash modes, with ``twist_nb`` = twist less the backlash travel.
 
     The drive turns freely in modes 1, 4 and 7; the paper's Fig. 11 omits them, so the
@@ -27,25 +27,28 @@ def remove_backlash(samples: pd.DataFrame) -> pd.DataFrame:
     travelled in backlash so far, minus the twist at t = 0: zero at first contact, also for a
     schedule that starts in contact (``load.initial_backlash = false``: the twist then starts
     at the free play, twice the backlash, which is no deformation of the bar).
+    ``start_twist_nb``: the twist without backlash at the first sample, for samples that start
+    inside a schedule (``run --start-from``: the origin run's value at that instant).
     """
     df = samples.sort_values(COL.t, kind="stable")
     in_backlash = df[COL.mode].isin(BACKLASH_MODES).to_numpy()
     dtw = np.diff(df[COL.twist].to_numpy(), prepend=df[COL.twist].to_numpy()[:1])
     # travel during a backlash mode: increments whose END sample is in backlash
-    offset = np.cumsum(np.where(in_backlash, dtw, 0.0)) + df[COL.twist].to_numpy()[0]
+    offset = np.cumsum(np.where(in_backlash, dtw, 0.0)) + df[COL.twist].to_numpy()[0] - start_twist_nb
     out = df.assign(**{COL.twist_nb: df[COL.twist].to_numpy() - offset})
     return out[~in_backlash].reset_index(drop=True)
 
 
-def curve_figures(samples: pd.DataFrame) -> dict:
+def curve_figures(samples: pd.DataFrame, start_twist_nb: float = 0.0) -> dict:
     """Peak torque of each torsion mode, residual twist after each unloading, loop energy.
 
     ``peak_torque_Nm`` {mode: signed torque of largest magnitude}; ``residual_twist_deg``
     {mode: twist (backlash removed) at the end of the unloading, in degrees};
     ``loop_energy_J`` = ∫ T d(twist) over the curve without backlash (the hysteresis area
-    for a closed loop, the net work into the bar otherwise).
+    for a closed loop, the net work into the bar otherwise). ``start_twist_nb``: as
+    :func:`remove_backlash`.
     """
-    nb = remove_backlash(samples)
+    nb = remove_backlash(samples, start_twist_nb)
     peaks, residual = {}, {}
     for mode in TORSION_MODES:
         seg = nb[nb[COL.mode] == mode]

@@ -30,11 +30,58 @@ def run_cli(capsys, *argv):
 
 
 @pytest.fixture(scope="module")
-def whole(tmp_path_factory):
-    """The same run, never stopped."""
+def whole_folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("whole") / "r"
     assert main(["run", *SCENE, "--out", str(out)]) == 0
-    return RunResult.load(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def whole(whole_folder):
+    """The same run, never stopped."""
+    return RunResult.load(whole_folder)
+
+
+def test_a_run_starts_from_another_run_s_mode_end(capsys, tmp_path, whole_folder, whole):
+    """``--start-from DIR:3``: modes 4–9 only, from that run's state at the end of mode 3 — the
+    curve, peaks and residual twists are the whole run's (its twist measured from the origin's
+    backlash-free twist there: without it the residuals came out 0.01° off, the mode-3
+    residual), and run.json names where it started."""
+    out = tmp_path / "relay"
+    ends = {s.mode: s for s in whole.states if s.kind == "mode_end"}
+    code, text, err = run_cli(capsys, "run", *SCENE, "--out", str(out), "--start-from", f"{whole_folder}:3")
+    assert code == 0, err
+    summary = json.loads(text)
+    assert summary["status"] == "completed" and summary["modes_seen"] == [4, 5, 6, 7, 8, 9]
+    r = RunResult.load(out)
+    assert r.samples[COL.t].iloc[0] == pytest.approx(ends[3].t, abs=1e-12)
+    origin = r.metadata["started_from"]
+    assert {k: origin[k] for k in ("folder", "mode", "t_s", "backend")} == {
+        "folder": str(whole_folder.resolve()), "mode": 3, "t_s": ends[3].t, "backend": "numba-hht"}
+    full = whole.summary()
+    assert set(summary["peak_torque_Nm"]) == {"5", "8"} and set(summary["residual_twist_deg"]) == {"6", "9"}
+    for mode in ("5", "8"):
+        assert summary["peak_torque_Nm"][mode] == pytest.approx(full["peak_torque_Nm"][mode], rel=1e-5)
+    for mode in ("6", "9"):
+        assert summary["residual_twist_deg"][mode] == pytest.approx(full["residual_twist_deg"][mode], abs=1e-4)
+
+
+@pytest.mark.parametrize("value,needle", [
+    ("nowhere:3", "no run.json in 'nowhere'"),
+    ("{whole}:x", "DIR:MODE, the folder of a run and a mode it ended"),
+    ("{whole}:12", "that run has no state at the end of mode 12; allowed: 1, 2, 3, 4, 5, 6, 7, 8, 9"),
+    ("{whole}:9", "mode 9 ends the schedule"),
+])
+def test_start_from_names_what_is_wrong(capsys, tmp_path, whole_folder, value, needle):
+    code, _, err = run_cli(capsys, "run", *SCENE, "--out", str(tmp_path / "x"), "--start-from",
+                           value.format(whole=whole_folder))
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_start_from_another_scene_is_refused(capsys, tmp_path, whole_folder):
+    code, _, err = run_cli(capsys, "run", *SCENE, "--set", "material.s=0.8", "--out", str(tmp_path / "x"),
+                           "--start-from", f"{whole_folder}:3")
+    assert code == 2 and "that run's scene (hash" in err and "allowed: a run of the same scene" in err
 
 
 def test_a_stopped_run_continues_where_it_stopped(capsys, tmp_path, whole):
