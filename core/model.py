@@ -504,7 +504,7 @@ class Model:
         ~6 kB per particle instead of ~57 kB: 10⁶ particles fit in this machine's 24 GB).
 
         ``method``: ``"eigen"`` (the above), ``"bound"`` (Gershgorin bounds of K and C,
-        :meth:`stability_bounds`: a step 0.94–0.99× the eigenvalue's, always on the stable
+        :meth:`stability_bounds`: a step 0.93–0.99× the eigenvalue's undamped, 0.58–0.98× damped, on the stable
         side, in one pass over the pairs) or ``"auto"``: the bound above
         :data:`~macromol.core.memory.STABILITY_BOUND_ABOVE` particles, where Lanczos needs
         more products as the top of the spectrum crowds (232 on 9 675 particles, 621 on
