@@ -416,10 +416,7 @@ class Model:
         O(pairs) vectors instead of 36 assembled entries per pair and matrix."""
         from scipy.sparse.linalg import LinearOperator
 
-        q, v = self.initial_state()
-        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True, pair_jacobian=False)
-        K_rest, C_rest = self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
-        pairs = ev.pair_terms
+        K_rest, C_rest, pairs = self._rest_parts(include_contact)
         n = self.ndof
         K = LinearOperator((n, n), matvec=lambda x: K_rest @ x + pairs.stiffness(x), dtype=float)
         C = LinearOperator((n, n), matvec=lambda x: C_rest @ x + pairs.damping(x), dtype=float)
@@ -440,11 +437,8 @@ class Model:
         -------
         (R_K, R_C) : ndarrays, shape (ndof,), in 1/s² and 1/s
         """
-        q, v = self.initial_state()
-        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True, pair_jacobian=False)
-        K_rest, C_rest = self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
+        K_rest, C_rest, pairs = self._rest_parts(include_contact)
         s = 1.0 / np.sqrt(self.mass_vector)
-        pairs = ev.pair_terms
         rows = []
         for M_rest, damping in ((K_rest, False), (C_rest, True)):
             local = M_rest
@@ -458,6 +452,14 @@ class Model:
                 off[: 3 * n] = off_pairs
             rows.append(s * (abs(local) @ s) + s * off)
         return rows[0], rows[1]
+
+    def _rest_parts(self, include_contact: bool):
+        """At rest: K and C without the pair blocks (CSR, contacts included as asked) and the
+        pair blocks as a :class:`PairOperator` (shared by the matrix-free operators and the bounds)."""
+        q, v = self.initial_state()
+        ev = self.evaluate(q, v, self.controller.theta_start, 0.0, jacobian=True, pair_jacobian=False)
+        K_rest, C_rest = self._with_rest_contacts(-ev.stiffness, -ev.damping, include_contact)
+        return K_rest, C_rest, ev.pair_terms
 
     def _with_rest_contacts(self, K, C, include_contact: bool):
         """K and C (CSR) plus, with ``include_contact``, every facing candidate's linearised contact."""
